@@ -1,0 +1,1 @@
+//! Rigid-body dynamics for URDF robots (Pinocchio conventions).
