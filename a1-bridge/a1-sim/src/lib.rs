@@ -1,0 +1,1 @@
+//! The simulated A1 behind the real UDP protocol.

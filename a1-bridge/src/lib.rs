@@ -1,0 +1,1 @@
+//! A1 low-level UDP bridge with a safety layer.
