@@ -5,7 +5,10 @@
 //! * [`order`]: the single mapping between SDK motor order (FR, FL, RR, RL) and model joint
 //!   order (FL, FR, RL, RR).
 
+pub mod config;
 pub mod crc;
+pub mod link;
 pub mod order;
+pub mod run;
 pub mod safety;
 pub mod wire;
