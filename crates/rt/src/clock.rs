@@ -1,0 +1,106 @@
+//! Clocks: the system monotonic clock, and a lockstep clock that takes time from sample stamps
+//! so a loaded machine replays exactly like an idle one (ARCHITECTURE.md §3).
+
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// CLOCK_MONOTONIC in ns. System-wide, so stamps compare across processes.
+#[inline]
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: valid out-pointer; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// A source of time in ns.
+pub trait Clock: Send + Sync {
+    fn now_ns(&self) -> u64;
+}
+
+/// The system monotonic clock.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct MonotonicClock;
+
+impl Clock for MonotonicClock {
+    #[inline]
+    fn now_ns(&self) -> u64 {
+        monotonic_ns()
+    }
+}
+
+/// Time that advances only when told: in lockstep mode every process sets it from the stamps
+/// of the samples it receives. It never goes backwards (an older stamp is ignored).
+#[derive(Debug, Default)]
+pub struct LockstepClock {
+    t: AtomicU64,
+}
+
+impl LockstepClock {
+    pub fn new(start_ns: u64) -> Self {
+        Self {
+            t: AtomicU64::new(start_ns),
+        }
+    }
+
+    /// Advances to `stamp_ns` if it is newer; returns the clock's time afterwards.
+    pub fn observe(&self, stamp_ns: u64) -> u64 {
+        self.t.fetch_max(stamp_ns, Ordering::AcqRel).max(stamp_ns)
+    }
+
+    /// Advances by `dt_ns` (a simulator stepping its own time).
+    pub fn advance(&self, dt_ns: u64) -> u64 {
+        self.t.fetch_add(dt_ns, Ordering::AcqRel) + dt_ns
+    }
+}
+
+impl Clock for LockstepClock {
+    #[inline]
+    fn now_ns(&self) -> u64 {
+        self.t.load(Ordering::Acquire)
+    }
+}
+
+/// Either clock behind one concrete type, chosen at start-up from the mode.
+#[derive(Debug)]
+pub enum AnyClock {
+    Monotonic(MonotonicClock),
+    Lockstep(LockstepClock),
+}
+
+impl Clock for AnyClock {
+    #[inline]
+    fn now_ns(&self) -> u64 {
+        match self {
+            AnyClock::Monotonic(c) => c.now_ns(),
+            AnyClock::Lockstep(c) => c.now_ns(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn monotonic_is_non_decreasing_and_advances() {
+        let a = monotonic_ns();
+        std::thread::sleep(std::time::Duration::from_millis(2));
+        let b = monotonic_ns();
+        assert!(b >= a + 1_000_000, "{a} {b}");
+    }
+
+    #[test]
+    fn lockstep_follows_stamps_and_never_goes_back() {
+        let c = LockstepClock::new(10);
+        assert_eq!(c.now_ns(), 10);
+        assert_eq!(c.observe(2_500_000), 2_500_000);
+        assert_eq!(c.observe(1_000), 2_500_000);
+        assert_eq!(c.now_ns(), 2_500_000);
+        assert_eq!(c.advance(500), 2_500_500);
+        let any = AnyClock::Lockstep(c);
+        assert_eq!(any.now_ns(), 2_500_500);
+    }
+}

@@ -1,0 +1,448 @@
+//! Fixed worker pool for stage-parallel work (ipc-rt.md §4.4).
+//!
+//! Threads are created once. `run` publishes a job by bumping a generation word that also holds
+//! the task count and the next task index; the caller and the workers claim indices from that
+//! word with a compare-exchange, so tasks balance themselves and a late worker can never claim a
+//! task of a finished dispatch. Workers spin for a bounded window, then park; `run` unparks only
+//! parked workers. Nothing allocates or locks in the steady state.
+
+use serde::{Deserialize, Serialize};
+use std::any::Any;
+use std::cell::UnsafeCell;
+use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::{JoinHandle, Thread};
+use std::time::{Duration, Instant};
+
+use crate::sched::{self, RtError, StepStatus, ThreadRtReport};
+
+/// Largest `n_tasks` of one `run` (the index field of the dispatch word is 16 bits).
+pub const MAX_TASKS: usize = u16::MAX as usize;
+
+/// Pool settings.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PoolSettings {
+    /// Threads in total, including the caller of `run`. 1 = everything on the caller.
+    pub n_threads: usize,
+    /// Core per worker (length 0 = no pinning, else `n_threads - 1`). Pin the caller yourself
+    /// with [`sched::pin_current_thread`].
+    pub worker_cores: Vec<usize>,
+    /// SCHED_FIFO priority of the workers; refused without privileges (warned, reported).
+    pub fifo_priority: Option<i32>,
+    /// Fail `new` when pinning or FIFO is refused instead of degrading.
+    pub require_rt: bool,
+    /// How long an idle worker spins before it parks, in µs.
+    pub spin_us: u64,
+    /// Worker stack size in bytes.
+    pub stack_bytes: usize,
+    /// Stack bytes each worker touches at start-up so the hot path does not page-fault.
+    pub prefault_stack_bytes: usize,
+}
+
+impl Default for PoolSettings {
+    fn default() -> Self {
+        Self {
+            n_threads: 1,
+            worker_cores: Vec::new(),
+            fifo_priority: None,
+            require_rt: false,
+            spin_us: 200,
+            stack_bytes: 2 << 20,
+            prefault_stack_bytes: 256 << 10,
+        }
+    }
+}
+
+/// Errors of pool creation.
+#[derive(Debug, thiserror::Error)]
+pub enum PoolError {
+    #[error("pool settings: n_threads must be >= 1, got {0}")]
+    BadThreadCount(usize),
+    #[error(
+        "pool settings: worker_cores has {got} entries, expected 0 or n_threads - 1 = {expected}"
+    )]
+    BadCoreCount { got: usize, expected: usize },
+    #[error("pool settings: prefault_stack_bytes {prefault} exceeds half of stack_bytes {stack}")]
+    BadStack { prefault: usize, stack: usize },
+    #[error("pool settings: {0}")]
+    Rt(#[from] RtError),
+    #[error("pool worker {index}: real time required but not achieved: {report:?}")]
+    RtRequired {
+        index: usize,
+        report: ThreadRtReport,
+    },
+    #[error("pool worker {index}: spawn failed: {source}")]
+    Spawn {
+        index: usize,
+        source: std::io::Error,
+    },
+}
+
+impl PoolSettings {
+    pub fn validate(&self) -> Result<(), PoolError> {
+        if self.n_threads == 0 {
+            return Err(PoolError::BadThreadCount(0));
+        }
+        let nw = self.n_threads - 1;
+        if !self.worker_cores.is_empty() && self.worker_cores.len() != nw {
+            return Err(PoolError::BadCoreCount {
+                got: self.worker_cores.len(),
+                expected: nw,
+            });
+        }
+        if self.prefault_stack_bytes > self.stack_bytes / 2 {
+            return Err(PoolError::BadStack {
+                prefault: self.prefault_stack_bytes,
+                stack: self.stack_bytes,
+            });
+        }
+        if let Some(p) = self.fifo_priority {
+            sched::validate_priority(p)?;
+        }
+        for &c in &self.worker_cores {
+            sched::validate_core(c)?;
+        }
+        Ok(())
+    }
+}
+
+#[repr(align(128))]
+struct Padded<T>(T);
+
+type Job = *const (dyn Fn(usize) + Sync + 'static);
+
+// Dispatch word: generation (32 bits) | n_tasks (16) | next index (16).
+fn pack(generation: u32, n: usize, next: usize) -> u64 {
+    ((generation as u64) << 32) | ((n as u64) << 16) | next as u64
+}
+fn generation_of(w: u64) -> u32 {
+    (w >> 32) as u32
+}
+
+struct Shared {
+    word: Padded<AtomicU64>,
+    completed: Padded<AtomicUsize>,
+    /// Written by the caller before the word is published; read only after a successful claim,
+    /// which proves the dispatch that wrote it is still running.
+    job: UnsafeCell<Option<Job>>,
+    panicked: AtomicBool,
+    panic_payload: Mutex<Option<Box<dyn Any + Send>>>,
+    shutdown: AtomicBool,
+    parked: Box<[Padded<AtomicBool>]>,
+    spin: Duration,
+}
+
+// SAFETY: `job` is only written by the single active caller while no claim of the previous
+// dispatch can succeed (see `run`), and only read after a successful claim.
+unsafe impl Sync for Shared {}
+// SAFETY: as above; the raw job pointer is only dereferenced during its dispatch.
+unsafe impl Send for Shared {}
+
+impl Shared {
+    fn claim(&self, generation: u32) -> Option<usize> {
+        let mut w = self.word.0.load(Ordering::Acquire);
+        loop {
+            let n = ((w >> 16) & 0xffff) as usize;
+            let i = (w & 0xffff) as usize;
+            if generation_of(w) != generation || i >= n {
+                return None;
+            }
+            match self
+                .word
+                .0
+                .compare_exchange_weak(w, w + 1, Ordering::AcqRel, Ordering::Acquire)
+            {
+                Ok(_) => return Some(i),
+                Err(cur) => w = cur,
+            }
+        }
+    }
+
+    fn work(&self, generation: u32) {
+        while let Some(i) = self.claim(generation) {
+            // SAFETY: the claim succeeded, so the dispatch that stored this job is still running
+            // and its closure is alive (the caller waits for `completed`).
+            let job = unsafe { (*self.job.get()).unwrap_unchecked() };
+            // SAFETY: see above.
+            let r = catch_unwind(AssertUnwindSafe(|| unsafe { (*job)(i) }));
+            if let Err(p) = r {
+                self.record_panic(p);
+            }
+            self.completed.0.fetch_add(1, Ordering::Release);
+        }
+    }
+
+    #[cold]
+    fn record_panic(&self, p: Box<dyn Any + Send>) {
+        let mut slot = self.panic_payload.lock().unwrap_or_else(|e| e.into_inner());
+        if slot.is_none() {
+            *slot = Some(p);
+        }
+        self.panicked.store(true, Ordering::Release);
+    }
+}
+
+fn worker_loop(sh: &Shared, k: usize) {
+    let mut seen = generation_of(sh.word.0.load(Ordering::Acquire));
+    loop {
+        let mut t0 = Instant::now();
+        let mut spins = 0u32;
+        loop {
+            if sh.shutdown.load(Ordering::Acquire) {
+                return;
+            }
+            let g = generation_of(sh.word.0.load(Ordering::Acquire));
+            if g != seen {
+                seen = g;
+                break;
+            }
+            std::hint::spin_loop();
+            spins = spins.wrapping_add(1);
+            if spins % 64 == 0 && t0.elapsed() >= sh.spin {
+                // Dekker pairing with `run`: flag first, then re-check the word (both SeqCst).
+                sh.parked[k].0.store(true, Ordering::SeqCst);
+                if generation_of(sh.word.0.load(Ordering::SeqCst)) == seen
+                    && !sh.shutdown.load(Ordering::SeqCst)
+                {
+                    std::thread::park();
+                }
+                sh.parked[k].0.store(false, Ordering::SeqCst);
+                t0 = Instant::now();
+            }
+        }
+        sh.work(seen);
+    }
+}
+
+/// A fixed pool of worker threads; the caller of [`WorkerPool::run`] takes part in the work.
+pub struct WorkerPool {
+    shared: Arc<Shared>,
+    threads: Vec<Thread>,
+    handles: Vec<JoinHandle<()>>,
+    reports: Vec<ThreadRtReport>,
+    busy: AtomicBool,
+}
+
+impl WorkerPool {
+    /// Creates `n_threads - 1` workers; each pins itself, raises its priority, pre-faults its
+    /// stack and reports back before `new` returns (a blocking handshake, so a pinned FIFO
+    /// parent cannot starve them).
+    pub fn new(settings: &PoolSettings) -> Result<Self, PoolError> {
+        settings.validate()?;
+        let nw = settings.n_threads - 1;
+        let shared = Arc::new(Shared {
+            word: Padded(AtomicU64::new(0)),
+            completed: Padded(AtomicUsize::new(0)),
+            job: UnsafeCell::new(None),
+            panicked: AtomicBool::new(false),
+            panic_payload: Mutex::new(None),
+            shutdown: AtomicBool::new(false),
+            parked: (0..nw).map(|_| Padded(AtomicBool::new(false))).collect(),
+            spin: Duration::from_micros(settings.spin_us),
+        });
+        let (tx, rx) = std::sync::mpsc::channel::<(usize, ThreadRtReport)>();
+        let mut pool = WorkerPool {
+            shared: shared.clone(),
+            threads: Vec::with_capacity(nw),
+            handles: Vec::with_capacity(nw),
+            reports: Vec::with_capacity(nw),
+            busy: AtomicBool::new(false),
+        };
+        for k in 0..nw {
+            let sh = shared.clone();
+            let tx = tx.clone();
+            let core = settings.worker_cores.get(k).copied();
+            let prio = settings.fifo_priority;
+            let prefault = settings.prefault_stack_bytes;
+            let h = std::thread::Builder::new()
+                .name(format!("kairos-pool-{k}"))
+                .stack_size(settings.stack_bytes)
+                .spawn(move || {
+                    let report = sched::setup_current_thread(core, prio);
+                    sched::prefault_stack(prefault);
+                    let _ = tx.send((k, report));
+                    drop(tx);
+                    worker_loop(&sh, k);
+                })
+                .map_err(|source| PoolError::Spawn { index: k, source })?;
+            pool.threads.push(h.thread().clone());
+            pool.handles.push(h);
+        }
+        drop(tx);
+        let mut reports = vec![None; nw];
+        for _ in 0..nw {
+            let (k, r) = rx.recv().expect("pool worker died during start-up");
+            reports[k] = Some(r);
+        }
+        pool.reports = reports
+            .into_iter()
+            .map(|r| r.expect("every worker reported"))
+            .collect();
+        if settings.require_rt {
+            for (index, r) in pool.reports.iter().enumerate() {
+                if r.pin.is_shortfall() || r.fifo.is_shortfall() {
+                    return Err(PoolError::RtRequired { index, report: *r });
+                }
+            }
+        }
+        Ok(pool)
+    }
+
+    /// Threads in total, including the caller.
+    pub fn n_threads(&self) -> usize {
+        self.threads.len() + 1
+    }
+
+    /// What each worker achieved of its pinning / FIFO request.
+    pub fn worker_reports(&self) -> &[ThreadRtReport] {
+        &self.reports
+    }
+
+    /// True when every requested pin / FIFO step was applied on every worker.
+    pub fn fully_real_time(&self) -> bool {
+        self.reports
+            .iter()
+            .all(|r| r.pin == StepStatus::Applied || r.pin == StepStatus::NotRequested)
+            && self
+                .reports
+                .iter()
+                .all(|r| r.fifo == StepStatus::Applied || r.fifo == StepStatus::NotRequested)
+    }
+
+    /// Unparks parked workers so they spin again; call it when a new control cycle starts, so
+    /// the wake-up overlaps the caller's sequential prologue instead of the first `run`.
+    pub fn prewake(&self) {
+        for (k, t) in self.threads.iter().enumerate() {
+            if self.shared.parked[k].0.swap(false, Ordering::SeqCst) {
+                t.unpark();
+            }
+        }
+    }
+
+    /// Runs `f(i)` for `i in 0..n_tasks` across the caller and the workers; returns when all
+    /// are done. Each index runs exactly once. A panic in `f` is re-raised here after every
+    /// task has finished.
+    ///
+    /// # Panics
+    /// If `n_tasks > MAX_TASKS`, if `f` panicked, or if called concurrently or re-entrantly.
+    pub fn run(&self, n_tasks: usize, f: &(dyn Fn(usize) + Sync)) {
+        if n_tasks == 0 {
+            return;
+        }
+        if self.threads.is_empty() {
+            (0..n_tasks).for_each(f);
+            return;
+        }
+        assert!(
+            n_tasks <= MAX_TASKS,
+            "WorkerPool::run: n_tasks {n_tasks} > {MAX_TASKS}"
+        );
+        assert!(
+            !self.busy.swap(true, Ordering::Acquire),
+            "WorkerPool::run called concurrently or from inside a task"
+        );
+        let sh = &*self.shared;
+        sh.completed.0.store(0, Ordering::Relaxed);
+        // SAFETY: lifetime erased; the pointer is only dereferenced by claims of this dispatch,
+        // all of which finish before this function returns.
+        let job: Job = unsafe {
+            std::mem::transmute::<*const (dyn Fn(usize) + Sync + '_), Job>(
+                f as *const (dyn Fn(usize) + Sync),
+            )
+        };
+        // SAFETY: no claim can succeed now (previous dispatch fully claimed and completed).
+        unsafe { *sh.job.get() = Some(job) };
+        let generation = generation_of(sh.word.0.load(Ordering::Relaxed)).wrapping_add(1);
+        sh.word
+            .0
+            .store(pack(generation, n_tasks, 0), Ordering::SeqCst);
+        self.prewake();
+
+        sh.work(generation);
+
+        let mut spins = 0u32;
+        while sh.completed.0.load(Ordering::Acquire) < n_tasks {
+            std::hint::spin_loop();
+            spins = spins.wrapping_add(1);
+            // Let a worker that shares this core run (e.g. more threads than cores).
+            if spins % 4096 == 0 {
+                std::thread::yield_now();
+            }
+        }
+        self.busy.store(false, Ordering::Release);
+        if sh.panicked.swap(false, Ordering::Acquire) {
+            let p = sh
+                .panic_payload
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .take();
+            resume_unwind(p.unwrap_or_else(|| Box::new("WorkerPool task panicked")));
+        }
+    }
+}
+
+impl Drop for WorkerPool {
+    fn drop(&mut self) {
+        self.shared.shutdown.store(true, Ordering::SeqCst);
+        for t in &self.threads {
+            t.unpark();
+        }
+        for h in self.handles.drain(..) {
+            let _ = h.join();
+        }
+    }
+}
+
+impl std::fmt::Debug for WorkerPool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("WorkerPool")
+            .field("n_threads", &self.n_threads())
+            .field("workers", &self.reports)
+            .finish()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn settings_validation_names_the_field() {
+        let s = PoolSettings {
+            n_threads: 0,
+            ..Default::default()
+        };
+        assert!(matches!(s.validate(), Err(PoolError::BadThreadCount(0))));
+        let s = PoolSettings {
+            n_threads: 3,
+            worker_cores: vec![0],
+            ..Default::default()
+        };
+        assert!(matches!(
+            s.validate(),
+            Err(PoolError::BadCoreCount {
+                got: 1,
+                expected: 2
+            })
+        ));
+        let s = PoolSettings {
+            n_threads: 2,
+            fifo_priority: Some(0),
+            ..Default::default()
+        };
+        assert!(matches!(
+            s.validate(),
+            Err(PoolError::Rt(RtError::BadPriority(0)))
+        ));
+    }
+
+    #[test]
+    fn pack_roundtrip() {
+        let w = pack(7, 23, 5);
+        assert_eq!(generation_of(w), 7);
+        assert_eq!((w >> 16) & 0xffff, 23);
+        assert_eq!(w & 0xffff, 5);
+    }
+}

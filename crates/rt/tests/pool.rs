@@ -1,0 +1,209 @@
+//! Worker pool contract: same results for 1 and 2 threads, each index exactly once, no
+//! allocation in `run` after warm-up, panics propagate, drop joins the threads.
+
+use kairos_rt::pool::{PoolSettings, WorkerPool};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+
+/// Counts allocations made while `COUNTING` is set (any thread).
+struct CountingAlloc;
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for CountingAlloc {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: CountingAlloc = CountingAlloc;
+
+// The allocation counter is global; serialise the tests of this binary.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+fn pool(n: usize) -> WorkerPool {
+    WorkerPool::new(&PoolSettings {
+        n_threads: n,
+        spin_us: 50,
+        ..Default::default()
+    })
+    .unwrap()
+}
+
+/// Deterministic per-index work whose result depends only on i.
+fn work(i: usize) -> u64 {
+    let mut x = i as u64 + 1;
+    for _ in 0..(200 + 37 * (i % 7)) {
+        x = x
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+    }
+    x
+}
+
+fn run_collect(p: &WorkerPool, n: usize) -> Vec<u64> {
+    let out: Vec<AtomicU64> = (0..n).map(|_| AtomicU64::new(0)).collect();
+    p.run(n, &|i| out[i].store(work(i), Ordering::Relaxed));
+    out.into_iter().map(|a| a.into_inner()).collect()
+}
+
+#[test]
+fn results_equal_for_1_2_and_3_threads() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let expected: Vec<u64> = (0..23).map(work).collect();
+    for n in [1, 2, 3] {
+        let p = pool(n);
+        assert_eq!(p.n_threads(), n);
+        for _ in 0..50 {
+            assert_eq!(run_collect(&p, 23), expected, "n_threads {n}");
+        }
+    }
+}
+
+#[test]
+fn every_index_runs_exactly_once() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let p = pool(2);
+    let hits: Vec<AtomicUsize> = (0..1000).map(|_| AtomicUsize::new(0)).collect();
+    let worker_ran = AtomicUsize::new(0);
+    let main = std::thread::current().id();
+    for round in 0..400 {
+        let n = 1 + (round * 7) % 1000;
+        p.run(n, &|i| {
+            hits[i].fetch_add(1, Ordering::Relaxed);
+            if std::thread::current().id() != main {
+                worker_ran.fetch_add(1, Ordering::Relaxed);
+            }
+            // Some rounds with real work so the worker has a chance to join in.
+            if round % 3 == 0 {
+                std::hint::black_box(work(i));
+            }
+        });
+        for (i, h) in hits.iter().enumerate() {
+            let c = h.swap(0, Ordering::Relaxed);
+            assert_eq!(
+                c,
+                usize::from(i < n),
+                "round {round} index {i} ran {c} times"
+            );
+        }
+    }
+    assert!(
+        worker_ran.load(Ordering::Relaxed) > 0,
+        "the worker never took a task"
+    );
+    // Zero tasks is a no-op.
+    p.run(0, &|_| panic!("must not run"));
+}
+
+#[test]
+fn run_does_not_allocate_after_warm_up() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for n in [1, 2] {
+        let p = pool(n);
+        let out: Vec<AtomicU64> = (0..23).map(|_| AtomicU64::new(0)).collect();
+        let f = |i: usize| out[i].store(work(i), Ordering::Relaxed);
+        for _ in 0..10 {
+            p.run(23, &f);
+        }
+        ALLOCS.store(0, Ordering::SeqCst);
+        COUNTING.store(true, Ordering::SeqCst);
+        for k in 0..2000 {
+            p.run(23, &f);
+            if k % 500 == 0 {
+                // Let the worker park so the unpark path is covered too.
+                let t = std::time::Instant::now();
+                while t.elapsed() < std::time::Duration::from_micros(300) {
+                    std::hint::spin_loop();
+                }
+                p.prewake();
+            }
+        }
+        COUNTING.store(false, Ordering::SeqCst);
+        assert_eq!(
+            ALLOCS.load(Ordering::SeqCst),
+            0,
+            "n_threads {n}: run allocated"
+        );
+    }
+}
+
+#[test]
+fn panics_propagate_and_pool_stays_usable() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for n in [1, 2] {
+        let p = pool(n);
+        for bad in [0usize, 22] {
+            let ran = AtomicUsize::new(0);
+            let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                p.run(23, &|i| {
+                    if i == bad {
+                        panic!("task {i} failed");
+                    }
+                    ran.fetch_add(1, Ordering::Relaxed);
+                })
+            }));
+            let err = r.expect_err("panic must propagate");
+            let msg = err.downcast_ref::<String>().cloned().unwrap_or_default();
+            assert_eq!(msg, format!("task {bad} failed"));
+            if n > 1 {
+                // Other tasks still completed before run returned.
+                assert_eq!(ran.load(Ordering::Relaxed), 22);
+            }
+        }
+        let expected: Vec<u64> = (0..23).map(work).collect();
+        assert_eq!(run_collect(&p, 23), expected);
+    }
+}
+
+#[test]
+fn drop_joins_threads() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let marker = Arc::new(());
+    {
+        let p = pool(3);
+        let m = marker.clone();
+        p.run(10, &move |_| {
+            std::hint::black_box(&m);
+        });
+        // The closure (and its clone of `marker`) is dropped when `run` returns.
+    }
+    assert_eq!(Arc::strong_count(&marker), 1);
+    // Threads are gone: the process has only this test's threads named kairos-pool-*.
+    let dir = std::fs::read_dir("/proc/self/task").unwrap();
+    let names: Vec<String> = dir
+        .filter_map(|e| std::fs::read_to_string(e.ok()?.path().join("comm")).ok())
+        .filter(|n| n.starts_with("kairos-pool"))
+        .collect();
+    assert!(names.is_empty(), "pool threads still alive: {names:?}");
+}
+
+#[test]
+fn pinned_pool_reports_and_runs() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let cores = kairos_rt::sched::allowed_cores();
+    let p = WorkerPool::new(&PoolSettings {
+        n_threads: 2,
+        worker_cores: vec![*cores.last().unwrap()],
+        spin_us: 50,
+        ..Default::default()
+    })
+    .unwrap();
+    assert_eq!(p.worker_reports()[0].pin, kairos_rt::StepStatus::Applied);
+    let expected: Vec<u64> = (0..23).map(work).collect();
+    assert_eq!(run_collect(&p, 23), expected);
+}
