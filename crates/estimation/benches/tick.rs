@@ -1,0 +1,79 @@
+//! One estimator tick (propagation, contact detection, four-foot correction, flat-ground prior).
+
+use std::hint::black_box;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use kairos_estimation::legs::A1Legs;
+use kairos_estimation::math::{M3, V3};
+use kairos_estimation::synth::{CartesianLegs, SensorNoise, Synth, SynthConfig};
+use kairos_estimation::{Estimator, EstimatorSettings, LowStateSample};
+
+fn samples(n: usize) -> (Synth, Vec<LowStateSample>) {
+    let cfg = SynthConfig {
+        noise: SensorNoise::nominal(V3::new(0.005, -0.003, 0.004), V3::new(0.05, -0.04, 0.03)),
+        ..Default::default()
+    };
+    let mut synth = Synth::new(cfg);
+    let s = (0..n).map(|_| synth.next_sample().0).collect();
+    (Synth::new(cfg), s)
+}
+
+fn bench_tick(c: &mut Criterion) {
+    let (synth, data) = samples(20_000);
+    let tr = synth.initial();
+    let mut est = Estimator::new(EstimatorSettings::default(), CartesianLegs).unwrap();
+    est.init(
+        0.0,
+        tr.rot,
+        tr.vel,
+        tr.pos,
+        V3::ZERO,
+        V3::ZERO,
+        synth.initial_q(),
+        [true; 4],
+    );
+    let mut k = 0;
+    c.bench_function("estimation/tick/four_feet_cartesian", |b| {
+        b.iter(|| {
+            let s = &data[k % data.len()];
+            k += 1;
+            black_box(est.step(black_box(s), None).q[2])
+        })
+    });
+
+    // A1 analytic legs at the nominal stand (forces from torques, A1 Jacobians).
+    let legs = A1Legs::default();
+    let mut est = Estimator::new(EstimatorSettings::default(), legs).unwrap();
+    let q0 = [
+        0.0, 0.67, -1.3, 0.0, 0.67, -1.3, 0.0, 0.67, -1.3, 0.0, 0.67, -1.3,
+    ];
+    est.init(
+        0.0,
+        M3::I,
+        V3::ZERO,
+        V3::new(0.0, 0.0, 0.338),
+        V3::ZERO,
+        V3::ZERO,
+        q0,
+        [true; 4],
+    );
+    let mut s = LowStateSample {
+        accel: [0.0, 0.0, 9.81],
+        q: q0,
+        tau: [
+            0.0, -3.0, 7.0, 0.0, -3.0, 7.0, 0.0, -3.0, 7.0, 0.0, -3.0, 7.0,
+        ],
+        ..Default::default()
+    };
+    let mut t = 0.0;
+    c.bench_function("estimation/tick/four_feet_a1", |b| {
+        b.iter(|| {
+            t += 1e-3;
+            s.stamp = t;
+            black_box(est.step(black_box(&s), None).q[2])
+        })
+    });
+}
+
+criterion_group!(benches, bench_tick);
+criterion_main!(benches);
