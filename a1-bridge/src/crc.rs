@@ -27,6 +27,23 @@ const TABLE: [u32; 256] = {
     table
 };
 
+/// Slicing-by-4 tables: `SLICE[k][i]` is the register after byte `i` followed by `k` zero bytes.
+const SLICE: [[u32; 256]; 4] = {
+    let mut t = [[0u32; 256]; 4];
+    t[0] = TABLE;
+    let mut k = 1;
+    while k < 4 {
+        let mut i = 0;
+        while i < 256 {
+            let prev = t[k - 1][i];
+            t[k][i] = (prev << 8) ^ TABLE[(prev >> 24) as usize];
+            i += 1;
+        }
+        k += 1;
+    }
+    t
+};
+
 #[inline]
 fn feed_byte(reg: u32, byte: u8) -> u32 {
     (reg << 8) ^ TABLE[((reg >> 24) as u8 ^ byte) as usize]
@@ -41,13 +58,14 @@ pub fn crc32_mpeg2(bytes: &[u8]) -> u32 {
 ///
 /// A trailing partial word is ignored, as the SDK only ever passes whole words.
 pub fn crc32_words(words: &[u8]) -> u32 {
-    let mut reg = 0xFFFF_FFFF;
+    let mut reg: u32 = 0xFFFF_FFFF;
     for w in words.chunks_exact(4) {
-        // Bit 31 of the LE word is the top bit of its last byte.
-        reg = feed_byte(reg, w[3]);
-        reg = feed_byte(reg, w[2]);
-        reg = feed_byte(reg, w[1]);
-        reg = feed_byte(reg, w[0]);
+        // The word is fed MSB first, so it lines up with the register as a whole.
+        reg ^= u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
+        reg = SLICE[3][(reg >> 24) as usize]
+            ^ SLICE[2][((reg >> 16) & 0xFF) as usize]
+            ^ SLICE[1][((reg >> 8) & 0xFF) as usize]
+            ^ SLICE[0][(reg & 0xFF) as usize];
     }
     reg
 }
