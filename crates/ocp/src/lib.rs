@@ -12,4 +12,6 @@
 #![warn(missing_docs)]
 #![allow(non_snake_case)]
 
+pub mod dense_kkt;
 pub mod lq;
+pub mod riccati;

@@ -44,6 +44,9 @@
 use faer::{Col, ColMut, ColRef, Mat, MatMut, MatRef};
 use thiserror::Error;
 
+mod solution;
+pub use solution::{LqResidual, LqSolution};
+
 /// What a grid is; decides its dynamics in the stage and its LQ shape here.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum GridKind {

@@ -1,0 +1,790 @@
+//! Riccati recursion for the switched LQ problem of [`crate::lq`], with exact elimination of the
+//! switching times.
+//!
+//! # Derivation (own; checked against [`crate::dense_kkt`])
+//! Inside phase `k` the time directions enter only as `δ = dD_k` (the phase-duration step) and
+//! `β = dt_k` (the step of the event ending the phase). Both are constant along the phase, so the
+//! recursion is an ordinary Riccati recursion on the augmented state `(dx, δ, β)`, stored as
+//! ```text
+//!   V_i(x, δ, β) = ½xᵀPx + sᵀx + δΨᵀx + βΦᵀx + ½ξδ² + χδβ + ½ρβ² + ηδ + ιβ    (+ const)
+//! ```
+//! with the costate `λ_i = ∂V_i/∂x = Px + s + Ψδ + Φβ`. At a phase boundary (backwards from the
+//! first grid of phase `k` to the last of phase `k−1`) we substitute `δ_k = β_k − c`, `c = dt_{k−1}`,
+//! add the phase and event terms and minimize over `β_k = dt_k` (if optimized):
+//! `σ = ξ + 2χ + ρ + qtt_e + reg`, `v = Ψ + Φ`, giving the policy
+//! `dt_k = −(vᵀx − (ξ+χ)c + η + ι + h_e)/σ` and the rank-one update `P ← P − vvᵀ/σ`.
+//! A switching constraint is eliminated exactly inside its grid's control QP: with
+//! `S = D G⁻¹ Dᵀ` and `r(x, δ, β)` the constraint value at the unconstrained minimizer, the value
+//! function gains `½ rᵀS⁻¹r` and the multiplier is `ν = S⁻¹r`.
+//!
+//! # Safeguard
+//! If `|dt0| = |η+ι+h_e|/σ > max_dts` or `σ < √ε`, `σ ← |σ| + |η+ι+h_e|/max_dts` (robotoc-notes
+//! §3.6); the step is then the exact step of a problem with extra curvature on that event.
+
+use crate::lq::{EventLq, GridKind, LqError, LqGrid, LqProblem, LqSolution, PhaseLq};
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::linalg::cholesky::llt;
+use faer::linalg::matmul::matmul;
+use faer::prelude::{Reborrow, ReborrowMut};
+use faer::{Accum, Col, ColMut, ColRef, Conj, Mat, MatMut, MatRef, Par};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Settings of the Riccati recursion.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RiccatiSettings {
+    /// Cap on the nominal switching-time step in the reduced-Hessian safeguard \[s\].
+    pub max_dts: f64,
+}
+
+impl Default for RiccatiSettings {
+    fn default() -> Self {
+        Self { max_dts: 0.1 }
+    }
+}
+
+/// Invalid Riccati settings.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum RiccatiSettingsError {
+    /// `max_dts` must be positive and finite.
+    #[error("max_dts = {0} must be positive and finite")]
+    MaxDts(f64),
+}
+
+impl RiccatiSettings {
+    /// Check the settings.
+    pub fn validate(&self) -> Result<(), RiccatiSettingsError> {
+        if !(self.max_dts > 0.0 && self.max_dts.is_finite()) {
+            return Err(RiccatiSettingsError::MaxDts(self.max_dts));
+        }
+        Ok(())
+    }
+}
+
+/// Outcome of a factorization or solve.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RiccatiStatus {
+    /// Success; `capped_events` switching-time eliminations had their curvature raised by the
+    /// safeguard.
+    Solved {
+        /// Events whose step was capped.
+        capped_events: usize,
+    },
+    /// The reduced control Hessian `G = Quu + BᵀP′B` is not positive definite at this grid.
+    HessianNotPd {
+        /// Grid index.
+        grid: usize,
+    },
+    /// `Phiu·G⁻¹·Phiuᵀ` is not positive definite (constraint rows dependent) at this grid.
+    ConstraintRankDeficient {
+        /// Grid index.
+        grid: usize,
+    },
+}
+
+impl RiccatiStatus {
+    /// Whether the step is usable.
+    pub fn is_solved(&self) -> bool {
+        matches!(self, RiccatiStatus::Solved { .. })
+    }
+}
+
+/// Quadratic value function in `(x, δ, β)`.
+#[derive(Clone, Debug)]
+pub struct ValueFn {
+    /// Hessian in x.
+    pub P: Mat<f64>,
+    /// Gradient in x.
+    pub s: Col<f64>,
+    /// Coefficient of `δ·x`.
+    pub psi: Col<f64>,
+    /// Coefficient of `β·x`.
+    pub phi: Col<f64>,
+    /// Coefficient of `½δ²`.
+    pub xi: f64,
+    /// Coefficient of `δβ`.
+    pub chi: f64,
+    /// Coefficient of `½β²`.
+    pub rho: f64,
+    /// Coefficient of `δ`.
+    pub eta: f64,
+    /// Coefficient of `β`.
+    pub iota: f64,
+}
+
+impl ValueFn {
+    fn new(nx: usize) -> Self {
+        Self {
+            P: Mat::zeros(nx, nx),
+            s: Col::zeros(nx),
+            psi: Col::zeros(nx),
+            phi: Col::zeros(nx),
+            xi: 0.0,
+            chi: 0.0,
+            rho: 0.0,
+            eta: 0.0,
+            iota: 0.0,
+        }
+    }
+}
+
+/// Factorization of one grid: value function and feedback policy
+/// `du = K dx + k + T δ + W β`, `dν = M dx + m + mt δ + mb β`.
+#[derive(Clone, Debug)]
+pub struct RiccatiFactor {
+    /// Value function at this grid.
+    pub v: ValueFn,
+    /// Feedback gain, `nu × nx`.
+    pub K: Mat<f64>,
+    /// Feedforward.
+    pub k: Col<f64>,
+    /// Sensitivity of du to the phase-duration step δ.
+    pub T: Col<f64>,
+    /// Sensitivity of du to the phase-end switching-time step β.
+    pub W: Col<f64>,
+    /// Switching-constraint multiplier feedback, `nc_max × nx`.
+    pub M: Mat<f64>,
+    /// Multiplier feedforward.
+    pub m: Col<f64>,
+    /// Multiplier sensitivity to δ.
+    pub mt: Col<f64>,
+    /// Multiplier sensitivity to β.
+    pub mb: Col<f64>,
+    /// Cholesky factor (lower) of `G`.
+    llt: Mat<f64>,
+}
+
+/// Switching-time policy of one event: `dt_e = dtsdxᵀ dx + dtsdc·dt_{e−1} + dts0`, with `dx` the
+/// state direction at the first grid of phase `e` (grid 0 for event 0).
+#[derive(Clone, Debug)]
+pub struct StoPolicy {
+    /// Feedback on the state.
+    pub dtsdx: Col<f64>,
+    /// Feedback on the previous switching-time step.
+    pub dtsdc: f64,
+    /// Feedforward.
+    pub dts0: f64,
+    /// Grid at which the policy applies.
+    pub grid: usize,
+}
+
+struct Work {
+    atp: Mat<f64>,
+    pb: Mat<f64>,
+    h: Mat<f64>,
+    pbs: Col<f64>,
+    pf: Col<f64>,
+    psiu: Col<f64>,
+    phiu: Col<f64>,
+    e: Mat<f64>,
+    s: Mat<f64>,
+    rx: Mat<f64>,
+    r0: Col<f64>,
+    rd: Col<f64>,
+    rb: Col<f64>,
+    mem: MemBuffer,
+}
+
+/// Riccati solver: factorization storage and scratch sized once.
+pub struct RiccatiSolver {
+    settings: RiccatiSettings,
+    nx: usize,
+    nu: usize,
+    nc_max: usize,
+    factors: Vec<RiccatiFactor>,
+    policies: Vec<StoPolicy>,
+    w: Work,
+    vm: ValueFn,
+    vtmp: Col<f64>,
+}
+
+fn mm(dst: MatMut<'_, f64>, acc: Accum, lhs: MatRef<'_, f64>, rhs: MatRef<'_, f64>, alpha: f64) {
+    matmul(dst, acc, lhs, rhs, alpha, Par::Seq);
+}
+
+/// dst (=|+=) alpha·lhs·v for a column.
+fn mv(dst: ColMut<'_, f64>, acc: Accum, lhs: MatRef<'_, f64>, v: ColRef<'_, f64>, alpha: f64) {
+    matmul(dst.as_mat_mut(), acc, lhs, v.as_mat(), alpha, Par::Seq);
+}
+
+fn dot(a: ColRef<'_, f64>, b: ColRef<'_, f64>) -> f64 {
+    let mut acc = 0.0;
+    for i in 0..a.nrows() {
+        acc += a[i] * b[i];
+    }
+    acc
+}
+
+fn axpy(y: ColMut<'_, f64>, alpha: f64, x: ColRef<'_, f64>) {
+    let mut y = y;
+    for i in 0..x.nrows() {
+        y[i] += alpha * x[i];
+    }
+}
+
+fn symmetrize(m: MatMut<'_, f64>) {
+    let mut m = m;
+    let n = m.nrows();
+    for j in 0..n {
+        for i in (j + 1)..n {
+            let a = 0.5 * (m[(i, j)] + m[(j, i)]);
+            m[(i, j)] = a;
+            m[(j, i)] = a;
+        }
+    }
+}
+
+/// In-place Cholesky (lower); `false` if not positive definite.
+fn chol(a: MatMut<'_, f64>, stack: &mut MemStack) -> bool {
+    let mut params: faer::Spec<llt::factor::LltParams, f64> = Default::default();
+    params.recursion_threshold = 16;
+    params.block_size = 16;
+    llt::factor::cholesky_in_place(a, Default::default(), Par::Seq, stack, params).is_ok()
+}
+
+/// Solve `L Lᵀ X = B` in place.
+fn chol_solve(l: MatRef<'_, f64>, b: MatMut<'_, f64>, stack: &mut MemStack) {
+    llt::solve::solve_in_place_with_conj(l, Conj::No, b, Par::Seq, stack);
+}
+
+impl RiccatiSolver {
+    /// Allocate for the dimensions of `lq`.
+    pub fn new(lq: &LqProblem, settings: RiccatiSettings) -> Result<Self, RiccatiSettingsError> {
+        settings.validate()?;
+        let d = lq.dims;
+        let (nx, nu, nc) = (d.nx, d.nu, d.nc_max);
+        let factors = (0..d.max_grids)
+            .map(|_| RiccatiFactor {
+                v: ValueFn::new(nx),
+                K: Mat::zeros(nu, nx),
+                k: Col::zeros(nu),
+                T: Col::zeros(nu),
+                W: Col::zeros(nu),
+                M: Mat::zeros(nc, nx),
+                m: Col::zeros(nc),
+                mt: Col::zeros(nc),
+                mb: Col::zeros(nc),
+                llt: Mat::zeros(nu, nu),
+            })
+            .collect();
+        let policies = (0..d.max_events)
+            .map(|_| StoPolicy {
+                dtsdx: Col::zeros(nx),
+                dtsdc: 0.0,
+                dts0: 0.0,
+                grid: 0,
+            })
+            .collect();
+        let p = Default::default();
+        let req = StackReq::any_of(&[
+            llt::factor::cholesky_in_place_scratch::<f64>(nu.max(nc).max(1), Par::Seq, p),
+            llt::solve::solve_in_place_scratch::<f64>(nu.max(nc).max(1), nx.max(1), Par::Seq),
+        ]);
+        let w = Work {
+            atp: Mat::zeros(nx, nx),
+            pb: Mat::zeros(nx, nu),
+            h: Mat::zeros(nx, nu),
+            pbs: Col::zeros(nx),
+            pf: Col::zeros(nx),
+            psiu: Col::zeros(nu),
+            phiu: Col::zeros(nu),
+            e: Mat::zeros(nu, nc),
+            s: Mat::zeros(nc, nc),
+            rx: Mat::zeros(nc, nx),
+            r0: Col::zeros(nc),
+            rd: Col::zeros(nc),
+            rb: Col::zeros(nc),
+            mem: MemBuffer::new(req),
+        };
+        Ok(Self {
+            settings,
+            nx,
+            nu,
+            nc_max: nc,
+            factors,
+            policies,
+            w,
+            vm: ValueFn::new(nx),
+            vtmp: Col::zeros(nx),
+        })
+    }
+
+    /// Settings in use.
+    pub fn settings(&self) -> &RiccatiSettings {
+        &self.settings
+    }
+
+    /// Per-grid factorizations (valid after [`RiccatiSolver::backward`]).
+    pub fn factors(&self) -> &[RiccatiFactor] {
+        &self.factors
+    }
+
+    /// Per-event switching-time policies (valid for optimized events after the backward pass).
+    pub fn policies(&self) -> &[StoPolicy] {
+        &self.policies
+    }
+
+    fn check_dims(&self, lq: &LqProblem) -> Result<(), LqError> {
+        let d = lq.dims;
+        if d.nx != self.nx || d.nu != self.nu || d.nc_max != self.nc_max {
+            return Err(LqError::Dims("LQ problem dims differ from the solver's"));
+        }
+        if d.max_grids > self.factors.len() || d.max_events > self.policies.len() {
+            return Err(LqError::Dims("LQ problem capacities exceed the solver's"));
+        }
+        Ok(())
+    }
+
+    /// Backward pass. `sto_reg` is added to the curvature of every optimized switching time (the
+    /// heuristic large STO penalty of paper §III-C; 0 for the exact Newton step). Allocates nothing.
+    pub fn backward(&mut self, lq: &LqProblem, sto_reg: f64) -> Result<RiccatiStatus, LqError> {
+        self.check_dims(lq)?;
+        lq.validate()?;
+        let n = lq.num_grids();
+        let ne = lq.num_events();
+        let max_dts = self.settings.max_dts;
+        let mut capped = 0;
+        let w = &mut self.w;
+        // terminal
+        {
+            let g = &lq.grids[n - 1];
+            let f = &mut self.factors[n - 1];
+            f.v.P.copy_from(&g.qxx);
+            symmetrize(f.v.P.as_mut());
+            f.v.s.copy_from(&g.lx);
+            zero_sto(&mut f.v);
+        }
+        for i in (0..n - 1).rev() {
+            let g = &lq.grids[i];
+            let k = g.phase;
+            let sto = lq.phase_sto(k);
+            let stob = k < ne && lq.events[k].optimized;
+            let (head, tail) = self.factors.split_at_mut(i + 1);
+            let f = &mut head[i];
+            let next_is_vm = g.kind.ends_phase();
+            if next_is_vm {
+                let k1 = k + 1;
+                let end_opt = k1 < ne && lq.events[k1].optimized;
+                let ev = if k1 < ne {
+                    lq.events[k1]
+                } else {
+                    EventLq::default()
+                };
+                let pol = if end_opt {
+                    Some(&mut self.policies[k1])
+                } else {
+                    None
+                };
+                let c = transition(
+                    &tail[0].v,
+                    lq.phases[k1],
+                    lq.phase_sto(k1),
+                    end_opt,
+                    stob,
+                    ev,
+                    sto_reg,
+                    max_dts,
+                    &mut self.vm,
+                    &mut self.vtmp,
+                    pol,
+                );
+                if end_opt {
+                    self.policies[k1].grid = i + 1;
+                }
+                capped += c as usize;
+            }
+            let vn = if next_is_vm { &self.vm } else { &tail[0].v };
+            let status = step(g, vn, f, w, sto, stob, i);
+            if let Some(s) = status {
+                return Ok(s);
+            }
+        }
+        // eliminate the first switching time at grid 0 (phase 0 starts at the fixed horizon start)
+        let end_opt = ne > 0 && lq.events[0].optimized;
+        if lq.phase_sto(0) && end_opt {
+            let c = transition(
+                &self.factors[0].v,
+                lq.phases[0],
+                true,
+                true,
+                false,
+                lq.events[0],
+                sto_reg,
+                max_dts,
+                &mut self.vm,
+                &mut self.vtmp,
+                Some(&mut self.policies[0]),
+            );
+            self.policies[0].grid = 0;
+            capped += c as usize;
+        }
+        Ok(RiccatiStatus::Solved {
+            capped_events: capped,
+        })
+    }
+
+    /// Forward pass after a successful [`RiccatiSolver::backward`]: fills `sol`. Allocates nothing.
+    pub fn forward(&self, lq: &LqProblem, sol: &mut LqSolution) {
+        let n = lq.num_grids();
+        let ne = lq.num_events();
+        sol.dx[0].copy_from(&lq.dx0);
+        let mut c = 0.0; // dt of the event starting the current phase
+        let mut beta = if ne > 0 && lq.events[0].optimized {
+            let p = &self.policies[0];
+            dot(p.dtsdx.as_ref(), sol.dx[0].as_ref()) + p.dts0
+        } else {
+            0.0
+        };
+        for i in 0..n {
+            let g = &lq.grids[i];
+            let k = g.phase;
+            if i > 0 && lq.grids[i - 1].kind.ends_phase() {
+                sol.dts[k - 1] = beta;
+                c = beta;
+                beta = if k < ne && lq.events[k].optimized {
+                    let p = &self.policies[k];
+                    dot(p.dtsdx.as_ref(), sol.dx[i].as_ref()) + p.dtsdc * c + p.dts0
+                } else {
+                    0.0
+                };
+            }
+            let delta = if lq.phase_sto(k) { beta - c } else { 0.0 };
+            sol.ddur[k] = delta;
+            let f = &self.factors[i];
+            let (dx, rest) = sol.dx.split_at_mut(i + 1);
+            let x = dx[i].as_ref();
+            {
+                let mut l = sol.dlmd[i].as_mut();
+                l.copy_from(&f.v.s);
+                mv(l.rb_mut(), Accum::Add, f.v.P.as_ref(), x, 1.0);
+                axpy(l.rb_mut(), delta, f.v.psi.as_ref());
+                axpy(l.rb_mut(), beta, f.v.phi.as_ref());
+            }
+            if g.kind == GridKind::Terminal {
+                break;
+            }
+            let nu = g.nu();
+            let mut u = sol.du[i].as_mut();
+            u.fill(0.0);
+            let mut u = u.subrows_mut(0, nu);
+            if nu > 0 {
+                u.copy_from(f.k.as_ref().subrows(0, nu));
+                mv(u.rb_mut(), Accum::Add, f.K.as_ref().subrows(0, nu), x, 1.0);
+                axpy(u.rb_mut(), delta, f.T.as_ref().subrows(0, nu));
+                axpy(u.rb_mut(), beta, f.W.as_ref().subrows(0, nu));
+            }
+            if g.nc > 0 {
+                let nc = g.nc;
+                let mut nv = sol.dnu[i].as_mut().subrows_mut(0, nc);
+                nv.copy_from(f.m.as_ref().subrows(0, nc));
+                mv(nv.rb_mut(), Accum::Add, f.M.as_ref().subrows(0, nc), x, 1.0);
+                axpy(nv.rb_mut(), delta, f.mt.as_ref().subrows(0, nc));
+                axpy(nv.rb_mut(), beta, f.mb.as_ref().subrows(0, nc));
+            }
+            let mut xn = rest[0].as_mut();
+            xn.copy_from(&g.defect);
+            mv(xn.rb_mut(), Accum::Add, g.a.as_ref(), x, 1.0);
+            if nu > 0 {
+                mv(xn.rb_mut(), Accum::Add, g.b_act(), u.rb(), 1.0);
+            }
+            axpy(xn.rb_mut(), delta, g.sto.ft.as_ref());
+        }
+        for e in sol.dts.iter_mut().skip(ne) {
+            *e = 0.0;
+        }
+    }
+
+    /// Backward and forward pass. Allocates nothing.
+    pub fn solve(
+        &mut self,
+        lq: &LqProblem,
+        sto_reg: f64,
+        sol: &mut LqSolution,
+    ) -> Result<RiccatiStatus, LqError> {
+        let st = self.backward(lq, sto_reg)?;
+        if st.is_solved() {
+            self.forward(lq, sol);
+        }
+        Ok(st)
+    }
+}
+
+fn zero_sto(v: &mut ValueFn) {
+    v.psi.fill(0.0);
+    v.phi.fill(0.0);
+    v.xi = 0.0;
+    v.chi = 0.0;
+    v.rho = 0.0;
+    v.eta = 0.0;
+    v.iota = 0.0;
+}
+
+/// Re-express the value function at the first grid of phase `k` in the coordinates of phase
+/// `k−1`, eliminating `dt_k` if it is optimized. Returns whether the safeguard acted.
+#[allow(clippy::too_many_arguments)]
+fn transition(
+    vn: &ValueFn,
+    phase: PhaseLq,
+    sto_k: bool,
+    end_opt: bool,
+    start_opt: bool,
+    ev: EventLq,
+    reg: f64,
+    max_dts: f64,
+    out: &mut ValueFn,
+    v: &mut Col<f64>,
+    pol: Option<&mut StoPolicy>,
+) -> bool {
+    out.P.copy_from(&vn.P);
+    out.s.copy_from(&vn.s);
+    zero_sto(out);
+    if !sto_k {
+        return false;
+    }
+    let xi = vn.xi + phase.qtt;
+    let eta = vn.eta + phase.h;
+    let mut capped = false;
+    if end_opt {
+        v.copy_from(&vn.psi);
+        *v += &vn.phi;
+        let mut sigma = xi + 2.0 * vn.chi + vn.rho + ev.qtt + reg;
+        let num = eta + vn.iota + ev.h;
+        let coef = xi + vn.chi;
+        if sigma * max_dts < num.abs() || sigma < f64::EPSILON.sqrt() {
+            sigma = sigma.abs() + num.abs() / max_dts;
+            capped = true;
+        }
+        let inv = 1.0 / sigma;
+        mm(
+            out.P.as_mut(),
+            Accum::Add,
+            v.as_mat(),
+            v.as_mat().transpose(),
+            -inv,
+        );
+        axpy(out.s.as_mut(), -num * inv, v.as_ref());
+        if start_opt {
+            out.phi.copy_from(v.as_ref());
+            out.phi *= faer::Scale(coef * inv);
+            axpy(out.phi.as_mut(), -1.0, vn.psi.as_ref());
+            out.rho = xi - coef * coef * inv;
+            out.iota = -eta + coef * num * inv;
+        }
+        if let Some(p) = pol {
+            p.dtsdx.copy_from(v.as_ref());
+            p.dtsdx *= faer::Scale(-inv);
+            p.dtsdc = if start_opt { coef * inv } else { 0.0 };
+            p.dts0 = -num * inv;
+        }
+    } else if start_opt {
+        out.phi.copy_from(&vn.psi);
+        out.phi *= faer::Scale(-1.0);
+        out.rho = xi;
+        out.iota = -eta;
+    }
+    capped
+}
+
+/// Backward step of one non-terminal grid; `Some(status)` on failure.
+fn step(
+    g: &LqGrid,
+    vn: &ValueFn,
+    f: &mut RiccatiFactor,
+    w: &mut Work,
+    sto: bool,
+    stob: bool,
+    grid: usize,
+) -> Option<RiccatiStatus> {
+    let nu = g.nu();
+    let nc = g.nc;
+    let a = g.a.as_ref();
+    let b = g.b_act();
+    let pn = vn.P.as_ref();
+    // AᵀP′, P = Qxx + AᵀP′A
+    mm(w.atp.as_mut(), Accum::Replace, a.transpose(), pn, 1.0);
+    f.v.P.copy_from(&g.qxx);
+    mm(f.v.P.as_mut(), Accum::Add, w.atp.as_ref(), a, 1.0);
+    // pbs = P′·defect + s′; s = lx + Aᵀ pbs
+    w.pbs.copy_from(&vn.s);
+    mv(w.pbs.as_mut(), Accum::Add, pn, g.defect.as_ref(), 1.0);
+    f.v.s.copy_from(&g.lx);
+    mv(
+        f.v.s.as_mut(),
+        Accum::Add,
+        a.transpose(),
+        w.pbs.as_ref(),
+        1.0,
+    );
+
+    let mut stack = MemStack::new(&mut w.mem);
+    let h = w.h.as_mut().subcols_mut(0, nu);
+    let mut h = h;
+    if nu > 0 {
+        // H = Qxu + AᵀP′B, G = Quu + BᵀP′B
+        h.copy_from(g.qxu_act());
+        mm(h.rb_mut(), Accum::Add, w.atp.as_ref(), b, 1.0);
+        let mut pb = w.pb.as_mut().subcols_mut(0, nu);
+        mm(pb.rb_mut(), Accum::Replace, pn, b, 1.0);
+        let mut l = f.llt.as_mut().submatrix_mut(0, 0, nu, nu);
+        l.copy_from(g.quu_act());
+        mm(l.rb_mut(), Accum::Add, b.transpose(), pb.rb(), 1.0);
+        if !chol(l.rb_mut(), &mut stack) {
+            return Some(RiccatiStatus::HessianNotPd { grid });
+        }
+        let l = f.llt.as_ref().submatrix(0, 0, nu, nu);
+        // K = −G⁻¹Hᵀ, k = −G⁻¹(lu + Bᵀ pbs)
+        let mut kk = f.K.as_mut().subrows_mut(0, nu);
+        kk.copy_from(h.rb().transpose());
+        chol_solve(l, kk.rb_mut(), &mut stack);
+        kk *= faer::Scale(-1.0);
+        let mut k = f.k.as_mut().subrows_mut(0, nu);
+        k.copy_from(g.lu_act());
+        mv(k.rb_mut(), Accum::Add, b.transpose(), w.pbs.as_ref(), 1.0);
+        chol_solve(l, k.rb_mut().as_mat_mut(), &mut stack);
+        k *= faer::Scale(-1.0);
+        // P += H K, s += H k
+        mm(f.v.P.as_mut(), Accum::Add, h.rb(), kk.rb(), 1.0);
+        mv(f.v.s.as_mut(), Accum::Add, h.rb(), k.rb(), 1.0);
+    }
+    zero_sto(&mut f.v);
+    f.T.fill(0.0);
+    f.W.fill(0.0);
+    let l = f.llt.as_ref().submatrix(0, 0, nu, nu);
+    if sto {
+        // pf = P′ft + Ψ′; Ψ = hx + Aᵀpf (+ H T)
+        let ft = g.sto.ft.as_ref();
+        w.pf.copy_from(&vn.psi);
+        mv(w.pf.as_mut(), Accum::Add, pn, ft, 1.0);
+        f.v.psi.copy_from(&g.sto.hx);
+        mv(
+            f.v.psi.as_mut(),
+            Accum::Add,
+            a.transpose(),
+            w.pf.as_ref(),
+            1.0,
+        );
+        f.v.xi = g.sto.qtt + dot(ft, w.pf.as_ref()) + dot(vn.psi.as_ref(), ft) + vn.xi;
+        f.v.eta =
+            g.sto.h + dot(ft, w.pbs.as_ref()) + dot(vn.psi.as_ref(), g.defect.as_ref()) + vn.eta;
+        if nu > 0 {
+            let mut psiu = w.psiu.as_mut().subrows_mut(0, nu);
+            psiu.copy_from(g.sto.hu.as_ref().subrows(0, nu));
+            mv(psiu.rb_mut(), Accum::Add, b.transpose(), w.pf.as_ref(), 1.0);
+            let mut t = f.T.as_mut().subrows_mut(0, nu);
+            t.copy_from(psiu.rb());
+            chol_solve(l, t.rb_mut().as_mat_mut(), &mut stack);
+            t *= faer::Scale(-1.0);
+            mv(f.v.psi.as_mut(), Accum::Add, h.rb(), t.rb(), 1.0);
+            f.v.xi += dot(t.rb(), psiu.rb());
+            f.v.eta += dot(psiu.rb(), f.k.as_ref().subrows(0, nu));
+        }
+        if stob {
+            f.v.phi.fill(0.0);
+            mv(
+                f.v.phi.as_mut(),
+                Accum::Replace,
+                a.transpose(),
+                vn.phi.as_ref(),
+                1.0,
+            );
+            f.v.chi = dot(vn.phi.as_ref(), ft) + vn.chi;
+            f.v.rho = vn.rho;
+            f.v.iota = vn.iota + dot(vn.phi.as_ref(), g.defect.as_ref());
+            if nu > 0 {
+                let mut phiu = w.phiu.as_mut().subrows_mut(0, nu);
+                mv(
+                    phiu.rb_mut(),
+                    Accum::Replace,
+                    b.transpose(),
+                    vn.phi.as_ref(),
+                    1.0,
+                );
+                let mut ww = f.W.as_mut().subrows_mut(0, nu);
+                ww.copy_from(phiu.rb());
+                chol_solve(l, ww.rb_mut().as_mat_mut(), &mut stack);
+                ww *= faer::Scale(-1.0);
+                mv(f.v.phi.as_mut(), Accum::Add, h.rb(), ww.rb(), 1.0);
+                f.v.rho += dot(ww.rb(), phiu.rb());
+                f.v.iota += dot(phiu.rb(), f.k.as_ref().subrows(0, nu));
+                f.v.chi += dot(f.T.as_ref().subrows(0, nu), phiu.rb());
+            }
+        }
+    }
+    if nc > 0 {
+        let d = g.phiu_act();
+        // E = G⁻¹Dᵀ, S = D E
+        let mut e = w.e.as_mut().submatrix_mut(0, 0, nu, nc);
+        e.copy_from(d.transpose());
+        chol_solve(l, e.rb_mut(), &mut stack);
+        let mut s = w.s.as_mut().submatrix_mut(0, 0, nc, nc);
+        mm(s.rb_mut(), Accum::Replace, d, e.rb(), 1.0);
+        symmetrize(s.rb_mut());
+        if !chol(s.rb_mut(), &mut stack) {
+            return Some(RiccatiStatus::ConstraintRankDeficient { grid });
+        }
+        let ls = w.s.as_ref().submatrix(0, 0, nc, nc);
+        let kk = f.K.as_ref().subrows(0, nu);
+        let k = f.k.as_ref().subrows(0, nu);
+        // r = constraint at the unconstrained minimizer, affine in (x, δ, β)
+        let mut rx = w.rx.as_mut().subrows_mut(0, nc);
+        rx.copy_from(g.phix_act());
+        mm(rx.rb_mut(), Accum::Add, d, kk, 1.0);
+        let mut r0 = w.r0.as_mut().subrows_mut(0, nc);
+        r0.copy_from(g.sc_res_act());
+        mv(r0.rb_mut(), Accum::Add, d, k, 1.0);
+        let mut rd = w.rd.as_mut().subrows_mut(0, nc);
+        rd.fill(0.0);
+        let mut rb = w.rb.as_mut().subrows_mut(0, nc);
+        rb.fill(0.0);
+        if sto {
+            rd.copy_from(g.phit_act());
+            mv(rd.rb_mut(), Accum::Add, d, f.T.as_ref().subrows(0, nu), 1.0);
+        }
+        if stob {
+            mv(
+                rb.rb_mut(),
+                Accum::Replace,
+                d,
+                f.W.as_ref().subrows(0, nu),
+                1.0,
+            );
+        }
+        // ν = S⁻¹ r
+        let mut mmat = f.M.as_mut().subrows_mut(0, nc);
+        mmat.copy_from(rx.rb());
+        chol_solve(ls, mmat.rb_mut(), &mut stack);
+        let mut m = f.m.as_mut().subrows_mut(0, nc);
+        m.copy_from(r0.rb());
+        chol_solve(ls, m.rb_mut().as_mat_mut(), &mut stack);
+        let mut mt = f.mt.as_mut().subrows_mut(0, nc);
+        mt.copy_from(rd.rb());
+        chol_solve(ls, mt.rb_mut().as_mat_mut(), &mut stack);
+        let mut mb = f.mb.as_mut().subrows_mut(0, nc);
+        mb.copy_from(rb.rb());
+        chol_solve(ls, mb.rb_mut().as_mat_mut(), &mut stack);
+        // V += ½ rᵀS⁻¹r
+        let (mmat, m, mt, mb) = (mmat.rb(), m.rb(), mt.rb(), mb.rb());
+        mm(f.v.P.as_mut(), Accum::Add, rx.rb().transpose(), mmat, 1.0);
+        mv(f.v.s.as_mut(), Accum::Add, rx.rb().transpose(), m, 1.0);
+        if sto {
+            mv(f.v.psi.as_mut(), Accum::Add, rx.rb().transpose(), mt, 1.0);
+            f.v.xi += dot(rd.rb(), mt);
+            f.v.eta += dot(rd.rb(), m);
+        }
+        if stob {
+            mv(f.v.phi.as_mut(), Accum::Add, rx.rb().transpose(), mb, 1.0);
+            f.v.chi += dot(rd.rb(), mb);
+            f.v.rho += dot(rb.rb(), mb);
+            f.v.iota += dot(rb.rb(), m);
+        }
+        // du −= E ν
+        let e = w.e.as_ref().submatrix(0, 0, nu, nc);
+        mm(f.K.as_mut().subrows_mut(0, nu), Accum::Add, e, mmat, -1.0);
+        mv(f.k.as_mut().subrows_mut(0, nu), Accum::Add, e, m, -1.0);
+        mv(f.T.as_mut().subrows_mut(0, nu), Accum::Add, e, mt, -1.0);
+        mv(f.W.as_mut().subrows_mut(0, nu), Accum::Add, e, mb, -1.0);
+    }
+    symmetrize(f.v.P.as_mut());
+    None
+}

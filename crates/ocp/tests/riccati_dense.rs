@@ -1,0 +1,198 @@
+//! Riccati step vs the dense KKT oracle on random switched LQ problems.
+
+mod riccati_common;
+
+use kairos_ocp::dense_kkt::solve_dense;
+use kairos_ocp::lq::{LqProblem, LqSolution};
+use kairos_ocp::riccati::{RiccatiSettings, RiccatiSolver, RiccatiStatus};
+use riccati_common::{Spec, kinds, random_problem, rel_diff};
+
+fn exact() -> RiccatiSettings {
+    // large cap: the safeguard must not act in exactness tests
+    RiccatiSettings { max_dts: 1e6 }
+}
+
+fn riccati(lq: &LqProblem, reg: f64, set: RiccatiSettings) -> (LqSolution, RiccatiStatus) {
+    let mut r = RiccatiSolver::new(lq, set).unwrap();
+    let mut sol = LqSolution::new(&lq.dims);
+    let st = r.solve(lq, reg, &mut sol).unwrap();
+    (sol, st)
+}
+
+fn dense(lq: &LqProblem, reg: f64) -> LqSolution {
+    let mut sol = LqSolution::new(&lq.dims);
+    let res = solve_dense(lq, reg, &mut sol);
+    assert!(res < 1e-10, "dense LU residual {res}");
+    sol
+}
+
+/// Structures: (phase lengths, events, switching constraints (grid, rows)).
+fn structures(nu: usize) -> Vec<(Vec<usize>, Vec<char>, Vec<(usize, usize)>)> {
+    vec![
+        (vec![5], vec![], vec![]),
+        (vec![3, 3], vec!['L'], vec![]),
+        // impulse at grid 3; switching constraint two grids before it
+        (vec![3, 3], vec!['I'], vec![(1, nu.min(2))]),
+        // jump: lift, flight, touch-down impulse (grid 7), landing
+        (vec![3, 4, 3], vec!['L', 'I'], vec![(5, nu)]),
+        (
+            vec![2, 3, 3, 2],
+            vec!['I', 'L', 'I'],
+            vec![(0, 1), (7, nu.min(2))],
+        ),
+        (vec![2, 2, 3, 2], vec!['L', 'L', 'I'], vec![(5, 1)]),
+    ]
+}
+
+#[test]
+fn riccati_matches_dense_kkt_all_event_flags() {
+    let mut worst = 0.0f64;
+    let mut cases = 0;
+    for (nx, nu) in [(4, 2), (6, 3), (8, 4)] {
+        for (si, (ph, ev, sc)) in structures(nu).into_iter().enumerate() {
+            let ne = ev.len();
+            for mask in 0..(1u32 << ne) {
+                for dwell in [false, true] {
+                    let spec = Spec {
+                        nx,
+                        nu,
+                        kinds: kinds(&ph, &ev),
+                        sc: sc.clone(),
+                        opt: (0..ne).map(|e| mask >> e & 1 == 1).collect(),
+                        dwell,
+                        sto_cost: mask % 2 == 1,
+                        seed: 1000 * si as u64 + 10 * mask as u64 + dwell as u64 + nx as u64,
+                    };
+                    let lq = random_problem(&spec);
+                    let (rs, st) = riccati(&lq, 0.0, exact());
+                    assert_eq!(st, RiccatiStatus::Solved { capped_events: 0 }, "{spec:?}");
+                    let ds = dense(&lq, 0.0);
+                    let d = rel_diff(&lq, &rs, &ds);
+                    assert!(d < 1e-10, "riccati vs dense {d:e} for {spec:?}");
+                    worst = worst.max(d);
+                    cases += 1;
+                }
+            }
+        }
+    }
+    eprintln!("{cases} cases, worst relative difference {worst:e}");
+}
+
+#[test]
+fn riccati_step_zeros_the_lq_kkt_residual() {
+    let spec = Spec {
+        nx: 6,
+        nu: 3,
+        kinds: kinds(&[2, 3, 3, 2], &['I', 'L', 'I']),
+        sc: vec![(0, 1), (7, 2)],
+        opt: vec![true, true, true],
+        dwell: true,
+        sto_cost: true,
+        seed: 7,
+    };
+    let lq = random_problem(&spec);
+    let (rs, _) = riccati(&lq, 0.0, exact());
+    let r = lq.kkt_residual(&rs);
+    assert!(r.max() < 1e-10, "{r:?}");
+    // and a non-solution does not pass
+    let mut bad = rs.clone();
+    bad.dts[1] += 1e-3;
+    assert!(lq.kkt_residual(&bad).max() > 1e-6);
+    // switching times really move
+    assert!(rs.dts.iter().all(|t| t.abs() > 1e-6), "{:?}", rs.dts);
+}
+
+#[test]
+fn sto_off_gives_the_fixed_time_step() {
+    // Same data, events fixed: STO terms must have no influence, and the step must equal the
+    // step of the problem with the STO terms removed.
+    let base = Spec {
+        nx: 6,
+        nu: 3,
+        kinds: kinds(&[3, 4, 3], &['L', 'I']),
+        sc: vec![(5, 3)],
+        opt: vec![false, false],
+        dwell: true,
+        sto_cost: true,
+        seed: 42,
+    };
+    let lq = random_problem(&base);
+    let (a, _) = riccati(&lq, 0.0, exact());
+    let mut lq0 = lq.clone();
+    for g in lq0.grids.iter_mut() {
+        g.sto.h = 0.0;
+        g.sto.qtt = 0.0;
+        g.sto.hx.fill(0.0);
+        g.sto.hu.fill(0.0);
+        g.sto.ft.fill(0.0);
+        g.sc.phit.fill(0.0);
+    }
+    let (b, _) = riccati(&lq0, 0.0, exact());
+    assert!(rel_diff(&lq, &a, &b) < 1e-13);
+    assert!(a.dts.iter().all(|&t| t == 0.0));
+    let d = dense(&lq0, 0.0);
+    assert!(rel_diff(&lq, &a, &d) < 1e-10);
+}
+
+#[test]
+fn large_sto_penalty_freezes_switching_times() {
+    let mut spec = Spec {
+        nx: 6,
+        nu: 3,
+        kinds: kinds(&[3, 4, 3], &['L', 'I']),
+        sc: vec![(5, 3)],
+        opt: vec![true, true],
+        dwell: true,
+        sto_cost: false,
+        seed: 3,
+    };
+    let lq = random_problem(&spec);
+    let (frozen, _) = riccati(&lq, 1e30, exact());
+    spec.opt = vec![false, false];
+    let lq_fixed = random_problem(&spec);
+    let (fixed, _) = riccati(&lq_fixed, 0.0, exact());
+    assert!(frozen.dts.iter().all(|t| t.abs() < 1e-20));
+    assert!(rel_diff(&lq, &frozen, &fixed) < 1e-10);
+    // a moderate penalty is exactly a curvature on the switching times: matches the dense solve
+    let (reg, _) = riccati(&lq, 7.5, exact());
+    let d = dense(&lq, 7.5);
+    assert!(rel_diff(&lq, &reg, &d) < 1e-10);
+}
+
+#[test]
+fn safeguard_caps_the_nominal_switching_time_step() {
+    let spec = Spec {
+        nx: 6,
+        nu: 3,
+        kinds: kinds(&[3, 4, 3], &['L', 'I']),
+        sc: vec![(5, 3)],
+        opt: vec![true, true],
+        dwell: false,
+        sto_cost: false,
+        seed: 5,
+    };
+    let lq = random_problem(&spec);
+    let (free, _) = riccati(&lq, 0.0, exact());
+    let cap = 0.2 * free.dts.iter().fold(0.0f64, |m, t| m.max(t.abs()));
+    let mut r = RiccatiSolver::new(&lq, RiccatiSettings { max_dts: cap }).unwrap();
+    let mut sol = LqSolution::new(&lq.dims);
+    let st = r.solve(&lq, 0.0, &mut sol).unwrap();
+    match st {
+        RiccatiStatus::Solved { capped_events } => assert!(capped_events >= 1),
+        s => panic!("{s:?}"),
+    }
+    for (e, p) in r.policies().iter().enumerate().take(2) {
+        assert!(p.dts0.abs() <= cap * (1.0 + 1e-12), "event {e}: {}", p.dts0);
+    }
+    // the capped step is still a consistent step: dynamics hold exactly
+    let res = lq.kkt_residual(&sol);
+    assert!(res.dyn_ < 1e-12 && res.sc < 1e-10, "{res:?}");
+}
+
+#[test]
+fn default_settings_validate() {
+    assert!(RiccatiSettings::default().validate().is_ok());
+    assert_eq!(RiccatiSettings::default().max_dts, 0.1);
+    assert!(RiccatiSettings { max_dts: 0.0 }.validate().is_err());
+    assert!(RiccatiSettings { max_dts: f64::NAN }.validate().is_err());
+}
