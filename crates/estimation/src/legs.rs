@@ -3,7 +3,8 @@
 
 use crate::math::{M3, V3};
 
-/// Number of legs (A1 order FR, FL, RR, RL; joint index = 3·leg + {hip, thigh, calf}).
+/// Number of legs, in the model's order FL, FR, RL, RR (joint index = 3·leg + {hip, thigh, calf}),
+/// as the URDF model, the simulator and the IPC messages use.
 pub const NUM_LEGS: usize = 4;
 
 /// What the filter needs from a leg model. Implemented analytically for the A1 ([`A1Legs`]) and
@@ -71,10 +72,10 @@ struct Chain {
 }
 
 impl A1Legs {
-    /// (front sign, left sign) of a leg: FR = (+, −), FL = (+, +), RR = (−, −), RL = (−, +).
+    /// (front sign, left sign) of a leg: FL = (+, +), FR = (+, −), RL = (−, +), RR = (−, −).
     fn signs(leg: usize) -> (f64, f64) {
         let sx = if leg < 2 { 1.0 } else { -1.0 };
-        let sy = if leg % 2 == 1 { 1.0 } else { -1.0 };
+        let sy = if leg % 2 == 0 { 1.0 } else { -1.0 };
         (sx, sy)
     }
 
@@ -160,10 +161,11 @@ mod tests {
     fn mirrored_centres_of_mass_match_urdf() {
         let legs = A1Legs::default();
         // FL hip (−0.003311, 0.000635), RR hip x +0.003311, FL thigh y −0.022327 (a1.urdf).
-        assert_eq!(legs.coms(1)[0], V3::new(-0.003311, 0.000635, 3.1e-05));
-        assert_eq!(legs.coms(2)[0], V3::new(0.003311, -0.000635, 3.1e-05));
-        assert_eq!(legs.coms(1)[1][1], -0.022327);
-        assert_eq!(legs.coms(2)[1][1], 0.022327);
+        assert_eq!(legs.coms(0)[0], V3::new(-0.003311, 0.000635, 3.1e-05));
+        assert_eq!(legs.coms(3)[0], V3::new(0.003311, -0.000635, 3.1e-05));
+        assert_eq!(legs.coms(1)[0], V3::new(-0.003311, -0.000635, 3.1e-05));
+        assert_eq!(legs.coms(0)[1][1], -0.022327);
+        assert_eq!(legs.coms(3)[1][1], 0.022327);
     }
 
     #[test]

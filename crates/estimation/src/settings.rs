@@ -136,7 +136,7 @@ impl Default for EstimatorSettings {
             stance_ramp_time: 0.02,
             kinematic_sigma: 0.005,
             joint_sigma: 0.001,
-            impact_alpha: 1e-9,
+            impact_alpha: 1e-12,
             impact_cap: 0.05,
             touchdown_sigma: 0.02,
             touchdown_time: 0.03,

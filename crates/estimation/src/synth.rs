@@ -143,10 +143,10 @@ pub struct Truth {
 
 /// Nominal stand: foot-sphere centres in the base frame.
 pub const NOMINAL_FEET: [V3; NUM_LEGS] = [
-    V3::new(0.18, -0.13, -0.30),
     V3::new(0.18, 0.13, -0.30),
-    V3::new(-0.18, -0.13, -0.30),
+    V3::new(0.18, -0.13, -0.30),
     V3::new(-0.18, 0.13, -0.30),
+    V3::new(-0.18, -0.13, -0.30),
 ];
 
 /// Foot-sphere radius; feet rest at z = radius on the z = 0 ground.
@@ -218,7 +218,7 @@ impl Synth {
         if !c.gait {
             return None;
         }
-        // Diagonal pairs swing in turn: FR+RL, then FL+RR.
+        // Diagonal pairs swing in turn: FL+RR, then FR+RL.
         let offset = if j == 0 || j == 3 {
             0.0
         } else {

@@ -1,0 +1,407 @@
+//! Acceptance in the MuJoCo A1 (kairos-sim, lockstep 1 kHz): modelled IMU noise plus turn-on bias
+//! and bias random walk, noisy joint positions, velocities and torques.
+
+use kairos_estimation::math::V3;
+use kairos_estimation::so3;
+use kairos_estimation::synth::Rng;
+use kairos_estimation::{A1Legs, Estimator, EstimatorSettings, LegEvent, LowStateSample, NUM_LEGS};
+use kairos_sim::{MotorCommand, NJ, NoiseSettings, STAND_JOINTS, Sim, SimSettings, StepStatus};
+
+/// Sim sensors plus an IMU bias model (the simulator's noise is white only). The specific force
+/// is the finite difference of the true trunk velocity (the author's simulator does the same,
+/// estimator.md §3.1): the MuJoCo accelerometer of kairos-sim reads 8–10 % below Δv/Δt during
+/// the push-off (see `imu_alignment`), which a real IMU would not.
+struct Rig {
+    sim: Sim,
+    rng: Rng,
+    bg: V3,
+    ba: V3,
+    v_prev: V3,
+}
+
+impl Rig {
+    fn new(seed: u64) -> Self {
+        let settings = SimSettings {
+            noise: NoiseSettings {
+                seed,
+                gyro: 0.01,
+                accel: 0.1,
+                joint_position: 0.001,
+                joint_velocity: 0.1,
+                joint_torque: 0.3,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let mut sim = Sim::a1(settings).expect("A1 scene");
+        sim.reset_on_floor(&STAND_JOINTS, 0.001);
+        sim.set_command(&MotorCommand::hold(STAND_JOINTS, 60.0, 2.0));
+        let mut rng = Rng::new(seed);
+        let bg = V3::new(
+            rng.uniform() - 0.5,
+            rng.uniform() - 0.5,
+            rng.uniform() - 0.5,
+        ) * 0.02;
+        let ba = V3::new(
+            rng.uniform() - 0.5,
+            rng.uniform() - 0.5,
+            rng.uniform() - 0.5,
+        ) * 0.2;
+        Self {
+            sim,
+            rng,
+            bg,
+            ba,
+            v_prev: V3::ZERO,
+        }
+    }
+
+    fn world_velocity(&self) -> (kairos_estimation::math::M3, V3) {
+        let st = self.sim.state();
+        let r = so3::from_quat_xyzw([st.q[3], st.q[4], st.q[5], st.q[6]]);
+        (r, r * V3::new(st.v[0], st.v[1], st.v[2]))
+    }
+
+    fn step(&mut self) -> LowStateSample {
+        assert_eq!(self.sim.step(1), StepStatus::Ok);
+        self.bg += self.rng.normal3(1e-5);
+        self.ba += self.rng.normal3(1e-4);
+        let s = self.sim.sensors();
+        let (r, v) = self.world_velocity();
+        let g = V3::new(0.0, 0.0, -self.sim.settings().gravity);
+        let dt = self.sim.timestep();
+        let mut accel = r.t() * ((v - self.v_prev) * (1.0 / dt) - g) + self.rng.normal3(0.1);
+        if std::env::var_os("KAIROS_SIM_ACCEL").is_some() {
+            accel = V3(s.imu.accel); // the simulator's own accelerometer, for comparison
+        }
+        self.v_prev = v;
+        LowStateSample {
+            stamp: s.t,
+            gyro: (V3(s.imu.gyro) + self.bg).0,
+            accel: (accel + self.ba).0,
+            q: s.q,
+            dq: s.dq,
+            tau: s.tau,
+        }
+    }
+}
+
+#[derive(Default, Debug)]
+struct Errors {
+    n: usize,
+    vel_sq: f64,
+    tilt_sq: f64,
+    max_height: f64,
+    max_tilt_deg: f64,
+}
+
+impl Errors {
+    fn add(&mut self, est: &Estimator<A1Legs>, sim: &Sim) {
+        let st = sim.state();
+        let o = est.output();
+        let rt = so3::from_quat_xyzw([st.q[3], st.q[4], st.q[5], st.q[6]]);
+        let re = so3::from_quat_xyzw([o.q[3], o.q[4], o.q[5], o.q[6]]);
+        let (r0, p0) = so3::roll_pitch(rt);
+        let (r1, p1) = so3::roll_pitch(re);
+        let dv = V3::new(o.v[0] - st.v[0], o.v[1] - st.v[1], o.v[2] - st.v[2]);
+        self.n += 1;
+        self.vel_sq += dv.dot(dv);
+        self.tilt_sq += (r1 - r0).powi(2) + (p1 - p0).powi(2);
+        self.max_height = self.max_height.max((o.q[2] - st.q[2]).abs());
+        self.max_tilt_deg = self
+            .max_tilt_deg
+            .max((r1 - r0).abs().max((p1 - p0).abs()).to_degrees());
+    }
+    fn vel_rmse(&self) -> f64 {
+        (self.vel_sq / self.n as f64).sqrt()
+    }
+    fn tilt_rms_deg(&self) -> f64 {
+        (self.tilt_sq / (2 * self.n) as f64).sqrt().to_degrees()
+    }
+}
+
+fn estimator() -> Estimator<A1Legs> {
+    Estimator::new(EstimatorSettings::default(), A1Legs::default()).unwrap()
+}
+
+#[test]
+fn standing_ten_seconds() {
+    let mut rig = Rig::new(11);
+    for _ in 0..500 {
+        rig.step();
+    }
+    let mut est = estimator();
+    let mut err = Errors::default();
+    let calib = est.settings().init.calibration_time;
+    let mut false_events = 0;
+    for k in 0..((calib + 10.0) * 1000.0) as usize {
+        let s = rig.step();
+        let out = est.step(&s, None);
+        false_events += out
+            .leg_events
+            .iter()
+            .filter(|e| **e != LegEvent::None)
+            .count();
+        if k as f64 * 1e-3 >= calib {
+            assert!(
+                out.contact.iter().all(|&c| c),
+                "lost a stance contact at {}",
+                s.stamp
+            );
+            err.add(&est, &rig.sim);
+        }
+    }
+    println!(
+        "standing: vel RMSE {:.4} m/s, roll/pitch RMS {:.3} deg (max {:.3}), max height error {:.4} m, bias g {:?} (true {:?}), a {:?} (true {:?})",
+        err.vel_rmse(),
+        err.tilt_rms_deg(),
+        err.max_tilt_deg,
+        err.max_height,
+        est.output().bias_gyro,
+        rig.bg,
+        est.output().bias_accel,
+        rig.ba
+    );
+    assert_eq!(false_events, 0);
+    assert!(err.max_height <= 0.01, "{err:?}");
+    assert!(err.tilt_rms_deg() <= 0.5, "{err:?}");
+    assert!(err.vel_rmse() <= 0.05, "{err:?}");
+}
+
+/// Scripted jump: crouch, push with a stiff PD towards an extended pose, back to the stand pose
+/// in flight, land under the stand PD. `p` = (push pose thigh, calf, Kp, duration).
+#[derive(Clone, Copy, Debug)]
+struct JumpScript {
+    push: [f64; 2],
+    kp: f64,
+    duration: f64,
+}
+
+const JUMP: JumpScript = JumpScript {
+    push: [0.65, -1.3],
+    kp: 150.0,
+    duration: 0.16,
+};
+
+fn jump_command(t: f64, t0: f64, js: JumpScript) -> MotorCommand {
+    let crouch = [0.0, 1.15, -2.3];
+    let push = [0.0, js.push[0], js.push[1]];
+    let lerp = |a: [f64; 3], b: [f64; 3], s: f64| {
+        [
+            a[0] + (b[0] - a[0]) * s,
+            a[1] + (b[1] - a[1]) * s,
+            a[2] + (b[2] - a[2]) * s,
+        ]
+    };
+    let stand = [STAND_JOINTS[0], STAND_JOINTS[1], STAND_JOINTS[2]];
+    let tt = t - t0;
+    let (leg, kp, kd) = if tt < 0.0 {
+        (stand, 60.0, 2.0)
+    } else if tt < 0.4 {
+        (lerp(stand, crouch, tt / 0.4), 80.0, 2.0)
+    } else if tt < 0.6 {
+        (crouch, 80.0, 2.0)
+    } else if tt < 0.6 + js.duration {
+        // Ramp the target so the feet stay under the hips (a step saturates the joints unevenly).
+        (lerp(crouch, push, (tt - 0.6) / js.duration), js.kp, 3.0)
+    } else if tt < 1.4 {
+        // Keep the legs still in flight: retracting them would pitch the trunk.
+        (push, 60.0, 2.0)
+    } else {
+        (lerp(push, stand, ((tt - 1.4) / 0.5).min(1.0)), 60.0, 2.0)
+    };
+    let mut q = [0.0; NJ];
+    for l in 0..NUM_LEGS {
+        q[3 * l..3 * l + 3].copy_from_slice(&leg);
+    }
+    MotorCommand::hold(q, kp, kd)
+}
+
+#[test]
+#[ignore = "exploratory: accelerometer vs finite difference of the true velocity"]
+fn imu_alignment() {
+    let mut rig = Rig::new(5);
+    let mut prev_v = V3::ZERO;
+    let mut prev_a = V3::ZERO;
+    for k in 0..1800 {
+        let t = (k + 1) as f64 * 1e-3;
+        rig.sim.set_command(&jump_command(t, 1.0, JUMP));
+        assert_eq!(rig.sim.step(1), StepStatus::Ok);
+        let st = rig.sim.state();
+        let rt = so3::from_quat_xyzw([st.q[3], st.q[4], st.q[5], st.q[6]]);
+        let vw = rt * V3::new(st.v[0], st.v[1], st.v[2]);
+        let a = rt * V3(rig.sim.imu_truth().accel) - V3::new(0.0, 0.0, 9.81);
+        let fd = (vw - prev_v) * 1000.0;
+        if (1.6..1.68).contains(&t) && k % 4 == 0 {
+            println!(
+                "{t:.3} fd {:.3} imu(k) {:.3} imu(k-1) {:.3}",
+                fd[2], a[2], prev_a[2]
+            );
+        }
+        prev_v = vw;
+        prev_a = a;
+    }
+}
+
+#[test]
+#[ignore = "exploratory: ground-truth flight and landing of scripted jumps"]
+fn jump_profile() {
+    for push in [[0.75, -1.5], [0.65, -1.3]] {
+        for kp in [100.0, 150.0, 200.0] {
+            for duration in [0.08, 0.12, 0.16] {
+                let js = JumpScript { push, kp, duration };
+                let mut rig = Rig::new(5);
+                let (mut t_off, mut t_on, mut max_pitch, mut max_z) = (None, None, 0f64, 0f64);
+                for k in 0..3500 {
+                    let t = k as f64 * 1e-3;
+                    rig.sim.set_command(&jump_command(t, 1.0, js));
+                    rig.step();
+                    let f = rig.sim.foot_forces();
+                    let st = rig.sim.state();
+                    let (r, p) =
+                        so3::roll_pitch(so3::from_quat_xyzw([st.q[3], st.q[4], st.q[5], st.q[6]]));
+                    max_pitch = max_pitch.max(p.abs().max(r.abs()).to_degrees());
+                    max_z = max_z.max(st.q[2]);
+                    let any = f.iter().any(|f| f[2] > 0.0);
+                    if t > 1.6 && t_off.is_none() && !any {
+                        t_off = Some(t);
+                    }
+                    if t_off.is_some() && t_on.is_none() && any {
+                        t_on = Some(t);
+                    }
+                }
+                let st = rig.sim.state();
+                println!(
+                    "{js:?}: off {t_off:?} on {t_on:?} max tilt {max_pitch:.1} max z {max_z:.3} final z {:.3}",
+                    st.q[2]
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn scripted_jumps() {
+    let mut rig = Rig::new(23);
+    for _ in 0..500 {
+        rig.step();
+    }
+    let mut est = estimator();
+    let starts = [2.0, 4.5, 7.0];
+    let mut latencies = Vec::new();
+    let mut false_td = 0;
+    let mut flights = 0;
+    let mut err = Errors::default();
+    let mut worst_height = 0f64;
+    // Ground truth flight: all feet force-free; per-leg true touch-down = first force after it.
+    let mut air_since: Option<f64> = None;
+    let mut in_flight = false;
+    let mut true_td: [Option<f64>; 4] = [None; 4];
+    let mut pending = [false; 4];
+    for k in 0..9500 {
+        let t = 0.5 + (k + 1) as f64 * 1e-3;
+        let t0 = starts
+            .iter()
+            .rev()
+            .find(|&&s| t >= s)
+            .copied()
+            .unwrap_or(f64::INFINITY);
+        rig.sim.set_command(&jump_command(t, t0, JUMP));
+        let s = rig.step();
+        let out = *est.step(&s, None);
+        let f = rig.sim.foot_forces();
+        let touching = f.map(|f| f[2] > 0.0);
+        if touching.iter().any(|&c| c) {
+            air_since = None;
+        } else if air_since.is_none() {
+            air_since = Some(s.stamp);
+        }
+        if let Some(a) = air_since {
+            if s.stamp - a >= 0.02 && !in_flight {
+                in_flight = true;
+                flights += 1;
+                pending = [true; 4];
+                true_td = [None; 4];
+            }
+        }
+        for j in 0..4 {
+            if pending[j] && touching[j] && true_td[j].is_none() {
+                true_td[j] = Some(s.stamp);
+            }
+            if let LegEvent::TouchDown { .. } = out.leg_events[j] {
+                if pending[j] {
+                    match true_td[j] {
+                        Some(t) => latencies.push(s.stamp - t),
+                        None => false_td += 1,
+                    }
+                    pending[j] = false;
+                }
+            }
+        }
+        if in_flight && pending.iter().all(|p| !p) {
+            in_flight = false;
+        }
+        if std::env::var("IMU_TRACE").is_ok() && (2.58..2.72).contains(&t) && k % 2 == 0 {
+            let st = rig.sim.state();
+            let rt = so3::from_quat_xyzw([st.q[3], st.q[4], st.q[5], st.q[6]]);
+            let vw = rt * V3::new(st.v[0], st.v[1], st.v[2]);
+            let aw = rt * V3(s.accel);
+            let imu = rig.sim.imu_truth();
+            println!(
+                "{t:.3} vw_z {:.4} accel_w_z-g {:.3} imu_truth_z {:.3} est vz {:.4}",
+                vw[2],
+                aw[2] - 9.81,
+                imu.accel[2],
+                out.v[2]
+            );
+        }
+        if std::env::var("JUMP_TRACE").is_ok() && (2.5..3.2).contains(&t) && k % 5 == 0 {
+            let st = rig.sim.state();
+            println!(
+                "{t:.3} z {:.3}/{:.3} vz {:.3}/{:.3} c {:?} fn {:?} true {:?}",
+                st.q[2],
+                out.q[2],
+                st.v[2],
+                out.v[2],
+                out.contact.map(|c| c as u8),
+                out.foot_force_world.map(|f| f[2].round()),
+                f.map(|f| f[2].round())
+            );
+        }
+        if est.status() == kairos_estimation::EstimatorStatus::Running
+            && t0.is_finite()
+            && t - t0 < 2.0
+        {
+            err.add(&est, &rig.sim);
+            worst_height = worst_height.max((out.q[2] - rig.sim.state().q[2]).abs());
+        }
+    }
+    latencies.sort_by(f64::total_cmp);
+    let median = latencies
+        .get(latencies.len() / 2)
+        .copied()
+        .unwrap_or(f64::NAN);
+    let max = latencies.last().copied().unwrap_or(f64::NAN);
+    println!(
+        "jumps: flights {flights}, touch-downs {} latency median {:.1} ms max {:.1} ms, false {false_td}, vel RMSE {:.4} m/s, max height error {:.4} m, tilt RMS {:.3} deg",
+        latencies.len(),
+        median * 1e3,
+        max * 1e3,
+        err.vel_rmse(),
+        worst_height,
+        err.tilt_rms_deg()
+    );
+    assert_eq!(flights, 3);
+    assert_eq!(latencies.len(), 12, "every leg of every landing detected");
+    assert_eq!(false_td, 0);
+    assert!(
+        median <= 0.010 && max <= 0.020,
+        "latency median {median} max {max}"
+    );
+    assert!(
+        err.vel_rmse() <= 0.05,
+        "{err:?} vel RMSE {}",
+        err.vel_rmse()
+    );
+    assert!(worst_height <= 0.02, "{worst_height}");
+}
