@@ -189,7 +189,10 @@ impl EstimatorSettings {
         nonneg(self.impact_cap, "impact_cap")?;
         pos(self.touchdown_sigma, "touchdown_sigma")?;
         nonneg(self.touchdown_time, "touchdown_time")?;
-        pos(self.chi2_gate, "chi2_gate")?;
+        if !(self.chi2_gate > 0.0) {
+            // +inf is allowed: gating off.
+            return Err(SettingsError::BadValue("chi2_gate"));
+        }
         nonneg(self.reinit_time, "reinit_time")?;
         pos(self.flat_ground.sigma, "flat_ground.sigma")?;
         if !self.flat_ground.height.is_finite() {

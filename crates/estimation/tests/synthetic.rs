@@ -283,3 +283,95 @@ fn gait_contact_detection_and_accuracy() {
         "{stats:?}"
     );
 }
+
+fn run_with_outliers(gate: f64) -> (usize, Stats, f64) {
+    let cfg = SynthConfig {
+        noise: SensorNoise::nominal(V3::ZERO, V3::ZERO),
+        seed: 5,
+        ..Default::default()
+    };
+    let (mut synth, mut est) = start(
+        cfg,
+        EstimatorSettings {
+            chi2_gate: gate,
+            ..Default::default()
+        },
+    );
+    let mut stats = Stats::default();
+    let mut gated = 0;
+    let mut worst = 0f64;
+    for k in 0..4000 {
+        let (mut s, tr) = synth.next_sample();
+        // 5 ms glitch of 8 cm on leg 0; from 2 s on, leg 1 reports a foot 6 cm off for good
+        // (the foot "slipped" in the kinematics' eyes).
+        if (1000..1005).contains(&k) {
+            s.q[0] += 0.08;
+        }
+        if k >= 2000 {
+            s.q[3] += 0.06;
+        }
+        let out = est.step(&s, None);
+        if out.nis.iter().any(|n| *n > gate) {
+            gated += 1;
+        }
+        if k > 500 {
+            stats.add(&est, &tr);
+        }
+        if (1000..1200).contains(&k) || (2000..2300).contains(&k) {
+            worst = worst.max(body_vel_err(&est.ekf, &tr).norm());
+        }
+    }
+    (gated, stats, worst)
+}
+
+#[test]
+fn kinematic_outliers_are_gated_and_a_slipped_foot_is_reanchored() {
+    let (gated, stats, worst) = run_with_outliers(16.3);
+    let (_, _, worst_ungated) = run_with_outliers(f64::INFINITY);
+    println!(
+        "gated ticks {gated}, vel {}, worst after faults {worst} (without gate {worst_ungated}), {stats:?}",
+        stats.vel_rmse()
+    );
+    assert!(gated >= 5, "outliers were not gated");
+    assert!(
+        gated < 200,
+        "the slipped foot was never re-anchored ({gated} gated ticks)"
+    );
+    assert!(stats.vel_rmse() < 0.03, "{stats:?} {}", stats.vel_rmse());
+    assert!(
+        stats.max_height < 0.02 && stats.max_tilt.to_degrees() < 1.0,
+        "{stats:?}"
+    );
+    // With the default (loose) foot random walk the filter absorbs much of a fault in the foot
+    // state even without the gate; the gate still has to reduce the worst velocity error.
+    assert!(
+        worst_ungated > 1.1 * worst,
+        "the gate made no difference: {worst} vs {worst_ungated}"
+    );
+}
+
+#[test]
+fn settings_defaults_validate_and_round_trip_through_toml() {
+    let s = EstimatorSettings::default();
+    s.validate().unwrap();
+    let text = toml::to_string(&s).unwrap();
+    let back: EstimatorSettings = toml::from_str(&text).unwrap();
+    assert_eq!(back, s);
+    let bad = EstimatorSettings {
+        kinematic_sigma: -1.0,
+        ..Default::default()
+    };
+    assert_eq!(
+        bad.validate(),
+        Err(kairos_estimation::SettingsError::BadValue(
+            "kinematic_sigma"
+        ))
+    );
+    let mut bad = EstimatorSettings::default();
+    bad.contact.force_off = 30.0;
+    assert!(
+        matches!(bad.validate(), Err(kairos_estimation::SettingsError::BadValue(f)) if f.contains("force_off"))
+    );
+    assert!(toml::from_str::<EstimatorSettings>("no_such_field = 1").is_err());
+    assert!(Estimator::new(bad, CartesianLegs).is_err());
+}
