@@ -13,5 +13,7 @@
 #![allow(non_snake_case)]
 
 pub mod dense_kkt;
+pub mod ipm;
 pub mod lq;
 pub mod riccati;
+pub mod sto;
