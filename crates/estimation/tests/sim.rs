@@ -163,6 +163,11 @@ fn standing_ten_seconds() {
         rig.ba
     );
     assert_eq!(false_events, 0);
+    // Static stand: the torque-based forces carry the robot's weight.
+    let weight = rig.sim.total_mass() * rig.sim.settings().gravity;
+    let fz: f64 = est.output().foot_force_world.iter().map(|f| f[2]).sum();
+    println!("sum of estimated normal forces {fz:.1} N, weight {weight:.1} N");
+    assert!((fz - weight).abs() < 0.05 * weight, "{fz} vs {weight}");
     assert!(err.max_height <= 0.01, "{err:?}");
     assert!(err.tilt_rms_deg() <= 0.5, "{err:?}");
     assert!(err.vel_rmse() <= 0.05, "{err:?}");
@@ -404,4 +409,84 @@ fn scripted_jumps() {
         err.vel_rmse()
     );
     assert!(worst_height <= 0.02, "{worst_height}");
+}
+
+#[test]
+fn drop_from_a_quarter_metre() {
+    let mut rig = Rig::new(31);
+    rig.sim.reset_on_floor(&STAND_JOINTS, 0.25);
+    rig.sim
+        .set_command(&MotorCommand::hold(STAND_JOINTS, 60.0, 2.0));
+    let mut est = estimator();
+    let st = rig.sim.state();
+    let rot = so3::from_quat_xyzw([st.q[3], st.q[4], st.q[5], st.q[6]]);
+    let mut q = [0.0; NJ];
+    q.copy_from_slice(&st.q[7..]);
+    est.init(
+        0.0,
+        rot,
+        V3::ZERO,
+        V3::new(st.q[0], st.q[1], st.q[2]),
+        V3::ZERO,
+        V3::ZERO,
+        q,
+        [false; 4],
+    );
+    let mut td_true = [None; 4];
+    let mut td_est = [None; 4];
+    let mut robot_td = None;
+    let mut max_air_force = 0f64;
+    let mut err = Errors::default();
+    for _ in 0..1500 {
+        let s = rig.step();
+        let out = *est.step(&s, None);
+        let f = rig.sim.foot_forces();
+        for j in 0..4 {
+            if f[j][2] > 0.0 && td_true[j].is_none() {
+                td_true[j] = Some(s.stamp);
+            }
+            if td_true[j].is_none() {
+                max_air_force = max_air_force.max(out.foot_force_world[j][2].abs());
+            }
+            if let LegEvent::TouchDown { .. } = out.leg_events[j] {
+                assert!(
+                    td_true[j].is_some(),
+                    "false touch-down of leg {j} in flight at {}",
+                    s.stamp
+                );
+                td_est[j].get_or_insert(s.stamp);
+            }
+        }
+        robot_td = robot_td.or(out.robot_events.touchdown);
+        if std::env::var_os("DROP_TRACE").is_some() && (0.2..0.32).contains(&s.stamp) {
+            println!(
+                "{:.3} fn {:?} true {:?} tau {:?} c {:?}",
+                s.stamp,
+                out.foot_force_world.map(|f| f[2].round()),
+                f.map(|f| f[2].round()),
+                &s.tau[..3],
+                out.contact
+            );
+        }
+        err.add(&est, &rig.sim);
+    }
+    let lat: Vec<f64> = (0..4)
+        .map(|j| td_est[j].unwrap() - td_true[j].unwrap())
+        .collect();
+    println!(
+        "drop: in-air |f_n| max {max_air_force:.2} N, latencies {lat:?}, robot touch-down {robot_td:?}, max height error {:.4}, vel RMSE {:.4}",
+        err.max_height,
+        err.vel_rmse()
+    );
+    assert!(
+        max_air_force < est.settings().contact.force_off,
+        "apparent force in flight {max_air_force}"
+    );
+    assert!(lat.iter().all(|&l| (0.0..=0.010).contains(&l)), "{lat:?}");
+    assert!(robot_td.is_some());
+    assert!(
+        err.max_height <= 0.02 && err.vel_rmse() <= 0.05,
+        "{err:?} {}",
+        err.vel_rmse()
+    );
 }
