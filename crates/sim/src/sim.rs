@@ -69,6 +69,8 @@ pub struct SensorReading {
     pub imu: ImuReading,
     pub q: [f64; NJ],
     pub dq: [f64; NJ],
+    /// Joint acceleration (noise-free), rad/s².
+    pub ddq: [f64; NJ],
     /// Motor torque being applied.
     pub tau: [f64; NJ],
     /// Force of the floor on each foot, world frame, in foot order.
@@ -488,11 +490,13 @@ impl Sim {
         let imu = self.imu_truth();
         let foot_force = self.foot_forces();
         let st = self.state();
+        let qacc = self.data.qacc();
         let mut r = SensorReading {
             t: st.t,
             imu,
             q: [0.0; NJ],
             dq: [0.0; NJ],
+            ddq: self.vadr.map(|a| qacc[a]),
             tau: self.tau,
             foot_force,
         };

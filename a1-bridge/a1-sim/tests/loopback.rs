@@ -1,0 +1,171 @@
+//! The a1-sim binary over real UDP on 127.0.0.1, lockstep: a client holding the stand pose keeps
+//! the robot standing for 2 s; bad datagrams are dropped without advancing time; runs are
+//! byte-identical.
+
+use std::io::{BufRead, BufReader};
+use std::net::{SocketAddr, UdpSocket};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use kairos_a1_bridge::order::joints_model_to_sdk;
+use kairos_a1_bridge::wire::{LOW_CMD_LEN, LOW_STATE_LEN, LowCmd, LowState, MODE_SERVO};
+use kairos_a1_sim::TruthSample;
+use kairos_sim::STAND_JOINTS;
+
+const PERIODS: usize = 1000; // 2 s at 500 Hz
+const WEIGHT: f64 = 13.741 * 9.81;
+
+fn stand_cmd() -> [u8; LOW_CMD_LEN] {
+    let mut cmd = LowCmd::default();
+    let q = joints_model_to_sdk(&STAND_JOINTS);
+    for s in 0..12 {
+        let m = &mut cmd.motors[s];
+        m.mode = MODE_SERVO;
+        m.q = q[s] as f32;
+        m.dq = 0.0;
+        m.kp = 60.0;
+        m.kd = 2.0;
+        m.tau = 0.0;
+    }
+    let mut out = [0u8; LOW_CMD_LEN];
+    cmd.encode(&mut out);
+    out
+}
+
+struct Run {
+    states: Vec<[u8; LOW_STATE_LEN]>,
+    truth: Vec<TruthSample>,
+}
+
+fn run(inject_garbage: bool) -> Run {
+    let truth_sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    truth_sock
+        .set_read_timeout(Some(Duration::from_secs(5)))
+        .unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_a1-sim"))
+        .args([
+            "--bind",
+            "127.0.0.1:0",
+            "--mode",
+            "lockstep",
+            "--rate",
+            "500",
+            "--duration",
+            "2.0",
+        ])
+        .arg("--truth-udp")
+        .arg(truth_sock.local_addr().unwrap().to_string())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("spawn a1-sim");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let addr: SocketAddr = line
+        .split_whitespace()
+        .nth(3)
+        .expect("address in banner")
+        .parse()
+        .unwrap();
+
+    let client = UdpSocket::bind("127.0.0.1:0").unwrap();
+    client.connect(addr).unwrap(); // like the SDK: only datagrams from the robot port get through
+    let cmd = stand_cmd();
+    let mut buf = [0u8; 2048];
+    if inject_garbage {
+        client
+            .set_read_timeout(Some(Duration::from_millis(100)))
+            .unwrap();
+        let mut bad_crc = cmd;
+        bad_crc[100] ^= 0x01;
+        let mut bad_level = cmd;
+        bad_level[0] = 0x00; // (CRC now wrong too; length and CRC are checked first)
+        for bad in [&cmd[..600], &bad_crc[..], &bad_level[..], &[0u8; 700][..]] {
+            client.send(bad).unwrap();
+            assert!(client.recv(&mut buf).is_err(), "a bad datagram got a reply");
+        }
+    }
+    client
+        .set_read_timeout(Some(Duration::from_secs(5)))
+        .unwrap();
+    let mut states = Vec::with_capacity(PERIODS + 1);
+    let mut truth = Vec::with_capacity(PERIODS + 1);
+    for _ in 0..=PERIODS {
+        client.send(&cmd).unwrap();
+        let n = client.recv(&mut buf).expect("LowState reply");
+        assert_eq!(n, LOW_STATE_LEN);
+        states.push(buf[..n].try_into().unwrap());
+        let n = truth_sock.recv(&mut buf).expect("truth datagram");
+        truth.push(TruthSample::decode(&buf[..n]).expect("truth sample"));
+    }
+    let status = child.wait().unwrap();
+    assert!(status.success(), "a1-sim exited with {status}");
+    Run { states, truth }
+}
+
+#[test]
+fn stands_two_seconds_over_udp_lockstep() {
+    let garbage = std::thread::spawn(|| run(true));
+    let clean = run(false);
+    let garbage = garbage.join().unwrap();
+
+    for (k, raw) in clean.states.iter().enumerate() {
+        let s = LowState::decode(raw).expect("valid LowState");
+        assert_eq!(s.tick as usize, 2000 * k, "tick of state {k}");
+    }
+    let last = LowState::decode(clean.states.last().unwrap()).unwrap();
+    let fz: Vec<f64> = last.foot_force.iter().map(|&f| f as f64).collect();
+    assert!(fz.iter().all(|&f| f > 0.15 * WEIGHT), "foot forces {fz:?}");
+    assert!(
+        (fz.iter().sum::<f64>() - WEIGHT).abs() < 3.0,
+        "sum Fz {fz:?}"
+    );
+    let a = last.imu.accelerometer;
+    assert!((a[2] as f64 - 9.81).abs() < 0.05, "accel {a:?}");
+    assert!(
+        last.imu.quaternion[0] > 0.9999,
+        "quat {:?}",
+        last.imu.quaternion
+    );
+    let q_sdk = joints_model_to_sdk(&STAND_JOINTS);
+    for s in 0..12 {
+        assert!(
+            (last.motors[s].q as f64 - q_sdk[s]).abs() < 0.15,
+            "motor {s} at {}",
+            last.motors[s].q
+        );
+        assert_eq!(last.motors[s].mode, MODE_SERVO);
+    }
+
+    let (first, end) = (&clean.truth[0], clean.truth.last().unwrap());
+    assert!((end.t - 2.0).abs() < 1e-9, "t = {}", end.t);
+    let z_half = clean.truth[PERIODS / 4].q[2];
+    assert!((0.23..0.28).contains(&end.q[2]), "base height {}", end.q[2]);
+    assert!(
+        (end.q[2] - z_half).abs() < 1e-3,
+        "still moving: {z_half} -> {}",
+        end.q[2]
+    );
+    let drift = (end.q[0] - first.q[0]).hypot(end.q[1] - first.q[1]);
+    let late =
+        (end.q[0] - clean.truth[PERIODS / 4].q[0]).hypot(end.q[1] - clean.truth[PERIODS / 4].q[1]);
+    eprintln!(
+        "base z {:.4}, horizontal drift {drift:.2e} m (after 0.5 s {late:.2e} m)",
+        end.q[2]
+    );
+    assert!(
+        drift < 0.02 && late < 1e-3,
+        "base drifted {drift} m, {late} m after 0.5 s"
+    );
+    for t in &clean.truth {
+        let (x, y) = (t.q[3], t.q[4]);
+        let tilt = (1.0 - 2.0 * (x * x + y * y)).acos().to_degrees();
+        assert!(tilt < 2.0, "tilt {tilt} deg at t = {}", t.t);
+    }
+
+    // Lockstep is deterministic, and dropped datagrams did not advance time.
+    assert_eq!(clean.states, garbage.states);
+    assert_eq!(clean.truth, garbage.truth);
+}
