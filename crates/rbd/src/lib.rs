@@ -1,1 +1,53 @@
 //! Rigid-body dynamics for URDF robots (Pinocchio conventions).
+//!
+//! `Model` (immutable, from URDF) and `Data` (preallocated workspace) with free-function
+//! algorithms `algo(&model, &mut data, inputs...)`, one per file. See `README.md` for the API.
+
+pub mod aba;
+pub mod center_of_mass;
+pub mod contact_dynamics;
+pub mod crba;
+pub mod data;
+pub mod error;
+pub mod frames;
+pub mod impulse_dynamics;
+pub mod jacobian;
+pub mod joint_configuration;
+pub mod kinematics;
+mod linalg;
+pub mod model;
+pub mod rnea;
+pub mod spatial;
+pub mod urdf;
+
+pub use aba::{DynamicsStatus, aba, aba_fext};
+pub use center_of_mass::{
+    center_of_mass, center_of_mass_acc, center_of_mass_vel, jacobian_center_of_mass,
+};
+pub use contact_dynamics::{Baumgarte, contact_dynamics};
+pub use crba::{compute_minverse, crba, crba_from_kinematics};
+pub use data::Data;
+pub use error::{ModelError, UrdfError};
+pub use frames::{
+    ReferenceFrame, frame_acceleration, frame_classical_acceleration, frame_velocity,
+    update_frame_placement, update_frame_placements,
+};
+pub use impulse_dynamics::impulse_dynamics;
+pub use jacobian::{
+    compute_frame_jacobian, compute_joint_jacobians, compute_joint_jacobians_time_variation,
+    frame_jacobian, frame_jacobian_time_variation, joint_jacobian, joint_jacobian_time_variation,
+    update_joint_jacobians,
+};
+pub use joint_configuration::{
+    ArgumentPosition, d_difference, d_integrate, d_integrate_transport,
+    d_integrate_transport_in_place, difference, integrate, interpolate, is_normalized, neutral,
+    normalize, random_configuration, random_configuration_within,
+};
+pub use kinematics::{forward_kinematics, forward_kinematics_acc, forward_kinematics_vel};
+pub use model::{Axis, Frame, FrameIndex, FrameKind, JointIndex, JointKind, JointModel, Model};
+pub use rnea::{
+    compute_generalized_gravity, frame_force_to_joint, non_linear_effects, rnea, rnea_fext,
+    rnea_frame_forces,
+};
+pub use spatial::{Force, Inertia, Mat3, Mat6, Motion, Quat, SE3, Vec3};
+pub use urdf::RootJoint;

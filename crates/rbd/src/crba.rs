@@ -1,0 +1,81 @@
+//! Composite rigid-body algorithm: the joint-space inertia matrix `M(q)`.
+
+use crate::check_sizes;
+use crate::data::Data;
+use crate::jacobian::update_joint_jacobians;
+use crate::kinematics::forward_kinematics;
+use crate::linalg;
+use crate::model::Model;
+use faer::Mat;
+
+/// CRBA on already computed kinematics (`data.omi` and `data.j`). Fills `data.oycrb`,
+/// `data.crba_f` and the full symmetric `data.m`.
+pub fn crba_from_kinematics(model: &Model, data: &mut Data) {
+    let n = model.njoints;
+    for i in 1..n {
+        data.oycrb[i] = data.omi[i].act_inertia(&model.inertias[i]);
+    }
+    let m = &mut data.m;
+    for i in (1..n).rev() {
+        let jm = &model.joints[i];
+        let y = data.oycrb[i];
+        for d in jm.idx_v..jm.idx_v + jm.nv() {
+            // World-frame CRBA: M[e, d] = J[e]ᵀ (oYcrb[i] J[d]) for every dof e supporting i.
+            let f = y.mul_motion(&data.j[d]);
+            data.crba_f[d] = f;
+            let mut k = i;
+            while k > 0 {
+                let jk = &model.joints[k];
+                for e in jk.idx_v..jk.idx_v + jk.nv() {
+                    let x = data.j[e].dot(&f);
+                    m[(e, d)] = x;
+                    m[(d, e)] = x;
+                }
+                k = model.parents[k];
+            }
+        }
+        let p = model.parents[i];
+        if p > 0 {
+            data.oycrb[p] = data.oycrb[p].add(&y);
+        }
+    }
+}
+
+/// Joint-space inertia matrix `M(q)`, full symmetric; returns `data.m`.
+///
+/// Also fills `limi, omi, j, oycrb, crba_f`. Entries of dofs on different branches are zero.
+#[track_caller]
+pub fn crba<'d>(model: &Model, data: &'d mut Data, q: &[f64]) -> &'d Mat<f64> {
+    check_sizes!(model, data, q => model.nq);
+    forward_kinematics(model, data, q);
+    update_joint_jacobians(model, data);
+    // Off-support entries are never written, so clear them once per call.
+    data.m.fill(0.0);
+    crba_from_kinematics(model, data);
+    &data.m
+}
+
+/// Inverse of the mass matrix into `data.minv` (via CRBA and a Cholesky factorization).
+/// Returns `Err(index)` if `M` is not positive definite at pivot `index`.
+#[doc(alias = "computeMinverse")]
+#[track_caller]
+pub fn compute_minverse<'d>(
+    model: &Model,
+    data: &'d mut Data,
+    q: &[f64],
+) -> Result<&'d Mat<f64>, usize> {
+    crba(model, data, q);
+    let nv = model.nv;
+    linalg::copy_lower(&data.m, &mut data.m_chol);
+    linalg::cholesky_in_place(&mut data.m_chol, nv)?;
+    for c in 0..nv {
+        let x = &mut data.tmp_nv;
+        x.iter_mut().for_each(|v| *v = 0.0);
+        x[c] = 1.0;
+        linalg::cholesky_solve(&data.m_chol, nv, x);
+        for r in 0..nv {
+            data.minv[(r, c)] = x[r];
+        }
+    }
+    Ok(&data.minv)
+}

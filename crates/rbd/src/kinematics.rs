@@ -1,0 +1,94 @@
+//! Forward kinematics: placements, velocities and accelerations of every joint.
+
+use crate::check_sizes;
+use crate::data::Data;
+use crate::model::{JointKind, JointModel, Model};
+use crate::spatial::{Motion, Vec3};
+
+/// `S · x` for the joint's slice of a tangent vector `x` (joint velocity or acceleration).
+#[inline(always)]
+pub(crate) fn joint_motion(jm: &JointModel, x: &[f64]) -> Motion {
+    let xv = &x[jm.idx_v..];
+    match jm.kind {
+        JointKind::FreeFlyer => Motion::from_slice(&xv[0..6]),
+        JointKind::Revolute(ax) | JointKind::RevoluteUnbounded(ax) => {
+            Motion::new(Vec3::ZERO, ax.vec() * xv[0])
+        }
+        JointKind::Prismatic(ax) => Motion::new(ax.vec() * xv[0], Vec3::ZERO),
+    }
+}
+
+/// Placements `liMi`, `oMi` of every joint.
+///
+/// # Panics
+/// On size mismatch of `q` or `data`.
+#[doc(alias = "forwardKinematics")]
+#[track_caller]
+pub fn forward_kinematics(model: &Model, data: &mut Data, q: &[f64]) {
+    check_sizes!(model, data, q => model.nq);
+    for i in 1..model.njoints {
+        let limi = model.joints[i].placed_transform(&model.joint_placements[i], q);
+        let p = model.parents[i];
+        data.omi[i] = if p == 0 {
+            limi
+        } else {
+            data.omi[p].compose(&limi)
+        };
+        data.limi[i] = limi;
+    }
+}
+
+/// Placements and local spatial velocities `v[i]`.
+#[doc(alias = "forwardKinematics")]
+#[track_caller]
+pub fn forward_kinematics_vel(model: &Model, data: &mut Data, q: &[f64], v: &[f64]) {
+    check_sizes!(model, data, q => model.nq, v => model.nv);
+    data.v[0] = Motion::ZERO;
+    for i in 1..model.njoints {
+        let jm = &model.joints[i];
+        let limi = jm.placed_transform(&model.joint_placements[i], q);
+        let p = model.parents[i];
+        data.omi[i] = if p == 0 {
+            limi
+        } else {
+            data.omi[p].compose(&limi)
+        };
+        let vj = joint_motion(jm, v);
+        data.v[i] = if p == 0 {
+            vj
+        } else {
+            limi.act_inv_motion(&data.v[p]) + vj
+        };
+        data.limi[i] = limi;
+    }
+}
+
+/// Placements, local spatial velocities `v[i]` and accelerations `a[i]` (without gravity).
+#[doc(alias = "forwardKinematics")]
+#[track_caller]
+pub fn forward_kinematics_acc(model: &Model, data: &mut Data, q: &[f64], v: &[f64], a: &[f64]) {
+    check_sizes!(model, data, q => model.nq, v => model.nv, a => model.nv);
+    data.v[0] = Motion::ZERO;
+    data.a[0] = Motion::ZERO;
+    for i in 1..model.njoints {
+        let jm = &model.joints[i];
+        let limi = jm.placed_transform(&model.joint_placements[i], q);
+        let p = model.parents[i];
+        data.omi[i] = if p == 0 {
+            limi
+        } else {
+            data.omi[p].compose(&limi)
+        };
+        let vj = joint_motion(jm, v);
+        let aj = joint_motion(jm, a);
+        if p == 0 {
+            data.v[i] = vj;
+            data.a[i] = aj;
+        } else {
+            let vi = limi.act_inv_motion(&data.v[p]) + vj;
+            data.a[i] = limi.act_inv_motion(&data.a[p]) + aj + vi.cross(&vj);
+            data.v[i] = vi;
+        }
+        data.limi[i] = limi;
+    }
+}
