@@ -33,13 +33,43 @@ fn bench_tick(c: &mut Criterion) {
         [true; 4],
     );
     let mut k = 0;
+    let n = data.len();
     c.bench_function("estimation/tick/four_feet_cartesian", |b| {
         b.iter(|| {
-            let s = &data[k % data.len()];
+            // Keep time increasing when the recorded samples wrap around.
+            let s = LowStateSample {
+                stamp: data[k % n].stamp + (k / n) as f64 * n as f64 * 1e-3,
+                ..data[k % n]
+            };
             k += 1;
-            black_box(est.step(black_box(s), None).q[2])
+            black_box(est.step(black_box(&s), None).q[2])
         })
     });
+
+    // The two filter halves alone, four feet active.
+    let mut ekf = est.ekf.clone();
+    c.bench_function("estimation/ekf/propagate_four_feet", |b| {
+        b.iter(|| {
+            ekf.propagate(
+                black_box(V3::new(0.1, -0.2, 0.3)),
+                black_box(V3::new(0.2, 0.1, 9.8)),
+                1e-3,
+                [1.0; 4],
+            )
+        })
+    });
+    let mut ekf = est.ekf.clone();
+    let y = ekf.predicted_foot_base(0);
+    c.bench_function("estimation/ekf/correct_one_foot", |b| {
+        b.iter(|| {
+            let mut e = ekf.clone();
+            black_box(e.correct_foot(0, black_box(y), M3::I * 2.5e-5, 16.3))
+        })
+    });
+    c.bench_function("estimation/ekf/clone_only", |b| {
+        b.iter(|| black_box(ekf.clone()))
+    });
+    ekf.propagate(V3::ZERO, V3::new(0.0, 0.0, 9.81), 1e-3, [1.0; 4]);
 
     // A1 analytic legs at the nominal stand (forces from torques, A1 Jacobians).
     let legs = A1Legs::default();

@@ -314,6 +314,21 @@ impl InEkf {
         self.update(&h, 1, [height - self.feet[j][2], 0.0, 0.0], n, gate)
     }
 
+    /// Error-state indices in use: base, biases and the active foot slots (inactive slots have
+    /// zero rows and columns and are skipped).
+    fn live_indices(&self) -> ([usize; DIM], usize) {
+        let mut idx = [0; DIM];
+        let mut n = 0;
+        for i in 0..DIM {
+            let live = !(9..21).contains(&i) || self.active[(i - 9) / 3];
+            if live {
+                idx[n] = i;
+                n += 1;
+            }
+        }
+        (idx, n)
+    }
+
     /// Generic update with m ≤ 3 rows of H (dense), Joseph-form covariance.
     fn update(
         &mut self,
@@ -323,29 +338,29 @@ impl InEkf {
         n: [[f64; 3]; 3],
         gate: f64,
     ) -> UpdateStatus {
+        let (idx, nl) = self.live_indices();
+        let idx = &idx[..nl];
+        // Non-zero columns of H.
+        let mut hcols = [0usize; DIM];
+        let mut nh = 0;
+        for &c in idx {
+            if (0..m).any(|k| h[k][c] != 0.0) {
+                hcols[nh] = c;
+                nh += 1;
+            }
+        }
+        let hcols = &hcols[..nh];
         // PHᵀ (DIM × m)
         let mut pht = [[0.0; 3]; DIM];
-        for (i, row) in pht.iter_mut().enumerate() {
+        for &i in idx {
             for k in 0..m {
-                let mut s = 0.0;
-                for (c, hc) in h[k].iter().enumerate() {
-                    if *hc != 0.0 {
-                        s += self.cov[i][c] * hc;
-                    }
-                }
-                row[k] = s;
+                pht[i][k] = hcols.iter().map(|&c| self.cov[i][c] * h[k][c]).sum();
             }
         }
         let mut s = [[0.0; 3]; 3];
         for a in 0..m {
             for b in 0..m {
-                let mut acc = n[a][b];
-                for (c, hc) in h[a].iter().enumerate() {
-                    if *hc != 0.0 {
-                        acc += hc * pht[c][b];
-                    }
-                }
-                s[a][b] = acc;
+                s[a][b] = n[a][b] + hcols.iter().map(|&c| h[a][c] * pht[c][b]).sum::<f64>();
             }
         }
         let Some(sinv) = spd_inverse(s, m) else {
@@ -363,36 +378,31 @@ impl InEkf {
         if nis > gate {
             return UpdateStatus::Gated { nis };
         }
-        // K = PHᵀ S⁻¹, δ = K z
+        // K = PHᵀ S⁻¹, δ = K z, and K S for the Joseph form.
         let mut kg = [[0.0; 3]; DIM];
-        let mut delta = [0.0; DIM];
-        for i in 0..DIM {
-            for b in 0..m {
-                let mut acc = 0.0;
-                for a in 0..m {
-                    acc += pht[i][a] * sinv[a][b];
-                }
-                kg[i][b] = acc;
-            }
-            delta[i] = (0..m).map(|b| kg[i][b] * z[b]).sum();
-        }
-        // Joseph: P − K(PHᵀ)ᵀ − PHᵀKᵀ + K S Kᵀ
         let mut ks = [[0.0; 3]; DIM];
-        for i in 0..DIM {
+        let mut delta = [0.0; DIM];
+        for &i in idx {
+            for b in 0..m {
+                kg[i][b] = (0..m).map(|a| pht[i][a] * sinv[a][b]).sum();
+            }
             for b in 0..m {
                 ks[i][b] = (0..m).map(|a| kg[i][a] * s[a][b]).sum();
             }
+            delta[i] = (0..m).map(|b| kg[i][b] * z[b]).sum();
         }
-        for i in 0..DIM {
-            for c in 0..DIM {
+        // Joseph: P − K(PHᵀ)ᵀ − PHᵀKᵀ + K S Kᵀ, upper triangle then mirrored.
+        for (u, &i) in idx.iter().enumerate() {
+            for &c in &idx[u..] {
                 let mut acc = 0.0;
                 for a in 0..m {
-                    acc += -kg[i][a] * pht[c][a] - pht[i][a] * kg[c][a] + ks[i][a] * kg[c][a];
+                    acc += (ks[i][a] - pht[i][a]) * kg[c][a] - kg[i][a] * pht[c][a];
                 }
-                self.cov[i][c] += acc;
+                let v = self.cov[i][c] + acc;
+                self.cov[i][c] = v;
+                self.cov[c][i] = v;
             }
         }
-        self.symmetrize();
         self.retract(&delta);
         UpdateStatus::Applied { nis }
     }
