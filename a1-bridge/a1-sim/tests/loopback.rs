@@ -169,3 +169,66 @@ fn stands_two_seconds_over_udp_lockstep() {
     assert_eq!(clean.states, garbage.states);
     assert_eq!(clean.truth, garbage.truth);
 }
+
+#[test]
+fn realtime_mode_streams_states_to_the_last_client() {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_a1-sim"))
+        .args([
+            "--bind",
+            "127.0.0.1:0",
+            "--mode",
+            "realtime",
+            "--rate",
+            "500",
+            "--duration",
+            "0.5",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("spawn a1-sim");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let addr: SocketAddr = line.split_whitespace().nth(3).unwrap().parse().unwrap();
+    let client = UdpSocket::bind("127.0.0.1:0").unwrap();
+    client.connect(addr).unwrap();
+    // Nothing is sent before the first valid command.
+    client
+        .set_read_timeout(Some(Duration::from_millis(50)))
+        .unwrap();
+    let mut buf = [0u8; 2048];
+    assert!(client.recv(&mut buf).is_err(), "state before any command");
+    let cmd = stand_cmd();
+    client.send(&cmd).unwrap();
+    client
+        .set_read_timeout(Some(Duration::from_secs(2)))
+        .unwrap();
+    let mut ticks = Vec::new();
+    // Keep commanding (one command per received state) until the simulator stops sending.
+    while let Ok(n) = client.recv(&mut buf) {
+        let s = LowState::decode(&buf[..n]).expect("valid LowState");
+        ticks.push(s.tick);
+        let _ = client.send(&cmd);
+        client
+            .set_read_timeout(Some(Duration::from_millis(500)))
+            .unwrap();
+    }
+    assert!(child.wait().unwrap().success());
+    // Wall-clock pacing: on a loaded machine states may be fewer, never off-grid or out of order.
+    assert!(ticks.len() >= 50, "only {} states", ticks.len());
+    assert!(
+        ticks.windows(2).all(|w| w[1] > w[0]),
+        "ticks not increasing"
+    );
+    assert!(
+        ticks.iter().all(|t| t % 2000 == 0),
+        "tick off the 2 ms grid"
+    );
+    assert!(
+        *ticks.last().unwrap() >= 490_000,
+        "last tick {}",
+        ticks.last().unwrap()
+    );
+}

@@ -139,3 +139,40 @@ fn runs_are_deterministic() {
     assert_eq!(a.q.map(f64::to_bits), b.q.map(f64::to_bits));
     assert_eq!(a.v.map(f64::to_bits), b.v.map(f64::to_bits));
 }
+
+/// On-CPU time of this thread, ns (from schedstat, so it excludes time the scheduler gave to others).
+fn thread_cpu_ns() -> u64 {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").expect("schedstat");
+    s.split_whitespace().next().unwrap().parse().unwrap()
+}
+
+/// Cost study, not a timed test: `cargo test -p kairos-sim --release --test stand -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn cpu_time_per_simulated_second() {
+    for (label, read) in [("step only", false), ("step + full read-out", true)] {
+        let mut sim = standing(SimSettings::default());
+        sim.step(100);
+        let mut runs = Vec::new();
+        for _ in 0..5 {
+            let c0 = thread_cpu_ns();
+            let w0 = std::time::Instant::now();
+            for _ in 0..10_000 {
+                sim.step(1);
+                if read {
+                    std::hint::black_box((sim.state(), sim.sensors()));
+                }
+            }
+            runs.push((
+                1e-9 * (thread_cpu_ns() - c0) as f64 / 10.0,
+                w0.elapsed().as_secs_f64() / 10.0,
+            ));
+        }
+        eprintln!(
+            "{label}: CPU s per simulated s {:?}",
+            runs.iter()
+                .map(|r| format!("{:.4} (wall {:.4})", r.0, r.1))
+                .collect::<Vec<_>>()
+        );
+    }
+}
