@@ -4,7 +4,7 @@ use crate::check_sizes;
 use crate::data::Data;
 use crate::kinematics::joint_motion;
 use crate::linalg;
-use crate::model::{JointKind, Model};
+use crate::model::{Axis, JointKind, Model};
 use crate::spatial::{Force, Mat6, Motion};
 
 /// Status of a dynamics solve.
@@ -90,7 +90,22 @@ fn aba_impl<const FEXT: bool>(
             _ => {
                 let s = model.motion_subspace[iv];
                 let ia = &data.yaba[i];
-                let u = ia.mul_motion(&s);
+                // Aligned axes: U is a column of Ia (a 6-vector read instead of a 6×6 product).
+                let u = match jm.kind {
+                    JointKind::Revolute(Axis::X) | JointKind::RevoluteUnbounded(Axis::X) => {
+                        col6(ia, 3)
+                    }
+                    JointKind::Revolute(Axis::Y) | JointKind::RevoluteUnbounded(Axis::Y) => {
+                        col6(ia, 4)
+                    }
+                    JointKind::Revolute(Axis::Z) | JointKind::RevoluteUnbounded(Axis::Z) => {
+                        col6(ia, 5)
+                    }
+                    JointKind::Prismatic(Axis::X) => col6(ia, 0),
+                    JointKind::Prismatic(Axis::Y) => col6(ia, 1),
+                    JointKind::Prismatic(Axis::Z) => col6(ia, 2),
+                    _ => ia.mul_motion(&s),
+                };
                 let d = s.dot(&u);
                 if !(d > 0.0) {
                     return DynamicsStatus::MassMatrixNotPositiveDefinite { dof: iv };
@@ -152,6 +167,12 @@ fn aba_impl<const FEXT: bool>(
         }
     }
     DynamicsStatus::Success
+}
+
+#[inline(always)]
+fn col6(a: &Mat6, c: usize) -> Force {
+    let m = &a.0;
+    Force::from_slice(&[m[0][c], m[1][c], m[2][c], m[3][c], m[4][c], m[5][c]])
 }
 
 #[inline(always)]
