@@ -17,3 +17,14 @@ pub mod ipm;
 pub mod lq;
 pub mod riccati;
 pub mod sto;
+
+// Stage side (problem description, stages, solver).
+pub mod contact;
+pub mod dense;
+pub mod grid;
+pub mod rbd_robot;
+pub mod robot;
+pub mod settings;
+pub mod solver;
+pub mod stage;
+pub mod status;

@@ -1,0 +1,523 @@
+#![allow(missing_docs)]
+//! The OCP solver: primal-dual interior point with Riccati Newton steps over
+//! the stages of a [`TimeDiscretization`].
+//!
+//! One iteration: evaluate and condense every grid (stage-parallel on the
+//! fixed worker pool), Riccati backward/forward pass, expand the directions
+//! per grid (parallel), fraction-to-boundary step sizes, optional filter line
+//! search (offline), update. The KKT error is that of robotoc-notes §2.8,
+//! evaluated at the iterate before its step; `solve` stops when it is below
+//! `kkt_tol`, so the reported error is that of the returned iterate.
+
+use crate::contact::ContactSequence;
+use crate::grid::{GridError, StageKind, TimeDiscretization};
+use crate::lq::{GridKind, LqDims, LqError, LqProblem, LqSolution};
+use crate::riccati::{RiccatiSettings, RiccatiSolver};
+use crate::robot::RobotModel;
+use crate::settings::{BarrierMode, LineSearchMode, OcpSettings, SettingsError, SolverSettings};
+use crate::stage::{StageData, StageDirection, StageEval, StageModel, StageSolution};
+use crate::status::{SolveStatus, SolverStats};
+use kairos_rt::pool::{PoolSettings, WorkerPool};
+use std::time::Instant;
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum SetupError {
+    #[error(transparent)]
+    Settings(#[from] SettingsError),
+    #[error(transparent)]
+    Grid(#[from] GridError),
+    #[error(transparent)]
+    Lq(#[from] LqError),
+    #[error("worker pool: {0}")]
+    Pool(String),
+    #[error("initial configuration has length {len}, expected nq = {nq}")]
+    InitialState { len: usize, nq: usize },
+}
+
+/// Raw pointer that may cross threads; each task touches only its own index.
+struct Shared<T>(*mut T);
+unsafe impl<T: Send> Sync for Shared<T> {}
+unsafe impl<T: Send> Send for Shared<T> {}
+impl<T> Shared<T> {
+    /// # Safety
+    /// No two live references to the same index.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn get(&self, i: usize) -> &mut T {
+        unsafe { &mut *self.0.add(i) }
+    }
+}
+
+pub struct OcpSolver<R: RobotModel> {
+    pub model: StageModel<R>,
+    settings: SolverSettings,
+    cs: ContactSequence,
+    td: TimeDiscretization,
+    sols: Vec<StageSolution>,
+    trial: Vec<StageSolution>,
+    dirs: Vec<StageDirection>,
+    datas: Vec<StageData<R::Data>>,
+    evals: Vec<StageEval>,
+    steps: Vec<(f64, f64)>,
+    lq: LqProblem,
+    lqsol: LqSolution,
+    riccati: RiccatiSolver,
+    kinds: Vec<GridKind>,
+    pool: WorkerPool,
+    q0: Vec<f64>,
+    v0: Vec<f64>,
+    tmp_q: Vec<f64>,
+    tmp_v: Vec<f64>,
+    filter: Vec<(f64, f64)>,
+    stats: SolverStats,
+}
+
+impl<R: RobotModel> OcpSolver<R>
+where
+    R::Data: Send,
+{
+    /// Preallocates the horizon for `ocp.n_grids` nominal grids and `ocp.max_events` events.
+    pub fn new(
+        robot: R,
+        ocp: OcpSettings,
+        settings: SolverSettings,
+        cs: ContactSequence,
+        q_init: &[f64],
+    ) -> Result<Self, SetupError> {
+        settings.validate()?;
+        let (nq, nv, nu) = (robot.nq(), robot.nv(), robot.nu());
+        ocp.validate(nq, nv, nu)?;
+        if q_init.len() != nq {
+            return Err(SetupError::InitialState {
+                len: q_init.len(),
+                nq,
+            });
+        }
+        let max_events = ocp.max_events;
+        let mut td = TimeDiscretization::new(ocp.horizon, ocp.n_grids, max_events)?;
+        td.discretize(&cs, 0.0)?;
+        let cap = TimeDiscretization::capacity_for(ocp.n_grids, max_events);
+        let n_contacts = robot.n_contacts();
+        let model = StageModel::new(robot, ocp, settings.fd_step, settings.barrier, q_init);
+        let dims = LqDims {
+            nx: 2 * nv,
+            nu,
+            nc_max: (3 * n_contacts).min(nu),
+            max_grids: cap,
+            max_events,
+        };
+        let lq = LqProblem::new(dims)?;
+        let lqsol = LqSolution::new(&dims);
+        let riccati = RiccatiSolver::new(&lq, RiccatiSettings::default())
+            .map_err(|e| SetupError::Pool(e.to_string()))?;
+        let pool = WorkerPool::new(&PoolSettings {
+            n_threads: settings.n_threads,
+            ..Default::default()
+        })
+        .map_err(|e| SetupError::Pool(e.to_string()))?;
+        let mk_sol = || StageSolution::new(nq, nv, nu, model.nf_max, model.ng_max);
+        let mut s = Self {
+            sols: (0..cap).map(|_| mk_sol()).collect(),
+            trial: (0..cap).map(|_| mk_sol()).collect(),
+            dirs: (0..cap)
+                .map(|_| StageDirection::new(model.nz_max, nv, model.nf_max, model.ng_max))
+                .collect(),
+            datas: (0..cap).map(|_| model.new_data()).collect(),
+            evals: vec![StageEval::default(); cap],
+            steps: vec![(1.0, 1.0); cap],
+            kinds: Vec::with_capacity(cap),
+            q0: q_init.to_vec(),
+            v0: vec![0.0; nv],
+            tmp_q: vec![0.0; nq],
+            tmp_v: vec![0.0; nv],
+            filter: Vec::with_capacity(settings.max_iter + 1),
+            stats: SolverStats::with_capacity(settings.max_iter + 1),
+            model,
+            settings,
+            cs,
+            td,
+            lq,
+            lqsol,
+            riccati,
+            pool,
+        };
+        s.set_structure()?;
+        let v0 = vec![0.0; nv];
+        s.init_solution(q_init, &v0);
+        Ok(s)
+    }
+
+    fn set_structure(&mut self) -> Result<(), LqError> {
+        self.kinds.clear();
+        let g = self.td.grids();
+        for i in 0..g.len() {
+            self.kinds
+                .push(crate::stage::StageLayout::lq_kind(&g[i], g.get(i + 1)));
+        }
+        self.lq.set_structure(&self.kinds)?;
+        for e in 0..self.lq.num_events() {
+            self.lq.events[e].optimized = false;
+        }
+        Ok(())
+    }
+
+    pub fn grids(&self) -> &TimeDiscretization {
+        &self.td
+    }
+    pub fn contact_sequence(&self) -> &ContactSequence {
+        &self.cs
+    }
+    pub fn solution(&self, i: usize) -> &StageSolution {
+        &self.sols[i]
+    }
+    pub fn solution_mut(&mut self, i: usize) -> &mut StageSolution {
+        &mut self.sols[i]
+    }
+    pub fn stats(&self) -> &SolverStats {
+        &self.stats
+    }
+    pub fn settings(&self) -> &SolverSettings {
+        &self.settings
+    }
+    pub fn lq(&self) -> &LqProblem {
+        &self.lq
+    }
+    pub fn lq_solution(&self) -> &LqSolution {
+        &self.lqsol
+    }
+    pub fn direction(&self, i: usize) -> &StageDirection {
+        &self.dirs[i]
+    }
+    pub fn stage_data(&self, i: usize) -> &StageData<R::Data> {
+        &self.datas[i]
+    }
+    pub fn n_grids(&self) -> usize {
+        self.td.len()
+    }
+
+    /// Constant initial guess: every grid at (q, v), forces sharing the weight
+    /// equally among the active contacts, zero multipliers; IPM slacks and duals
+    /// from the constraint values.
+    pub fn init_solution(&mut self, q: &[f64], v: &[f64]) {
+        let n = self.td.len();
+        let nv = self.model.nv;
+        for i in 0..n {
+            let g = *self.td.grid(i);
+            let l = self.model.layout(&g, &self.cs);
+            let s = &mut self.sols[i];
+            s.q.copy_from_slice(q);
+            s.v.copy_from_slice(v);
+            s.u.fill(0.0);
+            s.w.fill(0.0);
+            s.lam.fill(0.0);
+            s.nu_eq.fill(0.0);
+            s.xi.fill(0.0);
+            if g.kind != StageKind::Impact {
+                let nc = l.mask.count();
+                if nc > 0 {
+                    let fz = self.model.total_weight() / nc as f64;
+                    for k in 0..nc {
+                        s.w[nv + 3 * k + 2] = fz;
+                    }
+                }
+            }
+        }
+        self.q0.copy_from_slice(q);
+        self.v0.copy_from_slice(v);
+        self.init_ipm();
+    }
+
+    /// Re-initializes slacks and duals from the current primal iterate.
+    pub fn init_ipm(&mut self) {
+        let n = self.td.len();
+        for i in 0..n {
+            let g = *self.td.grid(i);
+            let (a, b) = self.sols.split_at_mut(i + 1);
+            let next = if g.kind == StageKind::Terminal {
+                None
+            } else {
+                b.first()
+            };
+            self.model
+                .init_ipm(&mut self.datas[i], &g, &self.cs, &mut a[i], next);
+        }
+        self.filter.clear();
+    }
+
+    /// Stage-parallel evaluation and condensing of every grid; returns the KKT error.
+    pub fn evaluate(&mut self) -> Result<f64, SolveStatus> {
+        let n = self.td.len();
+        let nv = self.model.nv;
+        // dx0 = [q_meas ⊖ q_0, v_meas − v_0]: exact for the initial condition.
+        self.model
+            .robot
+            .difference(&self.sols[0].q, &self.q0, &mut self.tmp_v);
+        for j in 0..nv {
+            self.lq.dx0[j] = self.tmp_v[j];
+            self.lq.dx0[nv + j] = self.v0[j] - self.sols[0].v[j];
+        }
+        let datas = Shared(self.datas.as_mut_ptr());
+        let lqg = Shared(self.lq.grids.as_mut_ptr());
+        let evals = Shared(self.evals.as_mut_ptr());
+        let fail = std::sync::atomic::AtomicUsize::new(usize::MAX);
+        {
+            let (model, td, cs, sols) = (&self.model, &self.td, &self.cs, &self.sols);
+            let task = |i: usize| {
+                let g = td.grid(i);
+                let next = if g.kind == StageKind::Terminal {
+                    None
+                } else {
+                    sols.get(i + 1)
+                };
+                // SAFETY: task i alone touches index i of each array.
+                let (d, lg, ev) = unsafe { (datas.get(i), lqg.get(i), evals.get(i)) };
+                match model.eval(d, g, cs, &sols[i], next, lg) {
+                    Ok(e) => *ev = e,
+                    Err(_) => {
+                        fail.fetch_min(i, std::sync::atomic::Ordering::Relaxed);
+                    }
+                }
+            };
+            self.pool.run(n, &task);
+        }
+        if fail.load(std::sync::atomic::Ordering::Relaxed) != usize::MAX {
+            return Err(SolveStatus::NumericalError);
+        }
+        let mut kkt = (0..2 * nv)
+            .map(|j| self.lq.dx0[j] * self.lq.dx0[j])
+            .sum::<f64>();
+        for e in &self.evals[..n] {
+            kkt += e.kkt_sq;
+        }
+        let kkt = kkt.sqrt();
+        if !kkt.is_finite() {
+            return Err(SolveStatus::NumericalError);
+        }
+        Ok(kkt)
+    }
+
+    /// Riccati pass on the condensed LQ problem.
+    fn riccati(&mut self) -> Result<(), SolveStatus> {
+        match self.riccati.solve(&self.lq, 0.0, &mut self.lqsol) {
+            Ok(st) if st.is_solved() => Ok(()),
+            _ => Err(SolveStatus::NumericalError),
+        }
+    }
+
+    /// Expands the Newton direction on every grid; returns the fraction-to-boundary steps.
+    fn expand(&mut self) -> (f64, f64) {
+        let n = self.td.len();
+        let nx = 2 * self.model.nv;
+        let tau = self.settings.fraction_to_boundary;
+        let datas = Shared(self.datas.as_mut_ptr());
+        let dirs = Shared(self.dirs.as_mut_ptr());
+        let steps = Shared(self.steps.as_mut_ptr());
+        {
+            let (model, sols, lqsol, lq) = (&self.model, &self.sols, &self.lqsol, &self.lq);
+            let task = |i: usize| {
+                // SAFETY: task i alone touches index i.
+                let (d, dir, st) = unsafe { (datas.get(i), dirs.get(i), steps.get(i)) };
+                let l = d.layout;
+                for j in 0..nx {
+                    dir.dz[j] = lqsol.dx[i][j];
+                    dir.dlam[j] = lqsol.dlmd[i][j];
+                }
+                for j in 0..l.nu {
+                    dir.dz[nx + j] = lqsol.du[i][j];
+                }
+                for j in 0..lq.grids[i].nc {
+                    dir.dxi[j] = lqsol.dnu[i][j];
+                }
+                let dl_next = if l.has_dyn {
+                    Some(
+                        lqsol.dlmd[i + 1]
+                            .as_ref()
+                            .try_as_col_major()
+                            .unwrap()
+                            .as_slice(),
+                    )
+                } else {
+                    None
+                };
+                *st = model.expand(d, &sols[i], dl_next, dir, tau);
+            };
+            self.pool.run(n, &task);
+        }
+        self.steps[..n]
+            .iter()
+            .fold((1.0f64, 1.0f64), |(a, b), &(p, d)| (a.min(p), b.min(d)))
+    }
+
+    fn apply(&mut self, ap: f64, ad: f64) {
+        let n = self.td.len();
+        for i in 0..n {
+            let l = self.datas[i].layout;
+            self.model.update(
+                &l,
+                &mut self.sols[i],
+                &self.dirs[i],
+                ap,
+                ad,
+                &mut self.tmp_q,
+                &mut self.tmp_v,
+            );
+        }
+    }
+
+    /// Total (cost + barrier, violation) of the current iterate.
+    fn merit(&mut self, trial: bool) -> (f64, f64) {
+        let n = self.td.len();
+        let (mut c, mut v) = (0.0, 0.0);
+        for i in 0..n {
+            let g = *self.td.grid(i);
+            let sols = if trial { &self.trial } else { &self.sols };
+            let next = if g.kind == StageKind::Terminal {
+                None
+            } else {
+                sols.get(i + 1)
+            };
+            let (ci, vi) = self
+                .model
+                .merit(&mut self.datas[i], &g, &self.cs, &sols[i], next);
+            c += ci;
+            v += vi;
+        }
+        (c, v)
+    }
+
+    /// Filter backtracking (offline): shrink the primal step until the trial
+    /// point improves cost or violation against every filter entry.
+    fn line_search(&mut self, ap: f64, ad: f64) -> Option<f64> {
+        let n = self.td.len();
+        if self.filter.is_empty() {
+            let m = self.merit(false);
+            self.filter.push(m);
+        }
+        let margin = self.settings.filter_margin;
+        let mut alpha = ap;
+        loop {
+            for i in 0..n {
+                self.trial[i].copy_from(&self.sols[i]);
+                let l = self.datas[i].layout;
+                self.model.update(
+                    &l,
+                    &mut self.trial[i],
+                    &self.dirs[i],
+                    alpha,
+                    ad,
+                    &mut self.tmp_q,
+                    &mut self.tmp_v,
+                );
+            }
+            // Layout of the trial evaluation changes `datas[i].layout` only to the same value.
+            let (c, v) = self.merit(true);
+            let ok = self
+                .filter
+                .iter()
+                .all(|&(fc, fv)| c < fc - margin * fv || v < (1.0 - margin) * fv);
+            if ok {
+                if self.filter.len() < self.filter.capacity() {
+                    self.filter.retain(|&(fc, fv)| !(fc >= c && fv >= v));
+                    self.filter.push((c, v));
+                }
+                return Some(alpha);
+            }
+            alpha *= self.settings.step_reduction;
+            if alpha < self.settings.min_step {
+                return None;
+            }
+        }
+    }
+
+    /// Evaluates and computes the Newton direction without applying it; returns
+    /// (KKT error, max primal step, max dual step). For tests and studies.
+    pub fn newton_direction(&mut self) -> Result<(f64, f64, f64), SolveStatus> {
+        let kkt = self.evaluate()?;
+        self.riccati()?;
+        let (ap, ad) = self.expand();
+        Ok((kkt, ap, ad))
+    }
+
+    /// Sets the measured initial state used by the next evaluation.
+    pub fn set_initial_state(&mut self, q: &[f64], v: &[f64]) {
+        self.q0.copy_from_slice(q);
+        self.v0.copy_from_slice(v);
+    }
+
+    /// One Newton iteration; returns the KKT error before the step.
+    pub fn iterate(&mut self) -> Result<f64, SolveStatus> {
+        let t0 = Instant::now();
+        let kkt = self.evaluate()?;
+        let t1 = Instant::now();
+        self.riccati()?;
+        let t2 = Instant::now();
+        let (mut ap, ad) = self.expand();
+        if self.settings.line_search == LineSearchMode::Filter {
+            ap = self
+                .line_search(ap, ad)
+                .ok_or(SolveStatus::LineSearchFailed)?;
+        }
+        self.apply(ap, ad);
+        let t3 = Instant::now();
+        self.stats.times.evaluation += (t1 - t0).as_secs_f64();
+        self.stats.times.riccati += (t2 - t1).as_secs_f64();
+        self.stats.times.step += (t3 - t2).as_secs_f64();
+        self.stats.record(kkt, ap, ad);
+        Ok(kkt)
+    }
+
+    /// Solves from the current iterate with the measured state (q, v) at t = 0 of
+    /// the current discretization. Allocates nothing after the first call.
+    pub fn solve(&mut self, q: &[f64], v: &[f64]) -> SolveStatus {
+        self.q0.copy_from_slice(q);
+        self.v0.copy_from_slice(v);
+        self.stats.reset();
+        let mut mu = self.model.barrier;
+        for _ in 0..self.settings.max_iter {
+            match self.iterate() {
+                Ok(kkt) => {
+                    self.stats.iterations += 1;
+                    self.stats.kkt_error = kkt;
+                    if kkt < self.settings.kkt_tol {
+                        if self.settings.barrier_mode == BarrierMode::Decreasing
+                            && mu > self.settings.barrier_min
+                        {
+                            mu = (mu * self.settings.barrier_decrease_factor)
+                                .max(self.settings.barrier_min);
+                            self.model.set_barrier(mu);
+                            self.filter.clear();
+                            continue;
+                        }
+                        // The step just taken was from a converged point; report that point's error.
+                        self.stats.status = SolveStatus::Solved;
+                        break;
+                    }
+                }
+                Err(st) => {
+                    self.stats.status = st;
+                    return st;
+                }
+            }
+        }
+        // Final KKT error at the returned iterate.
+        match self.evaluate() {
+            Ok(kkt) => {
+                self.stats.kkt_error = kkt;
+                if kkt < self.settings.kkt_tol {
+                    self.stats.status = SolveStatus::Solved;
+                } else if self.stats.status != SolveStatus::Solved {
+                    self.stats.status = SolveStatus::MaxIterations;
+                }
+            }
+            Err(st) => self.stats.status = st,
+        }
+        self.stats.status
+    }
+}
+
+impl<R: RobotModel> StageModel<R> {
+    /// m·|g| of the robot (for the initial force guess).
+    pub fn total_weight(&self) -> f64 {
+        self.robot.total_mass() * 9.81
+    }
+}

@@ -1,0 +1,1179 @@
+#![allow(missing_docs)]
+//! One stage type for every grid; its kind lives in the [`GridInfo`] and the
+//! kind-dependent residuals are chosen in one `match` ([`residuals`]).
+//!
+//! Stage variables `z = [dq, dv, du, dw]` with `w = [a, f]` on intermediate and
+//! lift grids (lifted contact dynamics) and `w = [δv, Λ]` on impact grids.
+//! The equality block `E(z) = [inverse dynamics; contact condition]` is
+//! condensed through its Jacobian in `w` (the matrix [[M, −Jᵀ],[J, 0]]), the
+//! state equation is brought to `dx' = A dx + B du + defect` on the Lie group
+//! by the constraint transformation `−(∂c/∂q')⁻¹` (robotoc-notes §2.3), and the
+//! inequality rows are condensed by the primal-dual interior point method.
+//!
+//! TEMPORARY: all Jacobians come from central finite differences
+//! ([`fd_jacobian`]), perturbing q through ⊕, until the analytical derivatives
+//! of `kairos-rbd` are wired in. The Hessian is Gauss–Newton.
+
+use crate::contact::{ContactMask, ContactSequence, MAX_CONTACTS};
+use crate::dense::{DMat, gemm, gemv, invert};
+use crate::grid::{GridInfo, StageKind};
+use crate::lq::{GridKind, LqGrid};
+use crate::robot::{ContactKinematics, RobotModel};
+use crate::settings::OcpSettings;
+
+/// Sizes and row offsets of one grid's stage.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageLayout {
+    pub nu: usize,
+    /// Force (or impulse) contacts.
+    pub mask: ContactMask,
+    pub nf: usize,
+    pub nw: usize,
+    pub ny: usize,
+    pub nz: usize,
+    /// Switching-constraint rows and their contacts.
+    pub ns: usize,
+    pub switch_mask: ContactMask,
+    pub n_cost: usize,
+    pub n_ineq: usize,
+    pub has_dyn: bool,
+    pub joint_pos: bool,
+    pub joint_vel: bool,
+    pub joint_torque: bool,
+    pub cone: bool,
+}
+
+impl StageLayout {
+    pub fn new(
+        nv: usize,
+        nu: usize,
+        n_frames: usize,
+        com: bool,
+        s: &OcpSettings,
+        g: &GridInfo,
+        cs: &ContactSequence,
+    ) -> Self {
+        let c = &s.constraints;
+        let mut l = StageLayout::default();
+        match g.kind {
+            StageKind::Intermediate | StageKind::Lift => {
+                l.nu = nu;
+                l.mask = cs.phase(g.phase).mask;
+                l.has_dyn = true;
+                l.joint_pos = c.joint_position && g.index >= 2;
+                l.joint_vel = c.joint_velocity && g.index >= 1;
+                l.joint_torque = c.joint_torque;
+                l.cone = c.friction_cone;
+            }
+            StageKind::Impact => {
+                l.mask = cs
+                    .event(g.event.expect("impact grid has an event"))
+                    .impact_mask;
+                l.has_dyn = true;
+                l.cone = c.impulse_friction_cone;
+            }
+            StageKind::Terminal => {}
+        }
+        l.nf = 3 * l.mask.count();
+        l.nw = if g.kind == StageKind::Terminal {
+            0
+        } else {
+            nv + l.nf
+        };
+        l.ny = 2 * nv + l.nu;
+        l.nz = l.ny + l.nw;
+        if let Some(e) = g.switching {
+            l.switch_mask = cs.event(e).impact_mask;
+            l.ns = 3 * l.switch_mask.count();
+        }
+        let extra = 3 * n_frames + if com { 3 } else { 0 };
+        l.n_cost = match g.kind {
+            StageKind::Intermediate | StageKind::Lift => 3 * nv + nu + l.nf,
+            StageKind::Impact => 3 * nv + l.nf,
+            StageKind::Terminal => 2 * nv,
+        } + extra;
+        let nc = l.mask.count();
+        l.n_ineq = 2 * nu * (l.joint_pos as usize + l.joint_vel as usize + l.joint_torque as usize)
+            + if l.cone { 5 * nc } else { 0 };
+        l
+    }
+    #[inline]
+    pub fn row_p(&self) -> usize {
+        self.nw
+    }
+    #[inline]
+    pub fn row_cost(&self) -> usize {
+        self.nw + self.ns
+    }
+    #[inline]
+    pub fn row_ineq(&self) -> usize {
+        self.row_cost() + self.n_cost
+    }
+    #[inline]
+    pub fn row_dyn(&self) -> usize {
+        self.row_ineq() + self.n_ineq
+    }
+    #[inline]
+    pub fn n_rows(&self, nv: usize) -> usize {
+        self.row_dyn() + if self.has_dyn { 2 * nv } else { 0 }
+    }
+    pub fn lq_kind(g: &GridInfo, next: Option<&GridInfo>) -> GridKind {
+        match g.kind {
+            StageKind::Impact => GridKind::Impulse,
+            StageKind::Terminal => GridKind::Terminal,
+            _ if next.is_some_and(|n| n.kind == StageKind::Lift) => GridKind::Lift,
+            _ => GridKind::Intermediate,
+        }
+    }
+}
+
+/// Primal and dual iterate of one grid.
+#[derive(Clone, Debug)]
+pub struct StageSolution {
+    pub q: Vec<f64>,
+    pub v: Vec<f64>,
+    pub u: Vec<f64>,
+    /// [a, f] or [δv, Λ]; forces stacked by the layout's mask.
+    pub w: Vec<f64>,
+    /// Costate of the (transformed) state equation into this grid.
+    pub lam: Vec<f64>,
+    /// Multipliers of E (inverse dynamics, contact condition).
+    pub nu_eq: Vec<f64>,
+    /// Switching-constraint multipliers.
+    pub xi: Vec<f64>,
+    /// Inequality slacks and duals.
+    pub slack: Vec<f64>,
+    pub dual: Vec<f64>,
+}
+
+impl StageSolution {
+    /// Copies `o` without allocating.
+    pub fn copy_from(&mut self, o: &StageSolution) {
+        self.q.copy_from_slice(&o.q);
+        self.v.copy_from_slice(&o.v);
+        self.u.copy_from_slice(&o.u);
+        self.w.copy_from_slice(&o.w);
+        self.lam.copy_from_slice(&o.lam);
+        self.nu_eq.copy_from_slice(&o.nu_eq);
+        self.xi.copy_from_slice(&o.xi);
+        self.slack.copy_from_slice(&o.slack);
+        self.dual.copy_from_slice(&o.dual);
+    }
+
+    pub fn new(nq: usize, nv: usize, nu: usize, nf_max: usize, ng_max: usize) -> Self {
+        Self {
+            q: vec![0.0; nq],
+            v: vec![0.0; nv],
+            u: vec![0.0; nu],
+            w: vec![0.0; nv + nf_max],
+            lam: vec![0.0; 2 * nv],
+            nu_eq: vec![0.0; nv + nf_max],
+            xi: vec![0.0; nf_max],
+            slack: vec![1.0; ng_max],
+            dual: vec![0.0; ng_max],
+        }
+    }
+}
+
+/// Newton direction of one grid.
+#[derive(Clone, Debug)]
+pub struct StageDirection {
+    /// [dq, dv, du, dw].
+    pub dz: Vec<f64>,
+    pub dlam: Vec<f64>,
+    pub dnu_eq: Vec<f64>,
+    pub dxi: Vec<f64>,
+    pub dslack: Vec<f64>,
+    pub ddual: Vec<f64>,
+}
+
+impl StageDirection {
+    pub fn new(nz_max: usize, nv: usize, nf_max: usize, ng_max: usize) -> Self {
+        Self {
+            dz: vec![0.0; nz_max],
+            dlam: vec![0.0; 2 * nv],
+            dnu_eq: vec![0.0; nv + nf_max],
+            dxi: vec![0.0; nf_max],
+            dslack: vec![0.0; ng_max],
+            ddual: vec![0.0; ng_max],
+        }
+    }
+}
+
+/// Scalars of one stage evaluation.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageEval {
+    pub cost: f64,
+    /// −μ Σ ln s.
+    pub barrier: f64,
+    /// Squared KKT residual of this grid.
+    pub kkt_sq: f64,
+    /// l1 norm of the equality and inequality residuals.
+    pub violation: f64,
+}
+
+/// Everything the stages share: the robot, settings, references.
+pub struct StageModel<R: RobotModel> {
+    pub robot: R,
+    pub settings: OcpSettings,
+    pub nq: usize,
+    pub nv: usize,
+    pub nu: usize,
+    pub nf_max: usize,
+    pub ng_max: usize,
+    pub nz_max: usize,
+    pub m_max: usize,
+    pub q_ref: Vec<f64>,
+    pub v_ref: Vec<f64>,
+    pub u_ref: Vec<f64>,
+    pub fd_step: f64,
+    pub barrier: f64,
+    kp: f64,
+    kv: f64,
+    zeros: Vec<f64>,
+}
+
+/// Per-grid work data (own robot scratch, residual stack, Jacobians, condensing).
+pub struct StageData<D> {
+    pub robot: D,
+    pub layout: StageLayout,
+    /// Residual stack and its Jacobian in z.
+    pub r: Vec<f64>,
+    pub jac: DMat,
+    /// ∂c_q/∂q' (for the transformation) and its negative inverse.
+    pub tq: DMat,
+    /// Gauss–Newton Hessian and Lagrangian gradient in z (barrier-condensed).
+    pub h: DMat,
+    /// The cost part of `h` alone (for the uncondensed KKT oracle).
+    pub h_gn: DMat,
+    pub g: Vec<f64>,
+    /// Lagrangian gradient without barrier condensation (for the KKT error).
+    pub g_kkt: Vec<f64>,
+    /// Inverse of E_w.
+    pub ewinv: DMat,
+    /// w = wy·y + w0.
+    pub wy: DMat,
+    pub w0: Vec<f64>,
+    /// Transformed state-equation Jacobian in z and defect.
+    pub afull: DMat,
+    pub defect: Vec<f64>,
+    /// Inequality residual r = g + s and complementarity s∘z − μ.
+    pub ineq_res: Vec<f64>,
+    pub cmpl: Vec<f64>,
+    // scratch
+    pq: Vec<f64>,
+    pv: Vec<f64>,
+    pu: Vec<f64>,
+    pw: Vec<f64>,
+    rp: Vec<f64>,
+    rm: Vec<f64>,
+    tmp_q: Vec<f64>,
+    tmp_v: Vec<f64>,
+    kin: [ContactKinematics; MAX_CONTACTS],
+    m1: DMat,
+    m3: DMat,
+    v1: Vec<f64>,
+    v2: Vec<f64>,
+}
+
+/// Numerical failure in a stage (singular condensing matrix).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct StageFailure {
+    pub grid: usize,
+}
+
+impl<R: RobotModel> StageModel<R> {
+    pub fn new(
+        robot: R,
+        settings: OcpSettings,
+        fd_step: f64,
+        barrier: f64,
+        q_init: &[f64],
+    ) -> Self {
+        let (nq, nv, nu) = (robot.nq(), robot.nv(), robot.nu());
+        let nc = robot.n_contacts();
+        let nf_max = 3 * nc;
+        let ng_max = 6 * nu + 5 * nc;
+        let nz_max = 3 * nv + nu + nf_max;
+        let n_frames = settings.cost.frames.len();
+        let n_cost_max = 3 * nv + nu + nf_max + 3 * n_frames + 3;
+        let m_max = nv + nf_max + nf_max + n_cost_max + ng_max + 2 * nv;
+        let c = &settings.cost;
+        let q_ref = if c.q_ref.is_empty() {
+            q_init.to_vec()
+        } else {
+            c.q_ref.clone()
+        };
+        let v_ref = if c.v_ref.is_empty() {
+            vec![0.0; nv]
+        } else {
+            c.v_ref.clone()
+        };
+        let u_ref = if c.u_ref.is_empty() {
+            vec![0.0; nu]
+        } else {
+            c.u_ref.clone()
+        };
+        let (kp, kv) = settings.contact.gains();
+        Self {
+            robot,
+            settings,
+            nq,
+            nv,
+            nu,
+            nf_max,
+            ng_max,
+            nz_max,
+            m_max,
+            q_ref,
+            v_ref,
+            u_ref,
+            fd_step,
+            barrier,
+            kp,
+            kv,
+            zeros: vec![0.0; nv],
+        }
+    }
+
+    pub fn layout(&self, g: &GridInfo, cs: &ContactSequence) -> StageLayout {
+        StageLayout::new(
+            self.nv,
+            self.nu,
+            self.settings.cost.frames.len(),
+            self.settings.cost.com.is_some(),
+            &self.settings,
+            g,
+            cs,
+        )
+    }
+
+    pub fn new_data(&self) -> StageData<R::Data> {
+        let (nv, nq, nz, m) = (self.nv, self.nq, self.nz_max, self.m_max);
+        let nw = nv + self.nf_max;
+        let ny = 2 * nv + self.nu;
+        StageData {
+            robot: self.robot.new_data(),
+            layout: StageLayout::default(),
+            r: vec![0.0; m],
+            jac: DMat::with_capacity(m, nz),
+            tq: DMat::with_capacity(nv, nv),
+            h: DMat::with_capacity(nz, nz),
+            h_gn: DMat::with_capacity(nz, nz),
+            g: vec![0.0; nz],
+            g_kkt: vec![0.0; nz],
+            ewinv: DMat::with_capacity(nw, nw),
+            wy: DMat::with_capacity(nw, ny),
+            w0: vec![0.0; nw],
+            afull: DMat::with_capacity(2 * nv, nz),
+            defect: vec![0.0; 2 * nv],
+            ineq_res: vec![0.0; self.ng_max],
+            cmpl: vec![0.0; self.ng_max],
+            pq: vec![0.0; nq],
+            pv: vec![0.0; nv],
+            pu: vec![0.0; self.nu],
+            pw: vec![0.0; nw],
+            rp: vec![0.0; m],
+            rm: vec![0.0; m],
+            tmp_q: vec![0.0; nq],
+            tmp_v: vec![0.0; nv],
+            kin: [ContactKinematics::default(); MAX_CONTACTS],
+            m1: DMat::with_capacity(nz.max(m), nz),
+            m3: DMat::with_capacity(nz, nz),
+            v1: vec![0.0; nz.max(m)],
+            v2: vec![0.0; nz.max(m)],
+        }
+    }
+
+    fn weights<'a>(&self, v: &'a [f64]) -> impl Fn(usize) -> f64 + 'a {
+        move |i| if v.is_empty() { 0.0 } else { v[i] }
+    }
+
+    /// The residual stack `[E | P | cost | ineq | dyn]` at a point. The only
+    /// kind-dependent code is the `match` below.
+    #[allow(clippy::too_many_arguments)]
+    pub fn residuals(
+        &self,
+        d: &mut R::Data,
+        kin: &mut [ContactKinematics; MAX_CONTACTS],
+        tmp_q: &mut [f64],
+        tmp_v: &mut [f64],
+        l: &StageLayout,
+        g: &GridInfo,
+        cs: &ContactSequence,
+        q: &[f64],
+        v: &[f64],
+        u: &[f64],
+        w: &[f64],
+        next: Option<(&[f64], &[f64])>,
+        out: &mut [f64],
+    ) {
+        let (nv, nu) = (self.nv, self.nu);
+        let rob = &self.robot;
+        let nw = l.nw;
+        let (acc, f) = (&w[..nv.min(nw)], &w[nv.min(nw)..nw]);
+        // E and dynamics
+        match g.kind {
+            StageKind::Intermediate | StageKind::Lift => {
+                rob.rnea(d, q, v, acc, l.mask, f, true, &mut out[..nv]);
+                for j in 0..nu {
+                    out[nv - nu + j] -= u[j];
+                }
+                rob.contact_kinematics(d, q, v, acc, l.mask, kin);
+                let ph = cs.phase(g.phase);
+                for (k, c) in l.mask.iter().enumerate() {
+                    let kc = &kin[c];
+                    for a in 0..3 {
+                        out[nv + 3 * k + a] = kc.acceleration[a]
+                            + self.kv * kc.velocity[a]
+                            + self.kp * (kc.position[a] - ph.positions[c][a]);
+                    }
+                }
+                let (qn, vn) = next.expect("intermediate grid has a successor");
+                let rd = l.row_dyn();
+                rob.difference(qn, q, &mut out[rd..rd + nv]);
+                for j in 0..nv {
+                    out[rd + j] += g.dt * v[j];
+                    out[rd + nv + j] = v[j] + g.dt * acc[j] - vn[j];
+                }
+            }
+            StageKind::Impact => {
+                tmp_v.fill(0.0);
+                rob.rnea(d, q, tmp_v, acc, l.mask, f, false, &mut out[..nv]);
+                for j in 0..nv {
+                    tmp_v[j] = v[j] + acc[j];
+                }
+                rob.contact_kinematics(d, q, tmp_v, &self.zeros, l.mask, kin);
+                for (k, c) in l.mask.iter().enumerate() {
+                    for a in 0..3 {
+                        out[nv + 3 * k + a] = kin[c].velocity[a];
+                    }
+                }
+                let (qn, vn) = next.expect("impact grid has a successor");
+                let rd = l.row_dyn();
+                rob.difference(qn, q, &mut out[rd..rd + nv]);
+                for j in 0..nv {
+                    out[rd + nv + j] = v[j] + acc[j] - vn[j];
+                }
+            }
+            StageKind::Terminal => {}
+        }
+        // Switching constraint: touch-down feet at their targets after two steps.
+        if let Some(e) = g.switching {
+            let (dt1, dt2) = (g.dt, g.dt_next);
+            for j in 0..nv {
+                tmp_v[j] = (dt1 + dt2) * v[j] + dt1 * dt2 * acc[j];
+            }
+            rob.integrate(q, tmp_v, tmp_q);
+            rob.contact_kinematics(d, tmp_q, &self.zeros, &self.zeros, l.switch_mask, kin);
+            for (k, c) in l.switch_mask.iter().enumerate() {
+                let target = cs.touchdown_position(e, c);
+                for a in 0..3 {
+                    out[l.row_p() + 3 * k + a] = kin[c].position[a] - target[a];
+                }
+            }
+        }
+        // Costs (unweighted residuals; weights applied in `cost_weight`).
+        let mut r = l.row_cost();
+        rob.difference(&self.q_ref, q, &mut out[r..r + nv]);
+        r += nv;
+        for j in 0..nv {
+            out[r + j] = v[j] - self.v_ref[j];
+        }
+        r += nv;
+        match g.kind {
+            StageKind::Intermediate | StageKind::Lift => {
+                out[r..r + nv].copy_from_slice(acc);
+                r += nv;
+                for j in 0..nu {
+                    out[r + j] = u[j] - self.u_ref[j];
+                }
+                r += nu;
+                out[r..r + l.nf].copy_from_slice(f);
+                r += l.nf;
+            }
+            StageKind::Impact => {
+                out[r..r + nv].copy_from_slice(acc);
+                r += nv;
+                out[r..r + l.nf].copy_from_slice(f);
+                r += l.nf;
+            }
+            StageKind::Terminal => {}
+        }
+        for fc in &self.settings.cost.frames {
+            let p = rob.frame_position(d, q, fc.frame);
+            for a in 0..3 {
+                out[r + a] = p[a] - fc.reference[a];
+            }
+            r += 3;
+        }
+        if let Some(c) = &self.settings.cost.com {
+            let p = rob.com(d, q);
+            for a in 0..3 {
+                out[r + a] = p[a] - c.reference[a];
+            }
+            r += 3;
+        }
+        debug_assert_eq!(r, l.row_ineq());
+        // Inequalities g ≤ 0.
+        let nqj = self.nq - nu;
+        let nvj = nv - nu;
+        if l.joint_pos {
+            let (lo, hi) = rob.position_limits();
+            for j in 0..nu {
+                out[r + j] = lo[j] - q[nqj + j];
+                out[r + nu + j] = q[nqj + j] - hi[j];
+            }
+            r += 2 * nu;
+        }
+        if l.joint_vel {
+            let lim = rob.velocity_limits();
+            for j in 0..nu {
+                out[r + j] = -lim[j] - v[nvj + j];
+                out[r + nu + j] = v[nvj + j] - lim[j];
+            }
+            r += 2 * nu;
+        }
+        if l.joint_torque {
+            let lim = rob.effort_limits();
+            for j in 0..nu {
+                out[r + j] = -lim[j] - u[j];
+                out[r + nu + j] = u[j] - lim[j];
+            }
+            r += 2 * nu;
+        }
+        if l.cone {
+            // Kinematics of the force contacts (E above computed them at this q;
+            // the switching constraint may have overwritten other contacts only).
+            if g.switching.is_some() {
+                rob.contact_kinematics(d, q, &self.zeros, &self.zeros, l.mask, kin);
+            }
+            let ph = cs.phase(g.phase);
+            for (k, c) in l.mask.iter().enumerate() {
+                let mu = if g.kind == StageKind::Impact {
+                    cs.phase(g.phase.saturating_sub(1)).friction[c]
+                } else {
+                    ph.friction[c]
+                };
+                let rot = &kin[c].rotation;
+                let fl = &f[3 * k..3 * k + 3];
+                let mut fw = [0.0; 3];
+                for a in 0..3 {
+                    fw[a] = rot[a][0] * fl[0] + rot[a][1] * fl[1] + rot[a][2] * fl[2];
+                }
+                let m = mu / std::f64::consts::SQRT_2;
+                out[r] = -fw[2];
+                out[r + 1] = fw[0] - m * fw[2];
+                out[r + 2] = -fw[0] - m * fw[2];
+                out[r + 3] = fw[1] - m * fw[2];
+                out[r + 4] = -fw[1] - m * fw[2];
+                r += 5;
+            }
+        }
+        debug_assert_eq!(r, l.row_dyn());
+    }
+
+    /// Weight of cost row `k` (relative to `row_cost`), incl. the dt of stage terms.
+    pub fn cost_weight(&self, l: &StageLayout, g: &GridInfo, k: usize) -> f64 {
+        let (nv, nu) = (self.nv, self.nu);
+        let c = &self.settings.cost;
+        let (wq, wv) = match g.kind {
+            StageKind::Terminal => (&c.q_weight_terminal, &c.v_weight_terminal),
+            StageKind::Impact => (&c.q_weight_impact, &c.v_weight_impact),
+            _ => (&c.q_weight, &c.v_weight),
+        };
+        let scale = match g.kind {
+            StageKind::Intermediate | StageKind::Lift => g.dt,
+            _ => 1.0,
+        };
+        let mut k = k;
+        if k < nv {
+            return scale * self.weights(wq)(k);
+        }
+        k -= nv;
+        if k < nv {
+            return scale * self.weights(wv)(k);
+        }
+        k -= nv;
+        match g.kind {
+            StageKind::Intermediate | StageKind::Lift => {
+                if k < nv {
+                    return scale * self.weights(&c.a_weight)(k);
+                }
+                k -= nv;
+                if k < nu {
+                    return scale * self.weights(&c.u_weight)(k);
+                }
+                k -= nu;
+                if k < l.nf {
+                    return scale * c.force_weight;
+                }
+                k -= l.nf;
+            }
+            StageKind::Impact => {
+                if k < nv {
+                    return self.weights(&c.dv_weight_impact)(k);
+                }
+                k -= nv;
+                if k < l.nf {
+                    return c.impulse_weight;
+                }
+                k -= l.nf;
+            }
+            StageKind::Terminal => {}
+        }
+        let fi = k / 3;
+        let a = k % 3;
+        let pick = |w: &[f64; 3], wt: &[f64; 3], wi: &[f64; 3]| match g.kind {
+            StageKind::Terminal => wt[a],
+            StageKind::Impact => wi[a],
+            _ => scale * w[a],
+        };
+        if fi < c.frames.len() {
+            let fc = &c.frames[fi];
+            return pick(&fc.weight, &fc.weight_terminal, &fc.weight_impact);
+        }
+        let cc = c.com.as_ref().expect("row beyond frames is the CoM");
+        pick(&cc.weight, &cc.weight_terminal, &cc.weight_impact)
+    }
+
+    /// Writes the point `z ⊕ h·e_k` into the data's perturbation buffers.
+    fn perturb(
+        &self,
+        dd: &mut StageData<R::Data>,
+        l: &StageLayout,
+        s: &StageSolution,
+        k: usize,
+        h: f64,
+    ) {
+        let nv = self.nv;
+        dd.pq.copy_from_slice(&s.q);
+        dd.pv.copy_from_slice(&s.v);
+        dd.pu.copy_from_slice(&s.u);
+        dd.pw[..l.nw].copy_from_slice(&s.w[..l.nw]);
+        if k >= l.nz {
+            return;
+        }
+        if k < nv {
+            dd.tmp_v.fill(0.0);
+            dd.tmp_v[k] = h;
+            self.robot.integrate(&s.q, &dd.tmp_v, &mut dd.pq);
+        } else if k < 2 * nv {
+            dd.pv[k - nv] += h;
+        } else if k < 2 * nv + l.nu {
+            dd.pu[k - 2 * nv] += h;
+        } else {
+            dd.pw[k - l.ny] += h;
+        }
+    }
+
+    fn eval_point(
+        &self,
+        dd: &mut StageData<R::Data>,
+        l: &StageLayout,
+        g: &GridInfo,
+        cs: &ContactSequence,
+        next: Option<(&[f64], &[f64])>,
+        which: u8,
+    ) {
+        let StageData {
+            robot,
+            kin,
+            tmp_q,
+            tmp_v,
+            pq,
+            pv,
+            pu,
+            pw,
+            r,
+            rp,
+            rm,
+            ..
+        } = dd;
+        let out = match which {
+            0 => r,
+            1 => rp,
+            _ => rm,
+        };
+        self.residuals(
+            robot, kin, tmp_q, tmp_v, l, g, cs, pq, pv, pu, pw, next, out,
+        );
+    }
+
+    /// Residual stack at the iterate and (TEMPORARY) its central-difference Jacobian.
+    pub fn fd_jacobian(
+        &self,
+        dd: &mut StageData<R::Data>,
+        l: &StageLayout,
+        g: &GridInfo,
+        cs: &ContactSequence,
+        s: &StageSolution,
+        next: Option<(&[f64], &[f64])>,
+    ) {
+        let m = l.n_rows(self.nv);
+        let h = self.fd_step;
+        dd.jac.reshape(m, l.nz);
+        self.perturb(dd, l, s, usize::MAX, 0.0);
+        self.eval_point(dd, l, g, cs, next, 0);
+        for k in 0..l.nz {
+            self.perturb(dd, l, s, k, h);
+            self.eval_point(dd, l, g, cs, next, 1);
+            self.perturb(dd, l, s, k, -h);
+            self.eval_point(dd, l, g, cs, next, 2);
+            for i in 0..m {
+                *dd.jac.at_mut(i, k) = (dd.rp[i] - dd.rm[i]) / (2.0 * h);
+            }
+        }
+        // ∂c_q/∂q' for the Lie-group transformation.
+        if let Some((qn, _)) = next {
+            let nv = self.nv;
+            dd.tq.reshape(nv, nv);
+            for k in 0..nv {
+                for sgn in [1.0, -1.0] {
+                    dd.tmp_v.fill(0.0);
+                    dd.tmp_v[k] = sgn * h;
+                    self.robot.integrate(qn, &dd.tmp_v, &mut dd.tmp_q);
+                    let buf = if sgn > 0.0 { &mut dd.rp } else { &mut dd.rm };
+                    self.robot.difference(&dd.tmp_q, &s.q, &mut buf[..nv]);
+                }
+                for i in 0..nv {
+                    *dd.tq.at_mut(i, k) = (dd.rp[i] - dd.rm[i]) / (2.0 * h);
+                }
+            }
+        }
+    }
+
+    /// Evaluates, linearizes and condenses grid `g` into `lq`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn eval(
+        &self,
+        dd: &mut StageData<R::Data>,
+        g: &GridInfo,
+        cs: &ContactSequence,
+        s: &StageSolution,
+        next: Option<&StageSolution>,
+        lq: &mut LqGrid,
+    ) -> Result<StageEval, StageFailure> {
+        let (nv, nu) = (self.nv, self.nu);
+        let nx = 2 * nv;
+        let l = self.layout(g, cs);
+        dd.layout = l;
+        let nxt = next.map(|n| (&n.q[..], &n.v[..]));
+        self.fd_jacobian(dd, &l, g, cs, s, nxt);
+        let (nz, ny, nw) = (l.nz, l.ny, l.nw);
+        let mu = self.barrier;
+        let mut ev = StageEval::default();
+
+        // Gauss–Newton Hessian and Lagrangian gradient in z.
+        dd.h.reshape(nz, nz);
+        dd.g[..nz].fill(0.0);
+        dd.g_kkt[..nz].fill(0.0);
+        let rc = l.row_cost();
+        for k in 0..l.n_cost {
+            let wk = self.cost_weight(&l, g, k);
+            if wk == 0.0 {
+                continue;
+            }
+            let rk = dd.r[rc + k];
+            ev.cost += 0.5 * wk * rk * rk;
+            add_outer(&mut dd.h, dd.jac.row(rc + k), wk);
+            axpy(&mut dd.g[..nz], wk * rk, dd.jac.row(rc + k));
+        }
+        dd.h_gn.copy_from(&dd.h);
+        // Equality multipliers: E, P.
+        for k in 0..nw {
+            axpy(&mut dd.g[..nz], s.nu_eq[k], dd.jac.row(k));
+            ev.kkt_sq += dd.r[k] * dd.r[k];
+            ev.violation += dd.r[k].abs();
+        }
+        for k in 0..l.ns {
+            axpy(&mut dd.g[..nz], s.xi[k], dd.jac.row(l.row_p() + k));
+            let p = dd.r[l.row_p() + k];
+            ev.kkt_sq += p * p;
+            ev.violation += p.abs();
+        }
+        // Transformed dynamics: dx' = afull·z + defect.
+        if l.has_dyn {
+            let rd = l.row_dyn();
+            // tq ← −(∂c_q/∂q')⁻¹
+            invert(&mut dd.tq, &mut dd.m3).map_err(|_| StageFailure { grid: g.index })?;
+            for x in 0..nv * nv {
+                let (i, j) = (x / nv, x % nv);
+                *dd.tq.at_mut(i, j) *= -1.0;
+            }
+            dd.afull.reshape(nx, nz);
+            for i in 0..nv {
+                for j in 0..nz {
+                    let mut a = 0.0;
+                    for k in 0..nv {
+                        a += dd.tq.at(i, k) * dd.jac.at(rd + k, j);
+                    }
+                    *dd.afull.at_mut(i, j) = a;
+                    *dd.afull.at_mut(nv + i, j) = dd.jac.at(rd + nv + i, j);
+                }
+                let mut b = 0.0;
+                for k in 0..nv {
+                    b += dd.tq.at(i, k) * dd.r[rd + k];
+                }
+                dd.defect[i] = b;
+                dd.defect[nv + i] = dd.r[rd + nv + i];
+            }
+            for k in 0..nx {
+                ev.kkt_sq += dd.r[rd + k] * dd.r[rd + k];
+                ev.violation += dd.r[rd + k].abs();
+            }
+            let ln = &next.expect("successor").lam;
+            gemv(&mut dd.v1[..nz], 0.0, 1.0, &dd.afull, true, ln);
+            axpy(&mut dd.g[..nz], 1.0, &dd.v1[..nz]);
+        }
+        for j in 0..nx {
+            dd.g[j] -= s.lam[j];
+        }
+        // Inequalities: condensed barrier terms.
+        let ri = l.row_ineq();
+        for k in 0..l.n_ineq {
+            let (sl, du) = (s.slack[k], s.dual[k]);
+            let gk = dd.r[ri + k];
+            let res = gk + sl;
+            let cm = sl * du - mu;
+            dd.ineq_res[k] = res;
+            dd.cmpl[k] = cm;
+            ev.barrier -= mu * sl.ln();
+            ev.kkt_sq += res * res + cm * cm;
+            ev.violation += res.abs();
+            axpy(&mut dd.g[..nz], du, dd.jac.row(ri + k));
+        }
+        dd.g_kkt[..nz].copy_from_slice(&dd.g[..nz]);
+        for k in 0..l.n_ineq {
+            let (sl, du) = (s.slack[k], s.dual[k]);
+            add_outer(&mut dd.h, dd.jac.row(ri + k), du / sl);
+            axpy(
+                &mut dd.g[..nz],
+                (du * dd.ineq_res[k] - dd.cmpl[k]) / sl,
+                dd.jac.row(ri + k),
+            );
+        }
+        ev.kkt_sq += dd.g_kkt[..nz].iter().map(|x| x * x).sum::<f64>();
+
+        // Condense w: E_w·dw = −(E_y·dy + E).
+        lq.clear();
+        if nw > 0 {
+            dd.ewinv.reshape(nw, nw);
+            for i in 0..nw {
+                for j in 0..nw {
+                    *dd.ewinv.at_mut(i, j) = dd.jac.at(i, ny + j);
+                }
+            }
+            dd.m3.reshape(nw, nw);
+            invert(&mut dd.ewinv, &mut dd.m3).map_err(|_| StageFailure { grid: g.index })?;
+            // wy = −Einv·E_y, w0 = −Einv·E
+            dd.m1.reshape(nw, ny);
+            for i in 0..nw {
+                for j in 0..ny {
+                    *dd.m1.at_mut(i, j) = dd.jac.at(i, j);
+                }
+            }
+            dd.wy.reshape(nw, ny);
+            gemm(&mut dd.wy, 0.0, -1.0, &dd.ewinv, false, &dd.m1, false);
+            gemv(&mut dd.w0[..nw], 0.0, -1.0, &dd.ewinv, false, &dd.r[..nw]);
+        } else {
+            dd.wy.reshape(0, ny);
+        }
+        // T = [I; wy], t = [0; w0]. Condensed Hessian Hyy = Tᵀ H T.
+        // m1 = H·T (nz × ny)
+        dd.m1.reshape(nz, ny);
+        for i in 0..nz {
+            for j in 0..ny {
+                let mut a = dd.h.at(i, j);
+                for k in 0..nw {
+                    a += dd.h.at(i, ny + k) * dd.wy.at(k, j);
+                }
+                *dd.m1.at_mut(i, j) = a;
+            }
+        }
+        // gradient: ly = Tᵀ(g + H t)
+        for i in 0..nz {
+            let mut a = dd.g[i];
+            for k in 0..nw {
+                a += dd.h.at(i, ny + k) * dd.w0[k];
+            }
+            dd.v2[i] = a;
+        }
+        let mut set_q = |i: usize, j: usize, val: f64| {
+            if i < nx && j < nx {
+                lq.qxx[(i, j)] = val;
+            } else if i < nx {
+                lq.qxu[(i, j - nx)] = val;
+            } else if j >= nx {
+                lq.quu[(i - nx, j - nx)] = val;
+            }
+        };
+        for i in 0..ny {
+            for j in i..ny {
+                let mut a = dd.m1.at(i, j);
+                for k in 0..nw {
+                    a += dd.wy.at(k, i) * dd.m1.at(ny + k, j);
+                }
+                set_q(i, j, a);
+                set_q(j, i, a);
+            }
+        }
+        for i in 0..ny {
+            let mut a = dd.v2[i];
+            for k in 0..nw {
+                a += dd.wy.at(k, i) * dd.v2[ny + k];
+            }
+            if i < nx {
+                lq.lx[i] = a;
+            } else {
+                lq.lu[i - nx] = a;
+            }
+        }
+        // Condensed dynamics: [A B] = afull·T, defect += afull_w·w0.
+        if l.has_dyn {
+            for i in 0..nx {
+                for j in 0..ny {
+                    let mut a = dd.afull.at(i, j);
+                    for k in 0..nw {
+                        a += dd.afull.at(i, ny + k) * dd.wy.at(k, j);
+                    }
+                    if j < nx {
+                        lq.a[(i, j)] = a;
+                    } else {
+                        lq.b[(i, j - nx)] = a;
+                    }
+                }
+                let mut b = dd.defect[i];
+                for k in 0..nw {
+                    b += dd.afull.at(i, ny + k) * dd.w0[k];
+                }
+                lq.defect[i] = b;
+            }
+        }
+        // Switching constraint rows.
+        lq.nc = l.ns;
+        for r in 0..l.ns {
+            let row = l.row_p() + r;
+            for j in 0..ny {
+                let mut a = dd.jac.at(row, j);
+                for k in 0..nw {
+                    a += dd.jac.at(row, ny + k) * dd.wy.at(k, j);
+                }
+                if j < nx {
+                    lq.sc.phix[(r, j)] = a;
+                } else {
+                    lq.sc.phiu[(r, j - nx)] = a;
+                }
+            }
+            let mut b = dd.r[row];
+            for k in 0..nw {
+                b += dd.jac.at(row, ny + k) * dd.w0[k];
+            }
+            lq.sc.res[r] = b;
+        }
+        let _ = nu;
+        Ok(ev)
+    }
+
+    /// Expands the condensed direction of a grid: `dz` from (dx, du), the
+    /// equality multipliers from stationarity in w, slacks and duals; returns
+    /// the fraction-to-boundary primal and dual step bounds.
+    pub fn expand(
+        &self,
+        dd: &mut StageData<R::Data>,
+        s: &StageSolution,
+        dlam_next: Option<&[f64]>,
+        dir: &mut StageDirection,
+        tau: f64,
+    ) -> (f64, f64) {
+        let l = dd.layout;
+        let (nz, ny, nw) = (l.nz, l.ny, l.nw);
+        // dw = wy·dy + w0
+        for k in 0..nw {
+            let mut a = dd.w0[k];
+            for j in 0..ny {
+                a += dd.wy.at(k, j) * dir.dz[j];
+            }
+            dir.dz[ny + k] = a;
+        }
+        // dν = −E_w⁻ᵀ (H_w·dz + g_w + A_wᵀ dλ' + P_wᵀ dξ)
+        if nw > 0 {
+            for k in 0..nw {
+                let mut a = dd.g[ny + k];
+                for j in 0..nz {
+                    a += dd.h.at(ny + k, j) * dir.dz[j];
+                }
+                if let Some(dl) = dlam_next {
+                    for i in 0..dl.len() {
+                        a += dd.afull.at(i, ny + k) * dl[i];
+                    }
+                }
+                for r in 0..l.ns {
+                    a += dd.jac.at(l.row_p() + r, ny + k) * dir.dxi[r];
+                }
+                dd.v1[k] = a;
+            }
+            gemv(
+                &mut dir.dnu_eq[..nw],
+                0.0,
+                -1.0,
+                &dd.ewinv,
+                true,
+                &dd.v1[..nw],
+            );
+        }
+        // Slacks and duals.
+        let ri = l.row_ineq();
+        let (mut ap, mut ad) = (1.0f64, 1.0f64);
+        for k in 0..l.n_ineq {
+            let mut jd = 0.0;
+            for j in 0..nz {
+                jd += dd.jac.at(ri + k, j) * dir.dz[j];
+            }
+            let ds = -dd.ineq_res[k] - jd;
+            let dz = -(dd.cmpl[k] + s.dual[k] * ds) / s.slack[k];
+            dir.dslack[k] = ds;
+            dir.ddual[k] = dz;
+            if ds < 0.0 {
+                ap = ap.min(-tau * s.slack[k] / ds);
+            }
+            if dz < 0.0 {
+                ad = ad.min(-tau * s.dual[k] / dz);
+            }
+        }
+        (ap, ad)
+    }
+
+    /// Applies a step: primal and equality multipliers with `ap`, inequality duals with `ad`.
+    pub fn update(
+        &self,
+        l: &StageLayout,
+        s: &mut StageSolution,
+        dir: &StageDirection,
+        ap: f64,
+        ad: f64,
+        tmp_q: &mut [f64],
+        tmp_v: &mut [f64],
+    ) {
+        let nv = self.nv;
+        for j in 0..nv {
+            tmp_v[j] = ap * dir.dz[j];
+        }
+        tmp_q.copy_from_slice(&s.q);
+        self.robot.integrate(tmp_q, &tmp_v[..nv], &mut s.q);
+        for j in 0..nv {
+            s.v[j] += ap * dir.dz[nv + j];
+        }
+        for j in 0..l.nu {
+            s.u[j] += ap * dir.dz[2 * nv + j];
+        }
+        for j in 0..l.nw {
+            s.w[j] += ap * dir.dz[l.ny + j];
+            s.nu_eq[j] += ap * dir.dnu_eq[j];
+        }
+        for j in 0..2 * nv {
+            s.lam[j] += ap * dir.dlam[j];
+        }
+        for j in 0..l.ns {
+            s.xi[j] += ap * dir.dxi[j];
+        }
+        for k in 0..l.n_ineq {
+            s.slack[k] += ap * dir.dslack[k];
+            s.dual[k] += ad * dir.ddual[k];
+        }
+    }
+}
+
+/// h += w·rowᵀ·row.
+fn add_outer(h: &mut DMat, row: &[f64], w: f64) {
+    let n = row.len().min(h.cols());
+    for i in 0..n {
+        let ri = w * row[i];
+        if ri != 0.0 {
+            let hr = h.row_mut(i);
+            for j in 0..n {
+                hr[j] += ri * row[j];
+            }
+        }
+    }
+}
+
+fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
+    if a != 0.0 {
+        for (yi, xi) in y.iter_mut().zip(x) {
+            *yi += a * xi;
+        }
+    }
+}
+
+impl<R: RobotModel> StageModel<R> {
+    /// Residual stack at the iterate only (no derivatives).
+    pub fn eval_residuals(
+        &self,
+        dd: &mut StageData<R::Data>,
+        g: &GridInfo,
+        cs: &ContactSequence,
+        s: &StageSolution,
+        next: Option<&StageSolution>,
+    ) {
+        let l = self.layout(g, cs);
+        dd.layout = l;
+        self.perturb(dd, &l, s, usize::MAX, 0.0);
+        let nxt = next.map(|n| (&n.q[..], &n.v[..]));
+        self.eval_point(dd, &l, g, cs, nxt, 0);
+    }
+
+    /// Interior-point start: s = max(−g, √μ), z = μ/s (robotoc-notes §4.1).
+    pub fn init_ipm(
+        &self,
+        dd: &mut StageData<R::Data>,
+        g: &GridInfo,
+        cs: &ContactSequence,
+        s: &mut StageSolution,
+        next: Option<&StageSolution>,
+    ) {
+        self.eval_residuals(dd, g, cs, s, next);
+        let l = dd.layout;
+        let ri = l.row_ineq();
+        let smin = self.barrier.sqrt();
+        for k in 0..l.n_ineq {
+            s.slack[k] = (-dd.r[ri + k]).max(smin);
+            s.dual[k] = self.barrier / s.slack[k];
+        }
+    }
+
+    /// Cost + barrier and l1 constraint violation at the iterate (line search).
+    pub fn merit(
+        &self,
+        dd: &mut StageData<R::Data>,
+        g: &GridInfo,
+        cs: &ContactSequence,
+        s: &StageSolution,
+        next: Option<&StageSolution>,
+    ) -> (f64, f64) {
+        self.eval_residuals(dd, g, cs, s, next);
+        let l = dd.layout;
+        let mut cost = 0.0;
+        for k in 0..l.n_cost {
+            let r = dd.r[l.row_cost() + k];
+            cost += 0.5 * self.cost_weight(&l, g, k) * r * r;
+        }
+        let mut viol: f64 = dd.r[..l.nw + l.ns].iter().map(|x| x.abs()).sum();
+        if l.has_dyn {
+            viol += dd.r[l.row_dyn()..l.row_dyn() + 2 * self.nv]
+                .iter()
+                .map(|x| x.abs())
+                .sum::<f64>();
+        }
+        for k in 0..l.n_ineq {
+            cost -= self.barrier * s.slack[k].ln();
+            viol += (dd.r[l.row_ineq() + k] + s.slack[k]).abs();
+        }
+        (cost, viol)
+    }
+
+    /// Sets the barrier parameter (decreasing-barrier mode).
+    pub fn set_barrier(&mut self, mu: f64) {
+        self.barrier = mu;
+    }
+}
