@@ -1,0 +1,350 @@
+//! Analytical derivatives of inverse dynamics (Carpentier & Mansard, RSS 2018), derived in the
+//! world frame.
+//!
+//! With world quantities per body i (`Y_i` inertia, `ov_i`, `oa_i` with gravity, momentum
+//! `h_i = Y_i ov_i`) the body force is `f_i = Y_i oa_i + ov_i ×* h_i − fext_i` and
+//! `τ_c = J_cᵀ F_j` with `F_j` the subtree sum of the joint j carrying dof c. A perturbation of
+//! dof d (joint k, parent λ) moves the subtree of k rigidly; the covariant part of `∂F` cancels
+//! against `∂J_c` and what remains is, with subtree sums `Y_j`, `B_j`:
+//!
+//! - `∂τ_c/∂q_d = J_cᵀ (B_j ψ_d + Y_j φ_d)` if d supports c, else
+//!   `J_cᵀ (B_k ψ_d + Y_k φ_d + J_d ×* F_k)` when c is above k;
+//! - `∂τ_c/∂v_d` likewise with `ψ_d → J_d` in the B term and `φ_d → J̇_d + ψ_d` in the Y term;
+//! - `∂τ/∂a = M`.
+//!
+//! `B_i x = Y_i (x × ov_i) + x ×* h_i + ov_i ×* (Y_i x)` is the body's Coriolis operator; worked
+//! out blockwise it acts on the angular part only: `B x = (2 x_ang × h_lin, B₁₁ x_ang)`, so it is
+//! stored as `(h_lin, B₁₁)`. ψ, φ and J̇ are those of [`crate::kinematics_derivatives`].
+//!
+//! External forces given in a joint's frame are attached to the body and need nothing more.
+//! Point forces with world-aligned axes are not: they add `(f × Jp_c) · ω_d` to `∂τ_c/∂q_d`
+//! (Jp the frame's LOCAL_WORLD_ALIGNED linear Jacobian, ω the angular one).
+
+use faer::MatRef;
+
+use crate::check_sizes;
+use crate::data::Data;
+use crate::frames::ReferenceFrame;
+use crate::kinematics_derivatives::{WorldInertia, dot, world_column};
+use crate::model::{FrameIndex, Model};
+use crate::spatial::{Force, Mat3, Motion, Vec3};
+
+/// Coriolis operator of a body or subtree, `B x = (2 x_ang × hl, b11 x_ang)`.
+#[derive(Clone, Copy, Debug, Default)]
+struct Coriolis {
+    hl: Vec3,
+    b11: Mat3,
+}
+
+impl Coriolis {
+    /// For a body with world inertia `y` moving with world velocity `ov`.
+    #[inline(always)]
+    fn new(y: &WorldInertia, ov: &Motion, h: &Force) -> Coriolis {
+        let (vl, va) = (ov.lin, ov.ang);
+        // b11 = −([vl][mc] + [mc][vl]) + [va] I_o − I_o [va] − [h_ang]
+        //     = −(mc vlᵀ + vl mcᵀ) + 2 (vl·mc) 1 + [va] I_o − I_o [va] − [h_ang].
+        let mc = y.mc;
+        let s = 2.0 * vl.dot(mc);
+        let w = va.skew();
+        let comm = w * y.io - y.io * w;
+        let hs = h.ang.skew();
+        let mut b = comm - hs;
+        for r in 0..3 {
+            for c in 0..3 {
+                b.0[r][c] -= mc.0[r] * vl.0[c] + vl.0[r] * mc.0[c];
+            }
+            b.0[r][r] += s;
+        }
+        Coriolis { hl: h.lin, b11: b }
+    }
+    #[inline(always)]
+    fn mul(&self, x: &Motion) -> Force {
+        Force {
+            lin: x.ang.cross(self.hl) * 2.0,
+            ang: self.b11 * x.ang,
+        }
+    }
+    /// `Bᵀ y`, read as a force to be paired with motions.
+    #[inline(always)]
+    fn tr_mul(&self, y: &Motion) -> Force {
+        Force {
+            lin: Vec3::ZERO,
+            ang: self.hl.cross(y.lin) * 2.0 + self.b11.tr_mul_vec(y.ang),
+        }
+    }
+    #[inline(always)]
+    fn add_assign(&mut self, o: &Coriolis) {
+        self.hl += o.hl;
+        self.b11 += o.b11;
+    }
+}
+
+/// Workspace and outputs of [`RneaDerivatives::compute`]. Matrices are `nv × nv`, stored
+/// column-major; read them with [`RneaDerivatives::dtau_dq`] etc.
+#[derive(Clone, Debug)]
+pub struct RneaDerivatives {
+    nv: usize,
+    /// `τ = RNEA(q, v, a, fext)` computed on the way (equals [`crate::rnea`]).
+    pub tau: Vec<f64>,
+    dq: Vec<f64>,
+    dv: Vec<f64>,
+    m: Vec<f64>,
+    // Per joint, world frame.
+    ov: Vec<Motion>,
+    oa: Vec<Motion>,
+    oy: Vec<WorldInertia>,
+    ob: Vec<Coriolis>,
+    of: Vec<Force>,
+    // Per dof, world frame.
+    j: Vec<Motion>,
+    psi: Vec<Motion>,
+    phi: Vec<Motion>,
+    djpsi: Vec<Motion>,
+    // Scratch for the point-force correction.
+    jp: Vec<Vec3>,
+    chain: Vec<usize>,
+}
+
+/// How external forces are given to [`RneaDerivatives`].
+#[derive(Clone, Copy, Debug)]
+pub enum ExternalForces<'a> {
+    None,
+    /// One spatial force per joint (index 0 unused), in the joint's local frame (Pinocchio's `fext`).
+    Joint(&'a [Force]),
+    /// 3D forces at frame origins, in `Local` or `LocalWorldAligned` axes.
+    Frames {
+        frames: &'a [FrameIndex],
+        forces: &'a [Vec3],
+        rf: ReferenceFrame,
+    },
+}
+
+impl RneaDerivatives {
+    pub fn new(model: &Model) -> Self {
+        let (nj, nv) = (model.njoints, model.nv);
+        RneaDerivatives {
+            nv,
+            tau: vec![0.0; nv],
+            dq: vec![0.0; nv * nv],
+            dv: vec![0.0; nv * nv],
+            m: vec![0.0; nv * nv],
+            ov: vec![Motion::ZERO; nj],
+            oa: vec![Motion::ZERO; nj],
+            oy: vec![WorldInertia::ZERO; nj],
+            ob: vec![Coriolis::default(); nj],
+            of: vec![Force::ZERO; nj],
+            j: vec![Motion::ZERO; nv],
+            psi: vec![Motion::ZERO; nv],
+            phi: vec![Motion::ZERO; nv],
+            djpsi: vec![Motion::ZERO; nv],
+            jp: vec![Vec3::ZERO; nv],
+            chain: Vec::with_capacity(nv),
+        }
+    }
+
+    /// `∂τ/∂q` (tangent perturbation `q ⊕ δ`).
+    pub fn dtau_dq(&self) -> MatRef<'_, f64> {
+        MatRef::from_column_major_slice(&self.dq, self.nv, self.nv)
+    }
+    /// `∂τ/∂v`.
+    pub fn dtau_dv(&self) -> MatRef<'_, f64> {
+        MatRef::from_column_major_slice(&self.dv, self.nv, self.nv)
+    }
+    /// `∂τ/∂a = M(q)`, full symmetric.
+    pub fn dtau_da(&self) -> MatRef<'_, f64> {
+        MatRef::from_column_major_slice(&self.m, self.nv, self.nv)
+    }
+    pub(crate) fn m_slice(&self) -> &[f64] {
+        &self.m
+    }
+    pub(crate) fn dq_dv_slices(&self) -> (&[f64], &[f64]) {
+        (&self.dq, &self.dv)
+    }
+
+    /// Derivatives of `τ = RNEA(q, v, a)` (Pinocchio's `computeRNEADerivatives`). Also fills
+    /// `data.limi, omi`.
+    #[doc(alias = "computeRNEADerivatives")]
+    #[track_caller]
+    pub fn compute(&mut self, model: &Model, data: &mut Data, q: &[f64], v: &[f64], a: &[f64]) {
+        self.compute_with(model, data, q, v, a, ExternalForces::None, true);
+    }
+
+    /// Derivatives of RNEA with external forces; `gravity = false` drops the gravity field
+    /// (impulse dynamics).
+    #[track_caller]
+    pub fn compute_with(
+        &mut self,
+        model: &Model,
+        data: &mut Data,
+        q: &[f64],
+        v: &[f64],
+        a: &[f64],
+        fext: ExternalForces<'_>,
+        gravity: bool,
+    ) {
+        check_sizes!(model, data, q => model.nq, v => model.nv, a => model.nv);
+        assert_eq!(self.nv, model.nv, "RneaDerivatives built for another model");
+        let nv = self.nv;
+        self.dq.fill(0.0);
+        self.dv.fill(0.0);
+        self.m.fill(0.0);
+
+        // Forward pass: world kinematics, body forces, Coriolis operators.
+        self.ov[0] = Motion::ZERO;
+        self.oa[0] = if gravity {
+            -model.gravity
+        } else {
+            Motion::ZERO
+        };
+        for i in 1..model.njoints {
+            let jm = &model.joints[i];
+            let p = model.parents[i];
+            let limi = jm.placed_transform(&model.joint_placements[i], q);
+            let omi = if p == 0 {
+                limi
+            } else {
+                data.omi[p].compose(&limi)
+            };
+            let (ovp, oap) = (self.ov[p], self.oa[p]);
+            let iv = jm.idx_v;
+            let mut ov = ovp;
+            let mut oa = oap;
+            for k in 0..jm.nv() {
+                let jc = world_column(jm, &omi, k);
+                self.j[iv + k] = jc;
+                ov += jc.scale(v[iv + k]);
+                oa += jc.scale(a[iv + k]);
+            }
+            for k in 0..jm.nv() {
+                let d = iv + k;
+                let jc = self.j[d];
+                let psi = ovp.cross(&jc);
+                let dj = ov.cross(&jc);
+                self.psi[d] = psi;
+                self.phi[d] = ovp.cross(&psi) + oap.cross(&jc);
+                self.djpsi[d] = dj + psi;
+                oa += dj.scale(v[d]);
+            }
+            let y = WorldInertia::from_local(&model.inertias[i], &omi);
+            let h = y.mul_motion(&ov);
+            self.of[i] = y.mul_motion(&oa) + ov.cross_force(&h);
+            self.ob[i] = Coriolis::new(&y, &ov, &h);
+            self.oy[i] = y;
+            self.ov[i] = ov;
+            self.oa[i] = oa;
+            data.omi[i] = omi;
+            data.limi[i] = limi;
+        }
+        match fext {
+            ExternalForces::None => {}
+            ExternalForces::Joint(f) => {
+                assert_eq!(f.len(), model.njoints, "one external force per joint");
+                for i in 1..model.njoints {
+                    let fw = data.omi[i].act_force(&f[i]);
+                    self.of[i] -= fw;
+                }
+            }
+            ExternalForces::Frames { frames, forces, rf } => {
+                assert_eq!(frames.len(), forces.len(), "one force per frame");
+                for (&fid, &f) in frames.iter().zip(forces) {
+                    let fr = &model.frames[fid];
+                    let omf = data.omi[fr.parent_joint].compose(&fr.placement);
+                    let fl = match rf {
+                        ReferenceFrame::Local => omf.rot * f,
+                        ReferenceFrame::LocalWorldAligned => f,
+                        ReferenceFrame::World => {
+                            panic!("point forces must be given in Local or LocalWorldAligned")
+                        }
+                    };
+                    self.of[fr.parent_joint] -= Force::new(fl, omf.trans.cross(fl));
+                }
+            }
+        }
+
+        // Backward pass.
+        let dq = &mut self.dq;
+        let dv = &mut self.dv;
+        let mm = &mut self.m;
+        for i in (1..model.njoints).rev() {
+            let jm = &model.joints[i];
+            let iv = jm.idx_v;
+            let (y, b, f) = (self.oy[i], self.ob[i], self.of[i]);
+            for k in 0..jm.nv() {
+                let c = iv + k;
+                let jc = self.j[c];
+                self.tau[c] = dot(&jc, &f);
+                let u = b.tr_mul(&jc);
+                let w = y.mul_motion(&jc);
+                // d runs over the dofs supporting c (own joint included).
+                let mut d = iv + jm.nv() - 1;
+                loop {
+                    dq[d * nv + c] = dot(&self.psi[d], &u) + dot(&self.phi[d], &w);
+                    dv[d * nv + c] = dot(&self.j[d], &u) + dot(&self.djpsi[d], &w);
+                    let mcd = dot(&self.j[d], &w);
+                    mm[d * nv + c] = mcd;
+                    mm[c * nv + d] = mcd;
+                    d = model.parent_dof[d];
+                    if d == usize::MAX {
+                        break;
+                    }
+                }
+            }
+            // Columns of own dofs d, rows of the dofs strictly above.
+            let first_above = model.parent_dof[iv];
+            if first_above != usize::MAX {
+                for k in 0..jm.nv() {
+                    let d = iv + k;
+                    let gq = b.mul(&self.psi[d])
+                        + y.mul_motion(&self.phi[d])
+                        + self.j[d].cross_force(&f);
+                    let gv = y.mul_motion(&self.djpsi[d]) + b.mul(&self.j[d]);
+                    let mut c = first_above;
+                    loop {
+                        dq[d * nv + c] = dot(&self.j[c], &gq);
+                        dv[d * nv + c] = dot(&self.j[c], &gv);
+                        c = model.parent_dof[c];
+                        if c == usize::MAX {
+                            break;
+                        }
+                    }
+                }
+            }
+            let p = model.parents[i];
+            if p > 0 {
+                self.oy[p].add_assign(&y);
+                self.ob[p].add_assign(&b);
+                self.of[p] += f;
+            }
+        }
+
+        // World-aligned point forces are not attached to the body: (f × Jp_c) · ω_d.
+        if let ExternalForces::Frames {
+            frames,
+            forces,
+            rf: ReferenceFrame::LocalWorldAligned,
+        } = fext
+        {
+            for (&fid, &f) in frames.iter().zip(forces) {
+                let fr = &model.frames[fid];
+                let pf = data.omi[fr.parent_joint].act_point(fr.placement.trans);
+                let jmf = &model.joints[fr.parent_joint];
+                self.chain.clear();
+                let mut d = jmf.idx_v + jmf.nv() - 1;
+                loop {
+                    self.chain.push(d);
+                    let jc = self.j[d];
+                    self.jp[d] = f.cross(jc.lin + jc.ang.cross(pf));
+                    d = model.parent_dof[d];
+                    if d == usize::MAX {
+                        break;
+                    }
+                }
+                for &c in &self.chain {
+                    for &d in &self.chain {
+                        self.dq[d * nv + c] += self.jp[c].dot(self.j[d].ang);
+                    }
+                }
+            }
+        }
+    }
+}
