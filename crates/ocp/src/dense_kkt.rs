@@ -1,5 +1,5 @@
 //! Dense KKT oracle: the LQ problem of [`crate::lq`] assembled as one saddle-point system over all
-//! grids, multipliers and optimized switching times, solved with faer's full-pivoting LU.
+//! grids, multipliers and optimized switching times, solved with faer's partial-pivoting LU.
 //! For tests and diagnostics only (allocates, O(N³)).
 //!
 //! Unknowns `[z; y]`, `z = (x_0, u_0, …, x_{N−1}, t_opt…)`, `y = (λ_0, ν_0, …, λ_{N−1})`;
@@ -197,7 +197,7 @@ impl DenseKkt {
     /// Solve the assembled system and scatter into `sol`. Returns the relative residual
     /// `‖K·w − rhs‖ / ‖rhs‖` of the LU solve.
     pub fn solve(&self, lq: &LqProblem, sol: &mut LqSolution) -> f64 {
-        let lu = self.kkt.full_piv_lu();
+        let lu = self.kkt.partial_piv_lu();
         let w = lu.solve(&self.rhs);
         let res = &self.kkt * &w - &self.rhs;
         let rel = res.norm_l2() / self.rhs.norm_l2().max(1e-300);

@@ -196,3 +196,28 @@ fn default_settings_validate() {
     assert!(RiccatiSettings { max_dts: 0.0 }.validate().is_err());
     assert!(RiccatiSettings { max_dts: f64::NAN }.validate().is_err());
 }
+
+#[test]
+fn riccati_matches_dense_kkt_a1_sized() {
+    // A1 dimensions (nx = 36, nu = 12, 12-row touch-down constraint) on a shortened jump horizon;
+    // one flag set here (dense LU of ~770 unknowns), the all-flags sweep runs on smaller dims
+    for opt in [vec![false, true]] {
+        let spec = Spec {
+            nx: 36,
+            nu: 12,
+            kinds: kinds(&[2, 4, 2], &['L', 'I']),
+            sc: vec![(4, 12)],
+            opt,
+            dwell: true,
+            sto_cost: true,
+            seed: 99,
+        };
+        let lq = random_problem(&spec);
+        let (rs, st) = riccati(&lq, 0.0, exact());
+        assert!(st.is_solved());
+        let ds = dense(&lq, 0.0);
+        let d = rel_diff(&lq, &rs, &ds);
+        assert!(d < 1e-10, "riccati vs dense {d:e} for {:?}", spec.opt);
+        assert!(lq.kkt_residual(&rs).max() < 1e-9);
+    }
+}

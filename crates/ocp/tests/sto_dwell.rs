@@ -171,3 +171,55 @@ fn sto_regularization_rules() {
         .is_err()
     );
 }
+
+mod riccati_common;
+
+#[test]
+fn sto_dwell_barrier_condensed_into_phases_matches_dense_kkt() {
+    use kairos_ocp::dense_kkt::solve_dense;
+    use riccati_common::{Spec, kinds, random_problem, rel_diff};
+    // 3 switching times (impulse, lift, impulse); phase 1 close to its minimum dwell time
+    // (barrier active, large curvature), the others far from it (inactive, tiny curvature)
+    let spec = Spec {
+        nx: 6,
+        nu: 3,
+        kinds: kinds(&[2, 3, 3, 2], &['I', 'L', 'I']),
+        sc: vec![(0, 1), (7, 2)],
+        opt: vec![true, true, true],
+        dwell: false,
+        sto_cost: true,
+        seed: 17,
+    };
+    let mu = 1e-3;
+    let times = SwitchingTimes {
+        t0: 0.0,
+        horizon: 1.0,
+        ts: vec![0.2, 0.2 + 0.1 + 1e-3, 0.6],
+    };
+    let mut dwell = DwellTimes::new(vec![0.02, 0.1, 0.02, 0.02]);
+    dwell.init(&times, mu).unwrap();
+    // as near convergence: the active row's slack at its residual, dual at μ/s
+    dwell.ipm.s[1] = dwell.ipm.g[1];
+    dwell.ipm.w[1] = mu / dwell.ipm.s[1];
+    for active_only in [false, true] {
+        let mut lq = random_problem(&spec);
+        if active_only {
+            lq.events[0].optimized = false;
+        }
+        dwell.condense_into(&mut lq, mu);
+        assert!(lq.phases[1].qtt > 100.0 * lq.phases[0].qtt.max(lq.phases[3].qtt));
+        let mut r = RiccatiSolver::new(&lq, RiccatiSettings { max_dts: 1e6 }).unwrap();
+        let mut a = LqSolution::new(&lq.dims);
+        assert!(r.solve(&lq, 0.0, &mut a).unwrap().is_solved());
+        let mut b = LqSolution::new(&lq.dims);
+        assert!(solve_dense(&lq, 0.0, &mut b) < 1e-10);
+        let d = rel_diff(&lq, &a, &b);
+        assert!(d < 1e-10, "riccati vs dense {d:e}");
+        // the step recovery of the dwell rows is consistent with the duration steps
+        dwell.expand(&a.ddur, mu);
+        for k in 0..4 {
+            let lin = dwell.ipm.g[k] - dwell.ipm.s[k] + a.ddur[k];
+            assert!((dwell.ipm.ds[k] - lin).abs() < 1e-14);
+        }
+    }
+}

@@ -203,9 +203,52 @@ fn mm(dst: MatMut<'_, f64>, acc: Accum, lhs: MatRef<'_, f64>, rhs: MatRef<'_, f6
     matmul(dst, acc, lhs, rhs, alpha, Par::Seq);
 }
 
-/// dst (=|+=) alpha·lhs·v for a column.
+/// dst (=|+=) alpha·lhs·v for a column. Hand loops over contiguous columns: faer's GEMM
+/// dispatch costs more than the work for 36-long vectors.
 fn mv(dst: ColMut<'_, f64>, acc: Accum, lhs: MatRef<'_, f64>, v: ColRef<'_, f64>, alpha: f64) {
-    matmul(dst.as_mat_mut(), acc, lhs, v.as_mat(), alpha, Par::Seq);
+    let mut dst = dst;
+    if matches!(acc, Accum::Replace) {
+        dst.fill(0.0);
+    }
+    let (m, n) = (lhs.nrows(), lhs.ncols());
+    if m == 0 || n == 0 {
+        return;
+    }
+    let vs = v.try_as_col_major();
+    let ds = dst.rb_mut().try_as_col_major_mut();
+    match (vs, ds) {
+        (Some(vs), Some(ds)) if lhs.row_stride() == 1 => {
+            let (vs, ds) = (vs.as_slice(), ds.as_slice_mut());
+            for j in 0..n {
+                let c = lhs.col(j).try_as_col_major().unwrap().as_slice();
+                let a = alpha * vs[j];
+                for (d, x) in ds.iter_mut().zip(c) {
+                    *d += a * x;
+                }
+            }
+        }
+        (Some(vs), Some(ds)) if lhs.col_stride() == 1 => {
+            // lhs = Xᵀ with X column-major: dst_i = Σ_k X[k, i] v_k
+            let (vs, ds) = (vs.as_slice(), ds.as_slice_mut());
+            let x = lhs.transpose();
+            for (i, d) in ds.iter_mut().enumerate() {
+                let c = x.col(i).try_as_col_major().unwrap().as_slice();
+                let mut acc = 0.0;
+                for (a, b) in c.iter().zip(vs) {
+                    acc += a * b;
+                }
+                *d += alpha * acc;
+            }
+        }
+        _ => matmul(
+            dst.as_mat_mut(),
+            Accum::Add,
+            lhs,
+            v.as_mat(),
+            alpha,
+            Par::Seq,
+        ),
+    }
 }
 
 fn dot(a: ColRef<'_, f64>, b: ColRef<'_, f64>) -> f64 {
