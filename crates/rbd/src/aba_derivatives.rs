@@ -7,6 +7,7 @@
 
 use faer::MatRef;
 
+use crate::aba::{aba, aba_fext};
 use crate::check_sizes;
 use crate::data::Data;
 use crate::model::Model;
@@ -166,22 +167,22 @@ impl AbaDerivatives {
             Some(f) => ExternalForces::Joint(f),
             None => ExternalForces::None,
         };
-        // M and the bias b = RNEA(q, v, 0, fext) from a first pass at a = 0.
-        self.ddq.fill(0.0);
-        let zero = core::mem::take(&mut self.ddq);
-        self.rnea.compute_with(model, data, q, v, &zero, fx, true);
-        self.ddq = zero;
-        if !self.ltdl.factor(model, self.rnea.m_slice()) {
+        // q̈ by ABA (O(n)), then one RNEA-derivatives pass at a = q̈, which also yields M.
+        let status = match fext {
+            Some(f) => aba_fext(model, data, q, v, tau, f),
+            None => aba(model, data, q, v, tau),
+        };
+        if !status.is_success() {
             return false;
         }
-        for k in 0..n {
-            self.ddq[k] = tau[k] - self.rnea.tau[k];
-        }
-        self.ltdl.solve_in_place(model, &mut self.ddq);
+        self.ddq.copy_from_slice(&data.ddq);
         // Derivatives at a = q̈.
         let ddq = core::mem::take(&mut self.ddq);
         self.rnea.compute_with(model, data, q, v, &ddq, fx, true);
         self.ddq = ddq;
+        if !self.ltdl.factor(model, self.rnea.m_slice()) {
+            return false;
+        }
         let (rq, rv) = self.rnea.dq_dv_slices();
         for c in 0..n {
             let col = &mut self.dq[c * n..(c + 1) * n];

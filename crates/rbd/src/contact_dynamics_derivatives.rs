@@ -203,7 +203,16 @@ impl ContactDynamicsDerivatives {
             for d in 0..nv {
                 let jd = self.kd.j[d];
                 let col = d * rows + 3 * k;
-                let (jl, dvq) = jacobian_and_velocity_dq(model, &self.kd, fid, &omf, rf, d, jd);
+                let Some((jl, dvq)) =
+                    jacobian_and_velocity_dq(model, &self.kd, fid, &omf, rf, d, jd)
+                else {
+                    for r in 0..3 {
+                        self.c_dq[col + r] = 0.0;
+                        self.c_dv[col + r] = 0.0;
+                        self.c_da[col + r] = 0.0;
+                    }
+                    continue;
+                };
                 // Position error: LWA ∂e = Jp; Local ∂(Rᵀ e_w) = Rᵀ (Jp + e_w × ω_d).
                 let de = match rf {
                     ReferenceFrame::Local => omf.rot.tr_mul_vec(jl.1 + ew.cross(jd.ang)),
@@ -221,7 +230,7 @@ impl ContactDynamicsDerivatives {
 }
 
 /// For dof d and contact frame `fid`: ((J_lin in rf, world point Jacobian Jp), ∂v_lin/∂q_d in rf).
-/// Zero if d does not support the frame.
+/// `None` if d does not support the frame.
 #[inline]
 fn jacobian_and_velocity_dq(
     model: &Model,
@@ -231,11 +240,11 @@ fn jacobian_and_velocity_dq(
     rf: ReferenceFrame,
     d: usize,
     jd: crate::spatial::Motion,
-) -> ((Vec3, Vec3), Vec3) {
+) -> Option<((Vec3, Vec3), Vec3)> {
     let i = model.frames[fid].parent_joint;
     let k = model.joint_of_dof[d];
     if i == 0 || !model.supports(k, i) {
-        return ((Vec3::ZERO, Vec3::ZERO), Vec3::ZERO);
+        return None;
     }
     let ov = kd.ov[i];
     let t = SE3::new(Mat3::IDENTITY, omf.trans);
@@ -244,11 +253,11 @@ fn jacobian_and_velocity_dq(
     match rf {
         ReferenceFrame::Local => {
             let jl = omf.act_inv_motion(&jd).lin;
-            ((jl, jp), omf.act_inv_motion(&psi).lin)
+            Some(((jl, jp), omf.act_inv_motion(&psi).lin))
         }
         _ => {
             let vq = t.act_inv_motion(&(jd.cross(&ov) + psi)).lin + ov.ang.cross(jp);
-            ((jp, jp), vq)
+            Some(((jp, jp), vq))
         }
     }
 }

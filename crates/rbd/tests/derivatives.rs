@@ -225,3 +225,439 @@ fn rnea_derivatives_with_frame_forces_match_finite_differences() {
         }
     }
 }
+
+#[test]
+fn aba_derivatives_match_finite_differences() {
+    let mut rng = StdRng::seed_from_u64(13);
+    for (name, model) in models() {
+        let mut data = Data::new(&model);
+        let mut fd = Data::new(&model);
+        let mut ad = AbaDerivatives::new(&model);
+        let nv = model.nv;
+        for _ in 0..3 {
+            let s = random_state(&model, &mut rng);
+            assert!(
+                ad.compute(&model, &mut data, &s.q, &s.v, &s.tau),
+                "{name}: M positive definite"
+            );
+            assert!(aba(&model, &mut fd, &s.q, &s.v, &s.tau).is_success());
+            for k in 0..nv {
+                assert!(
+                    (ad.ddq[k] - fd.ddq[k]).abs() <= 1e-9 * (1.0 + fd.ddq[k].abs()),
+                    "{name}: ddq value"
+                );
+            }
+            let mut aba_out = |q: &[f64], v: &[f64], t: &[f64], out: &mut [f64]| {
+                assert!(aba(&model, &mut fd, q, v, t).is_success());
+                out.copy_from_slice(&fd.ddq);
+            };
+            let dq = fd_q(&model, &s.q, nv, |q, out| aba_out(q, &s.v, &s.tau, out));
+            assert_close(
+                &format!("{name} dddq_dq"),
+                ad.dddq_dq(),
+                dq.as_ref(),
+                FD_TOL,
+            );
+            let dv = fd_vec(&s.v, nv, |v, out| aba_out(&s.q, v, &s.tau, out));
+            assert_close(
+                &format!("{name} dddq_dv"),
+                ad.dddq_dv(),
+                dv.as_ref(),
+                FD_TOL,
+            );
+            let dt = fd_vec(&s.tau, nv, |t, out| aba_out(&s.q, &s.v, t, out));
+            assert_close(
+                &format!("{name} dddq_dtau"),
+                ad.dddq_dtau(),
+                dt.as_ref(),
+                FD_TOL,
+            );
+        }
+    }
+}
+
+#[test]
+fn frame_derivatives_match_finite_differences() {
+    let mut rng = StdRng::seed_from_u64(14);
+    for (name, model) in models() {
+        let mut data = Data::new(&model);
+        let mut fd = Data::new(&model);
+        let mut kd = KinematicsDerivatives::new(&model);
+        let nv = model.nv;
+        let s = random_state(&model, &mut rng);
+        compute_forward_kinematics_derivatives(&model, &mut data, &mut kd, &s.q, &s.v, &s.a);
+        let frames = [
+            model.frame_id("FL_foot").unwrap(),
+            model.frame_id("RR_calf").unwrap(),
+        ];
+        for &fid in &frames {
+            for rf in [
+                ReferenceFrame::Local,
+                ReferenceFrame::LocalWorldAligned,
+                ReferenceFrame::World,
+            ] {
+                let tag = format!("{name} frame {fid} {rf:?}");
+                let mut vel = |q: &[f64], v: &[f64], a: &[f64], out: &mut [f64]| {
+                    forward_kinematics_acc(&model, &mut fd, q, v, a);
+                    out[..6].copy_from_slice(&frame_velocity(&model, &fd, fid, rf).to_array());
+                    out[6..].copy_from_slice(&frame_acceleration(&model, &fd, fid, rf).to_array());
+                };
+                let (mut vq, mut vv) = (Mat::zeros(6, nv), Mat::zeros(6, nv));
+                frame_velocity_derivatives(&model, &data, &kd, fid, rf, vq.as_mut(), vv.as_mut());
+                let (mut aq, mut av, mut aa) =
+                    (Mat::zeros(6, nv), Mat::zeros(6, nv), Mat::zeros(6, nv));
+                frame_acceleration_derivatives(
+                    &model,
+                    &data,
+                    &kd,
+                    fid,
+                    rf,
+                    aq.as_mut(),
+                    av.as_mut(),
+                    aa.as_mut(),
+                );
+                let dq = fd_q(&model, &s.q, 12, |q, out| vel(q, &s.v, &s.a, out));
+                let dv = fd_vec(&s.v, 12, |v, out| vel(&s.q, v, &s.a, out));
+                let da = fd_vec(&s.a, 12, |a, out| vel(&s.q, &s.v, a, out));
+                assert_close(
+                    &format!("{tag} dv_dq"),
+                    vq.as_ref(),
+                    dq.subrows(0, 6),
+                    FD_TOL,
+                );
+                assert_close(
+                    &format!("{tag} dv_dv"),
+                    vv.as_ref(),
+                    dv.subrows(0, 6),
+                    FD_TOL,
+                );
+                assert_close(
+                    &format!("{tag} da_dq"),
+                    aq.as_ref(),
+                    dq.subrows(6, 6),
+                    FD_TOL,
+                );
+                assert_close(
+                    &format!("{tag} da_dv"),
+                    av.as_ref(),
+                    dv.subrows(6, 6),
+                    FD_TOL,
+                );
+                assert_close(
+                    &format!("{tag} da_da"),
+                    aa.as_ref(),
+                    da.subrows(6, 6),
+                    FD_TOL,
+                );
+                if rf == ReferenceFrame::World {
+                    continue;
+                }
+                let mut cla = |q: &[f64], v: &[f64], a: &[f64], out: &mut [f64]| {
+                    forward_kinematics_acc(&model, &mut fd, q, v, a);
+                    out.copy_from_slice(&frame_classical_acceleration(&model, &fd, fid, rf).lin.0);
+                };
+                let (mut cq, mut cv, mut ca) =
+                    (Mat::zeros(3, nv), Mat::zeros(3, nv), Mat::zeros(3, nv));
+                frame_classical_acceleration_derivatives(
+                    &model,
+                    &data,
+                    &kd,
+                    fid,
+                    rf,
+                    cq.as_mut(),
+                    cv.as_mut(),
+                    ca.as_mut(),
+                );
+                let dq = fd_q(&model, &s.q, 3, |q, out| cla(q, &s.v, &s.a, out));
+                let dv = fd_vec(&s.v, 3, |v, out| cla(&s.q, v, &s.a, out));
+                let da = fd_vec(&s.a, 3, |a, out| cla(&s.q, &s.v, a, out));
+                assert_close(
+                    &format!("{tag} classical dq"),
+                    cq.as_ref(),
+                    dq.as_ref(),
+                    FD_TOL,
+                );
+                assert_close(
+                    &format!("{tag} classical dv"),
+                    cv.as_ref(),
+                    dv.as_ref(),
+                    FD_TOL,
+                );
+                assert_close(
+                    &format!("{tag} classical da"),
+                    ca.as_ref(),
+                    da.as_ref(),
+                    FD_TOL,
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn center_of_mass_velocity_derivative_matches_finite_differences() {
+    let mut rng = StdRng::seed_from_u64(15);
+    for (name, model) in models() {
+        let mut data = Data::new(&model);
+        let mut fd = Data::new(&model);
+        let mut kd = KinematicsDerivatives::new(&model);
+        let mut work = CenterOfMassDerivatives::new(&model);
+        let s = random_state(&model, &mut rng);
+        compute_forward_kinematics_derivatives(&model, &mut data, &mut kd, &s.q, &s.v, &s.a);
+        let mut out = Mat::zeros(3, model.nv);
+        center_of_mass_velocity_derivatives(&model, &data, &kd, &mut work, out.as_mut());
+        let dq = fd_q(&model, &s.q, 3, |q, o| {
+            o.copy_from_slice(&center_of_mass_vel(&model, &mut fd, q, &s.v).1.0)
+        });
+        assert_close(
+            &format!("{name} dvcom_dq"),
+            out.as_ref(),
+            dq.as_ref(),
+            FD_TOL,
+        );
+    }
+}
+
+#[test]
+fn contact_residual_derivatives_match_finite_differences() {
+    let mut rng = StdRng::seed_from_u64(16);
+    for (name, model) in models() {
+        let frames = feet(&model);
+        let mut data = Data::new(&model);
+        let mut fd = Data::new(&model);
+        let mut cd = ContactDynamicsDerivatives::new(&model, 4);
+        let mut cfd = ContactDynamicsDerivatives::new(&model, 4);
+        let nv = model.nv;
+        let gains = Baumgarte::default();
+        for rf in [ReferenceFrame::LocalWorldAligned, ReferenceFrame::Local] {
+            let s = random_state(&model, &mut rng);
+            forward_kinematics(&model, &mut fd, &s.q);
+            update_frame_placements(&model, &mut fd);
+            let p_ref: Vec<Vec3> = frames
+                .iter()
+                .map(|&f| fd.omf[f].trans + Vec3::new(0.01, -0.02, 0.015))
+                .collect();
+            cd.compute(
+                &model, &mut data, &s.q, &s.v, &s.a, &s.tau, &frames, &s.forces, &p_ref, gains, rf,
+            );
+            let mut res = |q: &[f64], v: &[f64], a: &[f64], f: &[Vec3], out: &mut [f64]| {
+                cfd.compute(
+                    &model, &mut fd, q, v, a, &s.tau, &frames, f, &p_ref, gains, rf,
+                );
+                out[..nv].copy_from_slice(&cfd.id_residual);
+                out[nv..].copy_from_slice(&cfd.contact_residual);
+            };
+            let m = nv + 12;
+            let dq = fd_q(&model, &s.q, m, |q, out| res(q, &s.v, &s.a, &s.forces, out));
+            let dv = fd_vec(&s.v, m, |v, out| res(&s.q, v, &s.a, &s.forces, out));
+            let da = fd_vec(&s.a, m, |a, out| res(&s.q, &s.v, a, &s.forces, out));
+            let flat: Vec<f64> = s.forces.iter().flat_map(|f| f.0).collect();
+            let df = fd_vec(&flat, m, |x, out| {
+                let f: Vec<Vec3> = (0..4).map(|k| Vec3::from_slice(&x[3 * k..])).collect();
+                res(&s.q, &s.v, &s.a, &f, out)
+            });
+            let tag = format!("{name} {rf:?}");
+            assert_close(
+                &format!("{tag} id_dq"),
+                cd.id_dq(),
+                dq.subrows(0, nv),
+                FD_TOL,
+            );
+            assert_close(
+                &format!("{tag} id_dv"),
+                cd.id_dv(),
+                dv.subrows(0, nv),
+                FD_TOL,
+            );
+            assert_close(
+                &format!("{tag} id_da"),
+                cd.id_da(),
+                da.subrows(0, nv),
+                FD_TOL,
+            );
+            let minus_jt = Mat::from_fn(nv, 12, |r, c| -cd.contact_da()[(c, r)]);
+            assert_close(
+                &format!("{tag} id_df"),
+                minus_jt.as_ref(),
+                df.subrows(0, nv),
+                FD_TOL,
+            );
+            assert_close(
+                &format!("{tag} c_dq"),
+                cd.contact_dq(),
+                dq.subrows(nv, 12),
+                FD_TOL,
+            );
+            assert_close(
+                &format!("{tag} c_dv"),
+                cd.contact_dv(),
+                dv.subrows(nv, 12),
+                FD_TOL,
+            );
+            assert_close(
+                &format!("{tag} c_da"),
+                cd.contact_da(),
+                da.subrows(nv, 12),
+                FD_TOL,
+            );
+            assert_eq!(
+                df.subrows(nv, 12).norm_max(),
+                0.0,
+                "{tag}: r_C does not depend on f"
+            );
+        }
+    }
+}
+
+/// The residuals vanish at the solution of `contact_dynamics` (LWA forces).
+#[test]
+fn contact_residuals_vanish_at_contact_dynamics_solution() {
+    let mut rng = StdRng::seed_from_u64(17);
+    for (name, model) in models() {
+        let frames = feet(&model);
+        let mut data = Data::new(&model);
+        let mut cd = ContactDynamicsDerivatives::new(&model, 4);
+        let gains = Baumgarte::default();
+        for _ in 0..3 {
+            let s = random_state(&model, &mut rng);
+            forward_kinematics(&model, &mut data, &s.q);
+            update_frame_placements(&model, &mut data);
+            let p_ref: Vec<Vec3> = frames
+                .iter()
+                .map(|&f| data.omf[f].trans + Vec3::new(0.01, 0.0, -0.01))
+                .collect();
+            assert!(
+                contact_dynamics(
+                    &model, &mut data, &s.q, &s.v, &s.tau, &frames, &p_ref, &gains
+                )
+                .is_success()
+            );
+            let a = data.ddq.clone();
+            let f: Vec<Vec3> = (0..4)
+                .map(|k| Vec3::from_slice(&data.contact.lambda[3 * k..]))
+                .collect();
+            cd.compute(
+                &model,
+                &mut data,
+                &s.q,
+                &s.v,
+                &a,
+                &s.tau,
+                &frames,
+                &f,
+                &p_ref,
+                gains,
+                ReferenceFrame::LocalWorldAligned,
+            );
+            let scale = 1.0 + s.tau.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            for (k, r) in cd
+                .id_residual
+                .iter()
+                .chain(&cd.contact_residual)
+                .enumerate()
+            {
+                assert!(r.abs() <= 1e-8 * scale, "{name}: residual {k} = {r}");
+            }
+        }
+    }
+}
+
+#[test]
+fn impulse_residual_derivatives_match_finite_differences() {
+    let mut rng = StdRng::seed_from_u64(18);
+    for (name, model) in models() {
+        let frames = feet(&model);
+        let mut data = Data::new(&model);
+        let mut fd = Data::new(&model);
+        let mut id = ImpulseDynamicsDerivatives::new(&model, 4);
+        let mut ifd = ImpulseDynamicsDerivatives::new(&model, 4);
+        let nv = model.nv;
+        for rf in [ReferenceFrame::LocalWorldAligned, ReferenceFrame::Local] {
+            let s = random_state(&model, &mut rng);
+            let dvel = &s.a;
+            id.compute(&model, &mut data, &s.q, &s.v, dvel, &frames, &s.forces, rf);
+            let mut res = |q: &[f64], v: &[f64], dv: &[f64], l: &[Vec3], out: &mut [f64]| {
+                ifd.compute(&model, &mut fd, q, v, dv, &frames, l, rf);
+                out[..nv].copy_from_slice(&ifd.impulse_residual);
+                out[nv..].copy_from_slice(&ifd.velocity_residual);
+            };
+            let m = nv + 12;
+            let dq = fd_q(&model, &s.q, m, |q, out| res(q, &s.v, dvel, &s.forces, out));
+            let dv = fd_vec(&s.v, m, |v, out| res(&s.q, v, dvel, &s.forces, out));
+            let ddv = fd_vec(dvel, m, |x, out| res(&s.q, &s.v, x, &s.forces, out));
+            let tag = format!("{name} {rf:?}");
+            assert_close(
+                &format!("{tag} impulse_dq"),
+                id.impulse_dq(),
+                dq.subrows(0, nv),
+                FD_TOL,
+            );
+            assert_close(
+                &format!("{tag} impulse_ddv"),
+                id.impulse_ddv(),
+                ddv.subrows(0, nv),
+                FD_TOL,
+            );
+            assert_eq!(
+                dv.subrows(0, nv).norm_max(),
+                0.0,
+                "{tag}: r_I does not depend on v"
+            );
+            assert_close(
+                &format!("{tag} velocity_dq"),
+                id.velocity_dq(),
+                dq.subrows(nv, 12),
+                FD_TOL,
+            );
+            assert_close(
+                &format!("{tag} velocity_dv"),
+                id.velocity_dv(),
+                dv.subrows(nv, 12),
+                FD_TOL,
+            );
+            assert_close(
+                &format!("{tag} velocity_ddv"),
+                id.velocity_dv(),
+                ddv.subrows(nv, 12),
+                FD_TOL,
+            );
+        }
+    }
+}
+
+/// `M δv = JᵀΛ` and `J (v + δv) = 0` at the solution of `impulse_dynamics`.
+#[test]
+fn impulse_residuals_vanish_at_impulse_dynamics_solution() {
+    let mut rng = StdRng::seed_from_u64(19);
+    for (name, model) in models() {
+        let frames = feet(&model);
+        let mut data = Data::new(&model);
+        let mut id = ImpulseDynamicsDerivatives::new(&model, 4);
+        for _ in 0..3 {
+            let s = random_state(&model, &mut rng);
+            assert!(impulse_dynamics(&model, &mut data, &s.q, &s.v, &frames).is_success());
+            let dv = data.ddq.clone();
+            let l: Vec<Vec3> = (0..4)
+                .map(|k| Vec3::from_slice(&data.contact.lambda[3 * k..]))
+                .collect();
+            id.compute(
+                &model,
+                &mut data,
+                &s.q,
+                &s.v,
+                &dv,
+                &frames,
+                &l,
+                ReferenceFrame::LocalWorldAligned,
+            );
+            for (k, r) in id
+                .impulse_residual
+                .iter()
+                .chain(&id.velocity_residual)
+                .enumerate()
+            {
+                assert!(r.abs() <= 1e-9, "{name}: residual {k} = {r}");
+            }
+        }
+    }
+}
