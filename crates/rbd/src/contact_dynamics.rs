@@ -19,27 +19,8 @@ use crate::linalg;
 use crate::model::{FrameIndex, Model};
 use crate::spatial::{Motion, Vec3};
 
-/// Baumgarte stabilisation of the contact constraint: `C = a + Kv v + Kp (p - p_ref)`.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default)]
-pub struct Baumgarte {
-    pub kp: f64,
-    pub kv: f64,
-}
-
-impl Default for Baumgarte {
-    /// robotoc's A1 value `baumgarte_time_step = 0.05`: `K_p = 1/Δt²`, `K_v = 2/Δt`.
-    fn default() -> Self {
-        Baumgarte { kp: 400.0, kv: 40.0 }
-    }
-}
-
-impl Baumgarte {
-    /// Gains from a time constant Δt (robotoc's `baumgarte_time_step`).
-    pub fn from_time_step(dt: f64) -> Self {
-        Baumgarte { kp: 1.0 / (dt * dt), kv: 2.0 / dt }
-    }
-}
+/// Baumgarte gains, shared with the derivative code (`C = a + Kv v + Kp (p - p_ref)`).
+pub use crate::contact_dynamics_derivatives::Baumgarte;
 
 /// Fills the contact Jacobian rows (LWA, linear) of `frames` into `data.contact.jc` and, if
 /// `drift` is set, `data.contact.rhs[3k..3k+3] = J̇v` for each contact (needs

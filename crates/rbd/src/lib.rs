@@ -24,7 +24,7 @@ pub use aba::{DynamicsStatus, aba, aba_fext};
 pub use center_of_mass::{
     center_of_mass, center_of_mass_acc, center_of_mass_vel, jacobian_center_of_mass,
 };
-pub use contact_dynamics::{Baumgarte, contact_dynamics};
+pub use contact_dynamics::contact_dynamics;
 pub use crba::{compute_minverse, crba, crba_from_kinematics};
 pub use data::Data;
 pub use error::{ModelError, UrdfError};
@@ -51,3 +51,26 @@ pub use rnea::{
 };
 pub use spatial::{Force, Inertia, Mat3, Mat6, Motion, Quat, SE3, Vec3};
 pub use urdf::RootJoint;
+
+// Analytical derivatives (rbd-golden).
+pub mod kinematics_derivatives;
+pub mod rnea_derivatives;
+pub use kinematics_derivatives::{
+    KinematicsDerivatives, WorldInertia, compute_forward_kinematics_derivatives,
+};
+pub use rnea_derivatives::{ExternalForces, RneaDerivatives};
+pub mod aba_derivatives;
+pub use aba_derivatives::{AbaDerivatives, TreeLtdl};
+pub mod center_of_mass_derivatives;
+pub mod frames_derivatives;
+pub use center_of_mass_derivatives::{
+    CenterOfMassDerivatives, center_of_mass_velocity_derivatives,
+};
+pub use frames_derivatives::{
+    frame_acceleration_derivatives, frame_classical_acceleration_derivatives,
+    frame_velocity_derivatives,
+};
+pub mod contact_dynamics_derivatives;
+pub mod impulse_dynamics_derivatives;
+pub use contact_dynamics_derivatives::{Baumgarte, ContactDynamicsDerivatives};
+pub use impulse_dynamics_derivatives::ImpulseDynamicsDerivatives;
