@@ -6,6 +6,9 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use kairos_ipc::IpcSettings;
+use kairos_rt::RtSettings;
+
 use crate::safety::SafetySettings;
 
 /// An IP address and UDP port.
@@ -58,23 +61,6 @@ impl Default for LockstepSettings {
     }
 }
 
-/// iceoryx2 settings.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct IpcSettings {
-    /// Prefix that isolates one stack's iceoryx2 resources from another's (tests use unique
-    /// prefixes).
-    pub prefix: String,
-}
-
-impl Default for IpcSettings {
-    fn default() -> Self {
-        Self {
-            prefix: "kairos_".into(),
-        }
-    }
-}
-
 /// The whole bridge configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -87,7 +73,11 @@ pub struct BridgeConfig {
     pub rate_hz: f64,
     pub mode: LoopMode,
     pub lockstep: LockstepSettings,
+    /// iceoryx2 prefixes (`kairos-ipc`). `handle_signals` is ignored: the bridge handles
+    /// SIGINT/SIGTERM itself to send its stop frames.
     pub ipc: IpcSettings,
+    /// Real-time request for the loop thread (`kairos-rt`); degrades with a warning.
+    pub rt: RtSettings,
     pub safety: SafetySettings,
     /// Damping LowCmds sent (one per period) on SIGINT/SIGTERM before exiting.
     pub shutdown_damping_frames: u32,
@@ -108,6 +98,7 @@ impl Default for BridgeConfig {
             mode: LoopMode::Realtime,
             lockstep: LockstepSettings::default(),
             ipc: IpcSettings::default(),
+            rt: RtSettings::default(),
             safety: SafetySettings::default(),
             shutdown_damping_frames: 10,
         }
@@ -184,14 +175,16 @@ impl BridgeConfig {
         if !(l.hello_interval_ms >= 1.0 && l.hello_interval_ms <= 10_000.0) {
             return invalid("lockstep.hello_interval_ms", "must be in [1, 10000] ms");
         }
-        if self.ipc.prefix.is_empty()
-            || !self
-                .ipc
-                .prefix
-                .bytes()
-                .all(|c| c.is_ascii_alphanumeric() || c == b'_' || c == b'-')
-        {
-            return invalid("ipc.prefix", "must be non-empty [A-Za-z0-9_-]");
+        if let Err(e) = self.ipc.validate() {
+            return Err(ConfigError::Invalid {
+                field: "ipc".into(),
+                reason: e.to_string(),
+            });
+        }
+        if let Some(p) = self.rt.fifo_priority {
+            if !(1..=98).contains(&p) {
+                return invalid("rt.fifo_priority", "must be in 1..=98");
+            }
         }
         if self.shutdown_damping_frames > 1000 {
             return invalid("shutdown_damping_frames", "must be at most 1000");

@@ -49,7 +49,7 @@ pub enum Drop {
 }
 
 /// The robot state in model order (FL, FR, RL, RR), as the bridge publishes it.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ModelLowState {
     /// Motion-controller tick (µs per the A1 headers).
     pub tick: u32,
@@ -60,6 +60,7 @@ pub struct ModelLowState {
     /// m/s².
     pub accelerometer: [f64; 3],
     pub rpy: [f64; 3],
+    pub imu_temperature: i8,
     pub q: [f64; NUM_JOINTS],
     pub dq: [f64; NUM_JOINTS],
     /// Integer rad/s² as sent by the robot.
@@ -70,6 +71,8 @@ pub struct ModelLowState {
     /// Raw sensor units, legs FL, FR, RL, RR.
     pub foot_force: [f64; NUM_LEGS],
     pub foot_force_est: [f64; NUM_LEGS],
+    /// Handheld remote bytes relayed by the robot (PROTOCOL.md §4.5).
+    pub wireless_remote: [u8; 40],
 }
 
 impl ModelLowState {
@@ -85,6 +88,7 @@ impl ModelLowState {
             gyroscope: f64s(&s.imu.gyroscope),
             accelerometer: f64s(&s.imu.accelerometer),
             rpy: f64s(&s.imu.rpy),
+            imu_temperature: s.imu.temperature,
             q: sdk(|m| m.q as f64),
             dq: sdk(|m| m.dq as f64),
             ddq: sdk(|m| m.ddq as f64),
@@ -95,6 +99,7 @@ impl ModelLowState {
             motor_mode: joints_sdk_to_model(&std::array::from_fn(|k| s.motors[k].mode)),
             foot_force: legs_sdk_to_model(&s.foot_force.map(|f| f as f64)),
             foot_force_est: legs_sdk_to_model(&s.foot_force_est.map(|f| f as f64)),
+            wireless_remote: s.wireless_remote,
         }
     }
 }

@@ -7,8 +7,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use crate::config::{BridgeConfig, LoopMode};
-use crate::link::{BridgeCore, ModelLowState};
-use crate::safety::{SafetyLayer, SafetyStatus, TimedCommand};
+use crate::link::{BridgeCore, LinkCounters, ModelLowState};
+use crate::safety::{SafetyCounters, SafetyLayer, SafetyStatus, TimedCommand};
 use crate::wire::LOW_CMD_LEN;
 
 /// Larger than any valid datagram, so over-long ones are seen as such, not truncated to fit.
@@ -17,7 +17,15 @@ const RX_BUF: usize = 2048;
 /// Where decoded states go. `stamp_ns` is the receive time (real time) or the robot's time
 /// (lockstep), on the same clock the watchdog uses.
 pub trait StateSink {
-    fn publish(&mut self, stamp_ns: u64, state: &ModelLowState);
+    fn publish(&mut self, stamp_ns: u64, state: &ModelLowState, stats: &BridgeStats);
+}
+
+/// Counters published along with each state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct BridgeStats {
+    pub link: LinkCounters,
+    pub safety: SafetyCounters,
+    pub looping: LoopCounters,
 }
 
 /// Where joint commands come from: the newest one, if any was ever received.
@@ -25,9 +33,9 @@ pub trait CommandSource {
     fn newest(&mut self) -> Option<TimedCommand>;
 }
 
-impl<F: FnMut(u64, &ModelLowState)> StateSink for F {
-    fn publish(&mut self, stamp_ns: u64, state: &ModelLowState) {
-        self(stamp_ns, state)
+impl<F: FnMut(u64, &ModelLowState, &BridgeStats)> StateSink for F {
+    fn publish(&mut self, stamp_ns: u64, state: &ModelLowState, stats: &BridgeStats) {
+        self(stamp_ns, state, stats)
     }
 }
 
@@ -161,6 +169,15 @@ impl<S: StateSink, C: CommandSource> Bridge<S, C> {
         &self.counters
     }
 
+    /// All counters now.
+    pub fn stats(&self) -> BridgeStats {
+        BridgeStats {
+            link: *self.core.counters(),
+            safety: *self.core.safety().counters(),
+            looping: self.counters,
+        }
+    }
+
     /// Runs until `stop` is set, then sends damping frames and returns.
     pub fn run(&mut self, stop: &AtomicBool) -> io::Result<()> {
         match self.cfg.mode {
@@ -201,8 +218,9 @@ impl<S: StateSink, C: CommandSource> Bridge<S, C> {
                     self.ticks.ns(state.tick)
                 };
                 let model = ModelLowState::from_wire(state);
-                self.sink.publish(stamp, &model);
                 self.counters.published += 1;
+                let stats = self.stats();
+                self.sink.publish(stamp, &model, &stats);
                 Ok(Some(stamp))
             }
             Err(e)

@@ -44,8 +44,10 @@ fn errors_name_the_field() {
     assert!(e.contains("robot.address"), "{e}");
     let e = err("[lockstep]\nmax_command_age_ms = 50.0");
     assert!(e.contains("lockstep.max_command_age_ms"), "{e}");
-    let e = err("[ipc]\nprefix = \"a/b\"");
-    assert!(e.contains("ipc.prefix"), "{e}");
+    let e = err("[ipc]\niox_prefix = \"a/b\"");
+    assert!(e.contains("iox_prefix"), "{e}");
+    let e = err("[rt]\nfifo_priority = 99");
+    assert!(e.contains("rt.fifo_priority"), "{e}");
     // Unknown keys and wrong types: the parser names them.
     let e = err("[safety]\nkp_maxx = 1.0");
     assert!(e.contains("kp_maxx") && e.contains("bridge.toml"), "{e}");

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use kairos_a1_bridge::config::{BridgeConfig, Endpoint, LoopMode};
 use kairos_a1_bridge::link::{LinkCounters, ModelLowState};
 use kairos_a1_bridge::order::NUM_JOINTS;
-use kairos_a1_bridge::run::{Bridge, FnSource, LoopCounters, monotonic_ns};
+use kairos_a1_bridge::run::{Bridge, BridgeStats, FnSource, LoopCounters, monotonic_ns};
 use kairos_a1_bridge::safety::{JointTargets, SafetyCounters, TimedCommand};
 use kairos_a1_bridge::wire::*;
 
@@ -72,7 +72,9 @@ fn spawn_bridge(
     daemon_stamp: Arc<AtomicU64>,
 ) -> thread::JoinHandle<Done> {
     thread::spawn(move || {
-        let sink = move |stamp: u64, s: &ModelLowState| published.lock().unwrap().push((stamp, *s));
+        let sink = move |stamp: u64, s: &ModelLowState, _: &BridgeStats| {
+            published.lock().unwrap().push((stamp, *s))
+        };
         let source = FnSource(move || {
             let stamp = daemon_stamp.load(Ordering::SeqCst);
             (stamp > 0).then(|| TimedCommand {
