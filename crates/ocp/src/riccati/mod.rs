@@ -233,11 +233,7 @@ fn mv(dst: ColMut<'_, f64>, acc: Accum, lhs: MatRef<'_, f64>, v: ColRef<'_, f64>
             let x = lhs.transpose();
             for (i, d) in ds.iter_mut().enumerate() {
                 let c = x.col(i).try_as_col_major().unwrap().as_slice();
-                let mut acc = 0.0;
-                for (a, b) in c.iter().zip(vs) {
-                    acc += a * b;
-                }
-                *d += alpha * acc;
+                *d += alpha * dot_slice(c, vs);
             }
         }
         _ => matmul(
@@ -251,12 +247,30 @@ fn mv(dst: ColMut<'_, f64>, acc: Accum, lhs: MatRef<'_, f64>, v: ColRef<'_, f64>
     }
 }
 
-fn dot(a: ColRef<'_, f64>, b: ColRef<'_, f64>) -> f64 {
-    let mut acc = 0.0;
-    for i in 0..a.nrows() {
-        acc += a[i] * b[i];
+/// Dot product with 4 independent accumulators (a single chain is FMA-latency bound and does
+/// not vectorize without reassociation).
+fn dot_slice(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a4, b4) = (a[..n].chunks_exact(4), b[..n].chunks_exact(4));
+    let (ra, rb) = (a4.remainder(), b4.remainder());
+    let mut acc = [0.0f64; 4];
+    for (x, y) in a4.zip(b4) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
     }
-    acc
+    let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
+fn dot(a: ColRef<'_, f64>, b: ColRef<'_, f64>) -> f64 {
+    match (a.try_as_col_major(), b.try_as_col_major()) {
+        (Some(x), Some(y)) => dot_slice(x.as_slice(), y.as_slice()),
+        _ => (0..a.nrows()).map(|i| a[i] * b[i]).sum(),
+    }
 }
 
 fn axpy(y: ColMut<'_, f64>, alpha: f64, x: ColRef<'_, f64>) {
