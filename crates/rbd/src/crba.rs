@@ -4,6 +4,7 @@ use crate::check_sizes;
 use crate::data::Data;
 use crate::jacobian::update_joint_jacobians;
 use crate::kinematics::forward_kinematics;
+use crate::kinematics_derivatives::WorldInertia;
 use crate::linalg;
 use crate::model::Model;
 use faer::Mat;
@@ -13,9 +14,13 @@ use faer::Mat;
 pub fn crba_from_kinematics(model: &Model, data: &mut Data) {
     let n = model.njoints;
     for i in 1..n {
-        data.oycrb[i] = data.omi[i].act_inertia(&model.inertias[i]);
+        data.oycrb[i] = WorldInertia::from_local(&model.inertias[i], &data.omi[i]);
     }
-    let m = &mut data.m;
+    let nv = model.nv;
+    let cs = data.m.col_stride();
+    assert!(data.m.nrows() == nv && data.m.ncols() == nv && cs >= nv as isize);
+    let cs = cs as usize;
+    let mp = data.m.as_ptr_mut();
     for i in (1..n).rev() {
         let jm = &model.joints[i];
         let y = data.oycrb[i];
@@ -28,15 +33,20 @@ pub fn crba_from_kinematics(model: &Model, data: &mut Data) {
                 let jk = &model.joints[k];
                 for e in jk.idx_v..jk.idx_v + jk.nv() {
                     let x = data.j[e].dot(&f);
-                    m[(e, d)] = x;
-                    m[(d, e)] = x;
+                    // SAFETY: e, d < nv and the matrix is nv × nv with column stride cs.
+                    unsafe {
+                        *mp.add(e + d * cs) = x;
+                        *mp.add(d + e * cs) = x;
+                    }
                 }
                 k = model.parents[k];
             }
         }
         let p = model.parents[i];
         if p > 0 {
-            data.oycrb[p] = data.oycrb[p].add(&y);
+            let mut yp = data.oycrb[p];
+            yp.add_assign(&y);
+            data.oycrb[p] = yp;
         }
     }
 }

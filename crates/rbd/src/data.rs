@@ -2,8 +2,9 @@
 
 use faer::Mat;
 
+use crate::kinematics_derivatives::WorldInertia;
 use crate::model::Model;
-use crate::spatial::{Force, Inertia, Mat6, Motion, SE3, Vec3};
+use crate::spatial::{Force, Mat6, Motion, SE3, Vec3};
 
 /// Default number of point contacts the contact/impulse solvers are sized for.
 pub const DEFAULT_MAX_CONTACTS: usize = 8;
@@ -85,8 +86,8 @@ pub struct Data {
     pub dj: Vec<Motion>,
     /// Spatial velocity of each joint in the world frame (`oMi.act(v[i])`).
     pub ov: Vec<Motion>,
-    /// Composite rigid-body inertia of each subtree, in the world frame (CRBA).
-    pub oycrb: Vec<Inertia>,
+    /// Composite rigid-body inertia of each subtree, world frame about the world origin (CRBA).
+    pub oycrb: Vec<WorldInertia>,
     /// CRBA force columns `oYcrb[i] · J[d]`, one per dof, world frame.
     pub crba_f: Vec<Force>,
     /// Articulated-body inertias, local (ABA).
@@ -149,7 +150,7 @@ impl Data {
             j: vec![Motion::ZERO; nv],
             dj: vec![Motion::ZERO; nv],
             ov: vec![Motion::ZERO; nj],
-            oycrb: vec![Inertia::ZERO; nj],
+            oycrb: vec![WorldInertia::ZERO; nj],
             crba_f: vec![Force::ZERO; nv],
             yaba: vec![Mat6::ZERO; nj],
             pa: vec![Force::ZERO; nj],
