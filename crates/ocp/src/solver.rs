@@ -215,9 +215,24 @@ where
             if g.kind != StageKind::Impact {
                 let nc = l.mask.count();
                 if nc > 0 {
+                    // Vertical weight share in the world, expressed in the LOCAL foot frames.
                     let fz = self.model.total_weight() / nc as f64;
-                    for k in 0..nc {
-                        s.w[nv + 3 * k + 2] = fz;
+                    let mut kin =
+                        [crate::robot::ContactKinematics::default(); crate::contact::MAX_CONTACTS];
+                    self.tmp_v.fill(0.0);
+                    self.model.robot.contact_kinematics(
+                        &mut self.datas[i].robot,
+                        q,
+                        &self.tmp_v,
+                        &self.tmp_v,
+                        l.mask,
+                        &mut kin,
+                    );
+                    for (k, c) in l.mask.iter().enumerate() {
+                        let r = &kin[c].rotation;
+                        for a in 0..3 {
+                            s.w[nv + 3 * k + a] = r[2][a] * fz;
+                        }
                     }
                 }
             }
@@ -271,7 +286,15 @@ where
                 };
                 // SAFETY: task i alone touches index i of each array.
                 let (d, lg, ev) = unsafe { (datas.get(i), lqg.get(i), evals.get(i)) };
-                match model.eval(d, g, cs, &sols[i], next, lg) {
+                match model.eval(
+                    d,
+                    g,
+                    cs,
+                    if i > 0 { sols.get(i - 1) } else { None },
+                    &sols[i],
+                    next,
+                    lg,
+                ) {
                     Ok(e) => *ev = e,
                     Err(_) => {
                         fail.fetch_min(i, std::sync::atomic::Ordering::Relaxed);
@@ -339,7 +362,7 @@ where
                 } else {
                     None
                 };
-                *st = model.expand(d, &sols[i], dl_next, dir, tau);
+                *st = model.expand(d, &sols[i], dl_next, i > 0, dir, tau);
             };
             self.pool.run(n, &task);
         }

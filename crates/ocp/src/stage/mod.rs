@@ -135,7 +135,9 @@ pub struct StageSolution {
     pub u: Vec<f64>,
     /// [a, f] or [δv, Λ]; forces stacked by the layout's mask.
     pub w: Vec<f64>,
-    /// Costate of the (transformed) state equation into this grid.
+    /// Multiplier of the state equation into this grid, in the equation's own
+    /// (untransformed) form, so that it stays meaningful when the Lie-group
+    /// transformation changes between iterations. Grid 0: the initial condition.
     pub lam: Vec<f64>,
     /// Multipliers of E (inverse dynamics, contact condition).
     pub nu_eq: Vec<f64>,
@@ -180,7 +182,10 @@ impl StageSolution {
 pub struct StageDirection {
     /// [dq, dv, du, dw].
     pub dz: Vec<f64>,
+    /// Costate step of the transformed equation (what the Riccati pass returns).
     pub dlam: Vec<f64>,
+    /// The same step for the untransformed multiplier `lam`.
+    pub dlam_true: Vec<f64>,
     pub dnu_eq: Vec<f64>,
     pub dxi: Vec<f64>,
     pub dslack: Vec<f64>,
@@ -192,6 +197,7 @@ impl StageDirection {
         Self {
             dz: vec![0.0; nz_max],
             dlam: vec![0.0; 2 * nv],
+            dlam_true: vec![0.0; 2 * nv],
             dnu_eq: vec![0.0; nv + nf_max],
             dxi: vec![0.0; nf_max],
             dslack: vec![0.0; ng_max],
@@ -242,6 +248,9 @@ pub struct StageData<D> {
     pub jac: DMat,
     /// ∂c_q/∂q' (for the transformation) and its negative inverse.
     pub tq: DMat,
+    /// Inverse of ∂c_q/∂q of the previous grid's equation (Fn of grid i−1), for the multiplier.
+    pub fn_prev: DMat,
+    pub fn_prev_inv: DMat,
     /// Gauss–Newton Hessian and Lagrangian gradient in z (barrier-condensed).
     pub h: DMat,
     /// The cost part of `h` alone (for the uncondensed KKT oracle).
@@ -358,6 +367,8 @@ impl<R: RobotModel> StageModel<R> {
             r: vec![0.0; m],
             jac: DMat::with_capacity(m, nz),
             tq: DMat::with_capacity(nv, nv),
+            fn_prev: DMat::with_capacity(nv, nv),
+            fn_prev_inv: DMat::with_capacity(nv, nv),
             h: DMat::with_capacity(nz, nz),
             h_gn: DMat::with_capacity(nz, nz),
             g: vec![0.0; nz],
@@ -743,6 +754,25 @@ impl<R: RobotModel> StageModel<R> {
         }
     }
 
+    /// fn_prev = ∂(q_prev ⊖ q)/∂q at q (central differences, TEMPORARY).
+    fn fn_of(&self, dd: &mut StageData<R::Data>, q_prev: &[f64], q: &[f64]) {
+        let nv = self.nv;
+        let h = self.fd_step;
+        dd.fn_prev.reshape(nv, nv);
+        for k in 0..nv {
+            for sgn in [1.0, -1.0] {
+                dd.tmp_v.fill(0.0);
+                dd.tmp_v[k] = sgn * h;
+                self.robot.integrate(q, &dd.tmp_v, &mut dd.tmp_q);
+                let buf = if sgn > 0.0 { &mut dd.rp } else { &mut dd.rm };
+                self.robot.difference(&dd.tmp_q, q_prev, &mut buf[..nv]);
+            }
+            for i in 0..nv {
+                *dd.fn_prev.at_mut(i, k) = (dd.rp[i] - dd.rm[i]) / (2.0 * h);
+            }
+        }
+    }
+
     /// Evaluates, linearizes and condenses grid `g` into `lq`.
     #[allow(clippy::too_many_arguments)]
     pub fn eval(
@@ -750,6 +780,7 @@ impl<R: RobotModel> StageModel<R> {
         dd: &mut StageData<R::Data>,
         g: &GridInfo,
         cs: &ContactSequence,
+        prev: Option<&StageSolution>,
         s: &StageSolution,
         next: Option<&StageSolution>,
         lq: &mut LqGrid,
@@ -822,12 +853,33 @@ impl<R: RobotModel> StageModel<R> {
                 ev.kkt_sq += dd.r[rd + k] * dd.r[rd + k];
                 ev.violation += dd.r[rd + k].abs();
             }
+            // Untransformed multiplier of the equation into the next grid: + Jcᵀ·μ'.
             let ln = &next.expect("successor").lam;
-            gemv(&mut dd.v1[..nz], 0.0, 1.0, &dd.afull, true, ln);
-            axpy(&mut dd.g[..nz], 1.0, &dd.v1[..nz]);
+            for k in 0..nx {
+                axpy(&mut dd.g[..nz], ln[k], dd.jac.row(rd + k));
+            }
         }
-        for j in 0..nx {
-            dd.g[j] -= s.lam[j];
+        // The equation into this grid: ∂c_prev/∂q = Fn_prev, ∂c_prev/∂v = −I.
+        match prev {
+            Some(p) => {
+                self.fn_of(dd, &p.q, &s.q);
+                for j in 0..nv {
+                    let mut a = 0.0;
+                    for k in 0..nv {
+                        a += dd.fn_prev.at(k, j) * s.lam[k];
+                    }
+                    dd.g[j] += a;
+                    dd.g[nv + j] -= s.lam[nv + j];
+                }
+                dd.fn_prev_inv.copy_from(&dd.fn_prev);
+                invert(&mut dd.fn_prev_inv, &mut dd.m3)
+                    .map_err(|_| StageFailure { grid: g.index })?;
+            }
+            None => {
+                for j in 0..nx {
+                    dd.g[j] -= s.lam[j];
+                }
+            }
         }
         // Inequalities: condensed barrier terms.
         let ri = l.row_ineq();
@@ -983,11 +1035,26 @@ impl<R: RobotModel> StageModel<R> {
         dd: &mut StageData<R::Data>,
         s: &StageSolution,
         dlam_next: Option<&[f64]>,
+        has_prev: bool,
         dir: &mut StageDirection,
         tau: f64,
     ) -> (f64, f64) {
         let l = dd.layout;
         let (nz, ny, nw) = (l.nz, l.ny, l.nw);
+        // Untransformed multiplier step: μ = Tᵀλ̃ with T = diag(−Fn⁻¹, I) of the previous grid.
+        let nv = self.nv;
+        if has_prev {
+            for j in 0..nv {
+                let mut a = 0.0;
+                for k in 0..nv {
+                    a += dd.fn_prev_inv.at(k, j) * dir.dlam[k];
+                }
+                dir.dlam_true[j] = -a;
+                dir.dlam_true[nv + j] = dir.dlam[nv + j];
+            }
+        } else {
+            dir.dlam_true[..2 * nv].copy_from_slice(&dir.dlam[..2 * nv]);
+        }
         // dw = wy·dy + w0
         for k in 0..nw {
             let mut a = dd.w0[k];
@@ -1072,7 +1139,7 @@ impl<R: RobotModel> StageModel<R> {
             s.nu_eq[j] += ap * dir.dnu_eq[j];
         }
         for j in 0..2 * nv {
-            s.lam[j] += ap * dir.dlam[j];
+            s.lam[j] += ap * dir.dlam_true[j];
         }
         for j in 0..l.ns {
             s.xi[j] += ap * dir.dxi[j];

@@ -1,0 +1,100 @@
+//! The offline A1 forward jump of robotoc-notes §6 (T = 0.8 s, N = 20,
+//! standing → flight at 0.2 s → touch-down at 0.5 s → standing, landing 0.6 m
+//! ahead), solved from the standing initial guess with a fixed barrier 1e-3.
+
+mod common;
+
+use common::*;
+use kairos_ocp::contact::ContactSequence;
+use kairos_ocp::grid::StageKind;
+use kairos_ocp::rbd_robot::RbdRobot;
+use kairos_ocp::robot::RobotModel;
+use kairos_ocp::settings::{CostSettings, OcpSettings, SolverSettings};
+use kairos_ocp::solver::OcpSolver;
+use kairos_ocp::status::SolveStatus;
+use kairos_rbd::RootJoint;
+
+pub const JUMP: f64 = 0.6;
+
+pub fn jump_solver(settings: SolverSettings) -> (OcpSolver<RbdRobot>, Vec<f64>, Vec<[f64; 3]>) {
+    let robot = a1(RootJoint::FreeFlyer, &FEET);
+    let q = standing_q(true);
+    let ground = phase(&robot, &q, &[0, 1, 2, 3], 0.5);
+    let air = phase(&robot, &q, &[], 0.5);
+    let mut landing = ground;
+    let mut targets = Vec::new();
+    for i in 0..4 {
+        landing.positions[i][0] += JUMP;
+        targets.push(landing.positions[i]);
+    }
+    let mut cs = ContactSequence::new(4, ground, 4).unwrap();
+    cs.push_back(air, 0.2, false).unwrap();
+    cs.push_back(landing, 0.5, false).unwrap();
+    let mut q_ref = q.clone();
+    q_ref[0] += JUMP;
+    let ocp = OcpSettings {
+        horizon: 0.8,
+        n_grids: 20,
+        cost: CostSettings::a1_jump(q_ref),
+        ..Default::default()
+    };
+    let solver = OcpSolver::new(robot, ocp, settings, cs, &q).unwrap();
+    (solver, q, targets)
+}
+
+// Currently FAILS: the iteration makes progress (KKT 1.4e3 → ~1–10) but stalls
+// there with full steps; see the crate report. Run with `--ignored`.
+#[test]
+#[ignore]
+fn a1_forward_jump_converges() {
+    let settings = SolverSettings {
+        kkt_tol: 1e-6,
+        max_iter: 100,
+        ..Default::default()
+    };
+    let (mut solver, q0, targets) = jump_solver(settings);
+    assert_eq!(solver.n_grids(), 23);
+    let v0 = vec![0.0; 18];
+    let status = solver.solve(&q0, &v0);
+    let st = solver.stats();
+    eprintln!(
+        "status {:?} iterations {} kkt {:e}",
+        status, st.iterations, st.kkt_error
+    );
+    eprintln!("kkt history {:?}", st.kkt_history);
+    eprintln!("primal steps {:?}", st.primal_steps);
+    assert_eq!(status, SolveStatus::Solved);
+    assert!(st.kkt_error < 1e-6);
+    assert!(st.iterations <= 100);
+
+    // Constraints hold: every slack and dual positive, residual g + s ≈ 0.
+    let n = solver.n_grids();
+    for i in 0..n {
+        let d = solver.stage_data(i);
+        let s = solver.solution(i);
+        for k in 0..d.layout.n_ineq {
+            assert!(s.slack[k] > 0.0 && s.dual[k] > 0.0, "grid {i} row {k}");
+            let g = d.r[d.layout.row_ineq() + k];
+            assert!(
+                g <= 1e-6,
+                "inequality violated at grid {i} row {k}: g = {g:e}"
+            );
+        }
+    }
+    // Landing feet at their targets (the touch-down configuration).
+    let robot = &solver.model.robot;
+    let ig = (0..n)
+        .find(|&i| solver.grids().grid(i).kind == StageKind::Impact)
+        .unwrap();
+    let q_td = &solver.solution(ig).q;
+    let feet = foot_positions(robot, q_td);
+    for (f, t) in feet.iter().zip(&targets) {
+        let err = ((f[0] - t[0]).powi(2) + (f[1] - t[1]).powi(2) + (f[2] - t[2]).powi(2)).sqrt();
+        assert!(err < 1e-3, "landing foot {err:e} m from its target");
+    }
+    // The base travels 0.6 ± 0.02 m.
+    let q_end = &solver.solution(n - 1).q;
+    let travel = q_end[0] - q0[0];
+    assert!((travel - JUMP).abs() < 0.02, "base travelled {travel}");
+    let _ = robot.nv();
+}
