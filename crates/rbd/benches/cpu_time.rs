@@ -3,7 +3,7 @@
 //! `cargo bench -p kairos-rbd --bench cpu_time`. Criterion's wall-clock figures (bench `rbd`)
 //! inflate when other processes share the cores; thread-CPU time
 //! (`CLOCK_THREAD_CPUTIME_ID`) only counts the time this thread ran, so it is the figure to
-//! compare on a busy machine. 20 000 random states, batches of 100 calls.
+//! compare on a busy machine. 20 000 random states, batches of 100 calls, best of 5 passes.
 
 use std::hint::black_box;
 
@@ -24,21 +24,28 @@ fn thread_cpu_ns() -> f64 {
 
 const N: usize = 20_000;
 const BATCH: usize = 100;
+const ROUNDS: usize = 5;
 
+/// Median per-call time over batches; the best of `ROUNDS` passes over the states, since
+/// teammates' builds on the shared cores only ever add time.
 fn median_ns(mut f: impl FnMut(usize)) -> f64 {
     for i in 0..2000 {
         f(i % N);
     }
-    let mut per_call = Vec::with_capacity(N / BATCH);
-    for b in 0..N / BATCH {
-        let t0 = thread_cpu_ns();
-        for k in 0..BATCH {
-            f(b * BATCH + k);
+    let mut best = f64::INFINITY;
+    for _ in 0..ROUNDS {
+        let mut per_call = Vec::with_capacity(N / BATCH);
+        for b in 0..N / BATCH {
+            let t0 = thread_cpu_ns();
+            for k in 0..BATCH {
+                f(b * BATCH + k);
+            }
+            per_call.push((thread_cpu_ns() - t0) / BATCH as f64);
         }
-        per_call.push((thread_cpu_ns() - t0) / BATCH as f64);
+        per_call.sort_by(|a, b| a.total_cmp(b));
+        best = best.min(per_call[per_call.len() / 2]);
     }
-    per_call.sort_by(|a, b| a.total_cmp(b));
-    per_call[per_call.len() / 2]
+    best
 }
 
 fn main() {

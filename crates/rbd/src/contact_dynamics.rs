@@ -14,7 +14,7 @@ use crate::aba::DynamicsStatus;
 use crate::check_sizes;
 use crate::crba::crba_from_kinematics;
 use crate::data::Data;
-use crate::jacobian::compute_joint_jacobians_time_variation;
+use crate::jacobian::{update_joint_jacobians, update_joint_jacobians_time_variation};
 use crate::linalg;
 use crate::model::{FrameIndex, Model};
 use crate::spatial::{Motion, Vec3};
@@ -145,8 +145,10 @@ pub fn contact_dynamics(
         p_ref.len(),
         "one reference position per contact"
     );
+    // NLE's forward pass leaves omi and the local velocities: reuse them for J and J̇.
     crate::rnea::non_linear_effects(model, data, q, v);
-    compute_joint_jacobians_time_variation(model, data, q, v);
+    update_joint_jacobians(model, data);
+    update_joint_jacobians_time_variation(model, data);
     data.m.fill(0.0);
     crba_from_kinematics(model, data);
     contact_jacobians(model, data, frames, v, true);

@@ -7,6 +7,7 @@ use crate::kinematics::forward_kinematics;
 use crate::kinematics_derivatives::WorldInertia;
 use crate::linalg;
 use crate::model::Model;
+use crate::spatial::{Inertia, Mat3, SE3};
 use faer::Mat;
 
 /// CRBA on already computed kinematics (`data.omi` and `data.j`). Fills `data.oycrb`,
@@ -14,7 +15,7 @@ use faer::Mat;
 pub fn crba_from_kinematics(model: &Model, data: &mut Data) {
     let n = model.njoints;
     for i in 1..n {
-        data.oycrb[i] = WorldInertia::from_local(&model.inertias[i], &data.omi[i]);
+        data.oycrb[i] = world_inertia(&model.inertias[i], &data.omi[i]);
     }
     let nv = model.nv;
     let cs = data.m.col_stride();
@@ -48,6 +49,37 @@ pub fn crba_from_kinematics(model: &Model, data: &mut Data) {
             yp.add_assign(&y);
             data.oycrb[p] = yp;
         }
+    }
+}
+
+/// The body inertia `y` (joint frame) placed at `omi`, about the world origin. Exploits the
+/// symmetry of `R I Rᵀ` (45 instead of 54 products).
+#[inline(always)]
+fn world_inertia(y: &Inertia, omi: &SE3) -> WorldInertia {
+    let r = &omi.rot.0;
+    let ic = &y.inertia.0;
+    let mut t = [[0.0; 3]; 3];
+    for a in 0..3 {
+        for b in 0..3 {
+            t[a][b] = r[a][0] * ic[0][b] + r[a][1] * ic[1][b] + r[a][2] * ic[2][b];
+        }
+    }
+    let m = y.mass;
+    let c = omi.act_point(y.com);
+    let cc = c.dot(c);
+    let mut io = Mat3::ZERO;
+    for a in 0..3 {
+        for b in a..3 {
+            let x = t[a][0] * r[b][0] + t[a][1] * r[b][1] + t[a][2] * r[b][2] - m * c.0[a] * c.0[b];
+            io.0[a][b] = x;
+            io.0[b][a] = x;
+        }
+        io.0[a][a] += m * cc;
+    }
+    WorldInertia {
+        mass: m,
+        mc: c * m,
+        io,
     }
 }
 

@@ -62,6 +62,12 @@ pub fn compute_joint_jacobians_time_variation(
 ) {
     forward_kinematics_vel(model, data, q, v);
     update_joint_jacobians(model, data);
+    update_joint_jacobians_time_variation(model, data);
+}
+
+/// Fills `data.ov` and `data.dj` from `data.omi`, `data.v` and `data.j` (after a forward
+/// kinematics with v, or RNEA, and [`update_joint_jacobians`]).
+pub fn update_joint_jacobians_time_variation(model: &Model, data: &mut Data) {
     data.ov[0] = Motion::ZERO;
     for i in 1..model.njoints {
         let jm = &model.joints[i];

@@ -36,7 +36,7 @@ pub use impulse_dynamics::impulse_dynamics;
 pub use jacobian::{
     compute_frame_jacobian, compute_joint_jacobians, compute_joint_jacobians_time_variation,
     frame_jacobian, frame_jacobian_time_variation, joint_jacobian, joint_jacobian_time_variation,
-    update_joint_jacobians,
+    update_joint_jacobians, update_joint_jacobians_time_variation,
 };
 pub use joint_configuration::{
     ArgumentPosition, d_difference, d_integrate, d_integrate_transport,
