@@ -181,10 +181,10 @@ impl BridgeConfig {
                 reason: e.to_string(),
             });
         }
-        if let Some(p) = self.rt.fifo_priority {
-            if !(1..=98).contains(&p) {
-                return invalid("rt.fifo_priority", "must be in 1..=98");
-            }
+        if let Some(p) = self.rt.fifo_priority
+            && !(1..=98).contains(&p)
+        {
+            return invalid("rt.fifo_priority", "must be in 1..=98");
         }
         if self.shutdown_damping_frames > 1000 {
             return invalid("shutdown_damping_frames", "must be at most 1000");

@@ -52,26 +52,28 @@ struct IpcSink {
 
 impl StateSink for IpcSink {
     fn publish(&mut self, stamp_ns: u64, s: &ModelLowState, stats: &BridgeStats) {
-        let mut m = LowState::default();
-        m.tick = s.tick;
-        m.link = LinkStatus::Up as u8;
-        m.imu_temperature = s.imu_temperature;
-        m.imu_quat_wxyz = s.quaternion;
-        m.gyro = s.gyroscope;
-        m.accel = s.accelerometer;
-        m.rpy = s.rpy;
-        m.q = s.q;
-        m.dq = s.dq;
-        m.ddq = s.ddq;
-        m.tau_est = s.tau_est;
-        m.temperature = s.motor_temperature;
-        m.foot_force_raw = s.foot_force.map(|f| f as i16);
-        m.crc_errors = stats.link.rx_crc_errors;
-        m.drops = stats.link.rx_dropped() - stats.link.rx_crc_errors;
-        m.late_commands = stats.safety.late_commands;
-        m.datagrams_rx = stats.link.rx_datagrams;
-        m.commands_tx = stats.looping.tx_sent;
-        m.wireless_remote = s.wireless_remote;
+        let m = LowState {
+            tick: s.tick,
+            link: LinkStatus::Up as u8,
+            imu_temperature: s.imu_temperature,
+            imu_quat_wxyz: s.quaternion,
+            gyro: s.gyroscope,
+            accel: s.accelerometer,
+            rpy: s.rpy,
+            q: s.q,
+            dq: s.dq,
+            ddq: s.ddq,
+            tau_est: s.tau_est,
+            temperature: s.motor_temperature,
+            foot_force_raw: s.foot_force.map(|f| f as i16),
+            crc_errors: stats.link.rx_crc_errors,
+            drops: stats.link.rx_dropped() - stats.link.rx_crc_errors,
+            late_commands: stats.safety.late_commands,
+            datagrams_rx: stats.link.rx_datagrams,
+            commands_tx: stats.looping.tx_sent,
+            wireless_remote: s.wireless_remote,
+            ..LowState::default()
+        };
         if self.publisher.publish(&m, stamp_ns).is_err() {
             self.errors += 1;
         }

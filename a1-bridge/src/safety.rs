@@ -37,6 +37,8 @@ pub struct JointLimits {
 }
 
 impl Default for JointLimits {
+    // The URDF's digits verbatim (thigh −60° happens to be −π/3).
+    #[allow(clippy::approx_constant)]
     fn default() -> Self {
         Self {
             q_min: [-0.802_851_455_917, -1.047_197_551_2, -2.696_533_694_33],
@@ -104,8 +106,8 @@ impl SafetySettings {
         };
         const KIND: [&str; 3] = ["hip", "thigh", "calf"];
         let l = &self.limits;
-        for k in 0..3 {
-            let name = |f: &str| format!("limits.{f}[{k}] ({})", KIND[k]);
+        for (k, kind) in KIND.iter().enumerate() {
+            let name = |f: &str| format!("limits.{f}[{k}] ({kind})");
             if !(l.q_min[k].is_finite() && l.q_max[k].is_finite() && l.q_min[k] < l.q_max[k]) {
                 return err(name("q_min"), "needs finite q_min < q_max");
             }
@@ -398,7 +400,7 @@ impl SafetyLayer {
             }
             c
         };
-        for j in 0..NUM_JOINTS {
+        for (j, &sdk) in MODEL_TO_SDK.iter().enumerate() {
             let k = j % 3;
             let q = clamp(t.q[j], l.q_min[k], l.q_max[k]);
             let dq = clamp(t.dq[j], -l.dq_max[k], l.dq_max[k]);
@@ -407,7 +409,7 @@ impl SafetyLayer {
             let kd = clamp(t.kd[j], 0.0, s.kd_max);
             // f64 -> f32 rounding must not leave the range: shrink toward zero if it does.
             let tau32 = toward_zero_f32(tau);
-            out.motors[MODEL_TO_SDK[j]] = MotorCmd {
+            out.motors[sdk] = MotorCmd {
                 mode: MODE_SERVO,
                 // A zero gain turns its loop off, as the SDK examples do.
                 q: if kp == 0.0 { POS_STOP_F } else { q as f32 },
@@ -443,6 +445,7 @@ mod tests {
     use super::*;
 
     #[test]
+    #[allow(clippy::approx_constant)]
     fn toward_zero_never_grows() {
         for v in [
             0.1f64,

@@ -296,7 +296,7 @@ fn check(
 #[inline]
 pub fn sdk_fixed16(v: f32, scale: f32) -> u16 {
     let x = v * scale;
-    let i = if x >= -2_147_483_648.0 && x < 2_147_483_648.0 {
+    let i = if (-2_147_483_648.0..2_147_483_648.0).contains(&x) {
         x as i32
     } else {
         i32::MIN
@@ -451,7 +451,7 @@ impl LowState {
 /// Parses a `vectors/*.hex` file: hex digits, whitespace ignored.
 pub fn parse_hex(text: &str) -> Option<Vec<u8>> {
     let digits: Vec<u8> = text.bytes().filter(|c| !c.is_ascii_whitespace()).collect();
-    if digits.len() % 2 != 0 {
+    if !digits.len().is_multiple_of(2) {
         return None;
     }
     digits

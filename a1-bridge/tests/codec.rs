@@ -1,5 +1,7 @@
 //! The committed SDK vectors, byte for byte, and codec round trips.
 
+#![allow(clippy::field_reassign_with_default)] // fixtures read best field by field
+
 use kairos_a1_bridge::crc::packet_crc;
 use kairos_a1_bridge::wire::*;
 

@@ -1,5 +1,7 @@
 //! Malformed and foreign datagrams are dropped and counted, never decoded, never panic.
 
+#![allow(clippy::field_reassign_with_default)] // fixtures read best field by field
+
 use std::net::SocketAddr;
 
 use kairos_a1_bridge::link::{BridgeCore, Drop};

@@ -2,6 +2,8 @@
 //! commands over iceoryx2: state flows out, commands flow in (clamped), a SIGKILLed bridge
 //! restarts cleanly, SIGTERM ends with damping stop frames and no stale resources.
 
+#![allow(clippy::field_reassign_with_default)] // fixtures read best field by field
+
 use std::net::{SocketAddr, UdpSocket};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};

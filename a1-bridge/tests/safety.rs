@@ -1,5 +1,7 @@
 //! Safety layer: watchdog, NaN rejection, clamps, power protection, mapping.
 
+#![allow(clippy::field_reassign_with_default)] // fixtures read best field by field
+
 use kairos_a1_bridge::order::{MODEL_TO_SDK, NUM_JOINTS};
 use kairos_a1_bridge::safety::*;
 use kairos_a1_bridge::wire::*;

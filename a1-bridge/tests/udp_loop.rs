@@ -1,5 +1,7 @@
 //! The bridge loop over real UDP on 127.0.0.1 against a scripted robot endpoint.
 
+#![allow(clippy::field_reassign_with_default)] // fixtures read best field by field
+
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
