@@ -7,8 +7,9 @@
 //!
 //! `J` stacks the linear rows of the contact frames' LOCAL_WORLD_ALIGNED Jacobians, `f` the 3D
 //! contact forces in the same axes (the force the ground applies, so `M a = τ - h + Jᵀ f`), and
-//! `J̇v` the LWA classical accelerations of the frame origins at `a = 0`. Solved with a Cholesky
-//! factorization of `M` and of the Schur complement `J M⁻¹ Jᵀ`.
+//! `J̇v` the LWA classical accelerations of the frame origins at `a = 0`. Solved with the
+//! tree-sparse factorization `M = Lᵀ L` and a Cholesky factorization of the Schur complement
+//! `J M⁻¹ Jᵀ`.
 
 use crate::aba::DynamicsStatus;
 use crate::check_sizes;
@@ -76,19 +77,22 @@ pub(crate) fn contact_jacobians(
 pub(crate) fn solve_kkt(model: &Model, data: &mut Data, m: usize) -> DynamicsStatus {
     let nv = model.nv;
     linalg::copy_lower(&data.m, &mut data.m_chol);
-    if let Err(k) = linalg::cholesky_in_place(&mut data.m_chol, nv) {
+    let par = &model.parent_dof;
+    // Tree-sparse M = Lᵀ L: no fill-in across legs.
+    if let Err(k) = linalg::ltl_in_place(&mut data.m_chol, nv, par, &mut data.m_diag_inv) {
         return DynamicsStatus::MassMatrixNotPositiveDefinite { dof: k };
     }
     let l = &data.m_chol;
+    let di = &data.m_diag_inv;
     let cw = &mut data.contact;
     // a0 = M⁻¹ top.
     let a0 = &mut data.tmp_nv;
-    linalg::cholesky_solve(l, nv, a0);
-    // Y = L⁻¹ Jᵀ, column-major nv × m.
+    linalg::ltl_solve(l, nv, par, di, a0);
+    // Y = L⁻ᵀ Jᵀ, column-major nv × m, so that J M⁻¹ Jᵀ = Yᵀ Y.
     for r in 0..m {
         let y = &mut cw.y[r * nv..(r + 1) * nv];
         y.copy_from_slice(&cw.jc[r * nv..(r + 1) * nv]);
-        linalg::solve_lower(l, nv, y);
+        linalg::ltl_solve_lt(l, nv, par, di, y);
     }
     // S = Yᵀ Y (lower), rhs -= J a0.
     for c in 0..m {
@@ -113,7 +117,7 @@ pub(crate) fn solve_kkt(model: &Model, data: &mut Data, m: usize) -> DynamicsSta
             *xi += ji * lam;
         }
     }
-    linalg::cholesky_solve(l, nv, x);
+    linalg::ltl_solve(l, nv, par, di, x);
     for (xi, ai) in x.iter_mut().zip(a0.iter()) {
         *xi += ai;
     }

@@ -78,8 +78,11 @@ pub struct Data {
     pub m: Mat<f64>,
     /// Inverse of the mass matrix ([`crate::compute_minverse`]).
     pub minv: Mat<f64>,
-    /// Cholesky factor of `M`, lower, column-major `nv × nv` (contact/impulse dynamics).
+    /// Factor of `M`, column-major `nv × nv`: tree-sparse `Lᵀ L` after contact/impulse
+    /// dynamics, dense lower Cholesky after [`crate::compute_minverse`].
     pub m_chol: Vec<f64>,
+    /// Reciprocal pivots of the `Lᵀ L` factor.
+    pub m_diag_inv: Vec<f64>,
     /// World Jacobian columns: `J[d] = oMi.act(S_d)` for each dof d ([`crate::compute_joint_jacobians`]).
     pub j: Vec<Motion>,
     /// Time derivative of `j` ([`crate::compute_joint_jacobians_time_variation`]).
@@ -147,6 +150,7 @@ impl Data {
             m: Mat::zeros(nv, nv),
             minv: Mat::zeros(nv, nv),
             m_chol: vec![0.0; nv * nv],
+            m_diag_inv: vec![0.0; nv],
             j: vec![Motion::ZERO; nv],
             dj: vec![Motion::ZERO; nv],
             ov: vec![Motion::ZERO; nj],
