@@ -25,7 +25,7 @@ fn fixture() -> Fixture {
     let model = Model::from_urdf_file(path, RootJoint::FreeFlyer).unwrap();
     let mut rng = SmallRng::seed_from_u64(7);
     let n = 1000;
-    let mut vecs = |s: f64, rng: &mut SmallRng| -> Vec<Vec<f64>> {
+    let vecs = |s: f64, rng: &mut SmallRng| -> Vec<Vec<f64>> {
         (0..n)
             .map(|_| {
                 (0..model.nv)
@@ -78,7 +78,7 @@ fn benches(c: &mut Criterion) {
     c.bench_function("rbd/aba/a1", |b| {
         b.iter(|| {
             let i = next();
-            black_box(aba(m, &mut d, black_box(&fx.qs[i]), &fx.vs[i], &fx.taus[i]));
+            let _ = black_box(aba(m, &mut d, black_box(&fx.qs[i]), &fx.vs[i], &fx.taus[i]));
         })
     });
     c.bench_function("rbd/crba/a1", |b| {
@@ -110,7 +110,7 @@ fn benches(c: &mut Criterion) {
     c.bench_function("rbd/contact_dynamics_4/a1", |b| {
         b.iter(|| {
             let i = next();
-            black_box(contact_dynamics(
+            let _ = black_box(contact_dynamics(
                 m,
                 &mut d,
                 black_box(&fx.qs[i]),
@@ -125,7 +125,7 @@ fn benches(c: &mut Criterion) {
     c.bench_function("rbd/impulse_dynamics_4/a1", |b| {
         b.iter(|| {
             let i = next();
-            black_box(impulse_dynamics(
+            let _ = black_box(impulse_dynamics(
                 m,
                 &mut d,
                 black_box(&fx.qs[i]),

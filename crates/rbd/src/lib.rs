@@ -3,6 +3,9 @@
 //! `Model` (immutable, from URDF) and `Data` (preallocated workspace) with free-function
 //! algorithms `algo(&model, &mut data, inputs...)`, one per file. See `README.md` for the API.
 
+// Index loops mirror the math; `!(x > 0.0)` deliberately also rejects NaN pivots.
+#![allow(clippy::needless_range_loop, clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod aba;
 pub mod center_of_mass;
 pub mod contact_dynamics;

@@ -170,6 +170,7 @@ fn fill_fext_from_frames(
 /// RNEA with 3D point forces at frame origins: `τ = ID(q, v, a) - Σ J_kᵀ f_k` with `J_k` the
 /// linear rows of frame k's Jacobian in `rf` (`Local` or `LocalWorldAligned`). Returns `data.tau`.
 #[track_caller]
+#[allow(clippy::too_many_arguments)]
 pub fn rnea_frame_forces<'d>(
     model: &Model,
     data: &'d mut Data,

@@ -1,4 +1,5 @@
 //! Configuration-space operations: round trips and Jacobians against finite differences.
+#![allow(clippy::needless_range_loop)]
 
 mod common;
 

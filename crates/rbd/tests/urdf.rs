@@ -5,6 +5,7 @@ mod common;
 use kairos_rbd::{FrameKind, JointKind, Model, ModelError, RootJoint, UrdfError};
 
 #[test]
+#[allow(clippy::approx_constant)] // URDF literals
 fn a1_free_flyer_structure() {
     let m = common::a1(RootJoint::FreeFlyer);
     assert_eq!((m.nq, m.nv, m.njoints), (19, 18, 14));
