@@ -91,18 +91,58 @@ impl TreeLtdl {
     }
 }
 
-/// Workspace and outputs of [`AbaDerivatives::compute`]; matrices `nv × nv`, column-major.
+impl TreeLtdl {
+    /// Solves `M X = B` in place for a row-major `nv × w` block `b` (row r at `b[r*w..]`).
+    pub fn solve_rows_in_place(&self, model: &Model, b: &mut [f64], w: usize) {
+        let n = self.nv;
+        assert_eq!(b.len(), n * w);
+        let (l, par) = (&self.l, &model.parent_dof);
+        // Lᵀ Y = B, leaves first: row_i −= L_ki row_k.
+        for k in (0..n).rev() {
+            let mut i = par[k];
+            while i != usize::MAX {
+                let lki = l[i * n + k];
+                let (lo, hi) = b.split_at_mut(k * w);
+                let (ri, rk) = (&mut lo[i * w..(i + 1) * w], &hi[..w]);
+                for (x, y) in ri.iter_mut().zip(rk) {
+                    *x -= lki * y;
+                }
+                i = par[i];
+            }
+        }
+        for k in 0..n {
+            let d = self.d_inv[k];
+            for x in &mut b[k * w..(k + 1) * w] {
+                *x *= d;
+            }
+        }
+        // L X = Z, root first: row_k −= L_ki row_i.
+        for k in 0..n {
+            let mut i = par[k];
+            while i != usize::MAX {
+                let lki = l[i * n + k];
+                let (lo, hi) = b.split_at_mut(k * w);
+                let (ri, rk) = (&lo[i * w..(i + 1) * w], &mut hi[..w]);
+                for (x, y) in rk.iter_mut().zip(ri) {
+                    *x -= lki * y;
+                }
+                i = par[i];
+            }
+        }
+    }
+}
+
+/// Workspace and outputs of [`AbaDerivatives::compute`]; the three `nv × nv` outputs are views
+/// into one row-major block `[∂q̈/∂q | ∂q̈/∂v | M⁻¹]`.
 #[derive(Clone, Debug)]
 pub struct AbaDerivatives {
     nv: usize,
     /// `q̈ = ABA(q, v, τ)`.
     pub ddq: Vec<f64>,
-    dq: Vec<f64>,
-    dv: Vec<f64>,
-    minv: Vec<f64>,
     /// RNEA derivatives at `a = q̈`.
     pub rnea: RneaDerivatives,
     ltdl: TreeLtdl,
+    block: Vec<f64>,
 }
 
 impl AbaDerivatives {
@@ -111,24 +151,32 @@ impl AbaDerivatives {
         AbaDerivatives {
             nv,
             ddq: vec![0.0; nv],
-            dq: vec![0.0; nv * nv],
-            dv: vec![0.0; nv * nv],
-            minv: vec![0.0; nv * nv],
             rnea: RneaDerivatives::new(model),
             ltdl: TreeLtdl::new(nv),
+            block: vec![0.0; 3 * nv * nv],
         }
     }
     /// `∂q̈/∂q` (tangent perturbation `q ⊕ δ`).
     pub fn dddq_dq(&self) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.dq, self.nv, self.nv)
+        MatRef::from_row_major_slice_with_stride(&self.block, self.nv, self.nv, 3 * self.nv)
     }
     /// `∂q̈/∂v`.
     pub fn dddq_dv(&self) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.dv, self.nv, self.nv)
+        MatRef::from_row_major_slice_with_stride(
+            &self.block[self.nv..],
+            self.nv,
+            self.nv,
+            3 * self.nv,
+        )
     }
     /// `∂q̈/∂τ = M⁻¹`, full symmetric.
     pub fn dddq_dtau(&self) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.minv, self.nv, self.nv)
+        MatRef::from_row_major_slice_with_stride(
+            &self.block[2 * self.nv..],
+            self.nv,
+            self.nv,
+            3 * self.nv,
+        )
     }
     /// The factorization of M used (valid after a successful compute).
     pub fn ltdl(&self) -> &TreeLtdl {
@@ -183,23 +231,21 @@ impl AbaDerivatives {
         if !self.ltdl.factor(model, self.rnea.m_slice()) {
             return false;
         }
+        // One row-major block [−∂τ/∂q | −∂τ/∂v | I] (nv × 3nv) solved at once: every sparse
+        // update is then a contiguous row operation of length 3nv.
+        let w = 3 * n;
         let (rq, rv) = self.rnea.dq_dv_slices();
-        for c in 0..n {
-            let col = &mut self.dq[c * n..(c + 1) * n];
-            for (x, r) in col.iter_mut().zip(&rq[c * n..(c + 1) * n]) {
-                *x = -r;
+        let b = &mut self.block;
+        for r in 0..n {
+            let row = &mut b[r * w..(r + 1) * w];
+            for c in 0..n {
+                row[c] = -rq[r * n + c];
+                row[n + c] = -rv[r * n + c];
+                row[2 * n + c] = 0.0;
             }
-            self.ltdl.solve_in_place(model, col);
-            let col = &mut self.dv[c * n..(c + 1) * n];
-            for (x, r) in col.iter_mut().zip(&rv[c * n..(c + 1) * n]) {
-                *x = -r;
-            }
-            self.ltdl.solve_in_place(model, col);
-            let col = &mut self.minv[c * n..(c + 1) * n];
-            col.fill(0.0);
-            col[c] = 1.0;
-            self.ltdl.solve_in_place(model, col);
+            row[2 * n + r] = 1.0;
         }
+        self.ltdl.solve_rows_in_place(model, b, w);
         true
     }
 }

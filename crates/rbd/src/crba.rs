@@ -6,7 +6,7 @@ use crate::jacobian::update_joint_jacobians;
 use crate::kinematics::forward_kinematics;
 use crate::kinematics_derivatives::WorldInertia;
 use crate::linalg;
-use crate::model::Model;
+use crate::model::{JointKind, Model};
 use crate::spatial::{Inertia, Mat3, SE3};
 use faer::Mat;
 
@@ -32,12 +32,29 @@ pub fn crba_from_kinematics(model: &Model, data: &mut Data) {
             let mut k = i;
             while k > 0 {
                 let jk = &model.joints[k];
-                for e in jk.idx_v..jk.idx_v + jk.nv() {
-                    let x = data.j[e].dot(&f);
-                    // SAFETY: e, d < nv and the matrix is nv × nv with column stride cs.
-                    unsafe {
-                        *mp.add(e + d * cs) = x;
-                        *mp.add(d + e * cs) = x;
+                let e0 = jk.idx_v;
+                if jk.kind == JointKind::FreeFlyer {
+                    // Free-flyer columns are oMk·e_r: Jᵀ f = [Rᵀ f_lin; Rᵀ (f_ang - p × f_lin)].
+                    let om = &data.omi[k];
+                    let fl = om.rot.tr_mul_vec(f.lin);
+                    let fa = om.rot.tr_mul_vec(f.ang - om.trans.cross(f.lin));
+                    for r in 0..3 {
+                        // SAFETY: e0 + 5 < nv, d < nv, nv × nv matrix with column stride cs.
+                        unsafe {
+                            *mp.add(e0 + r + d * cs) = fl.0[r];
+                            *mp.add(d + (e0 + r) * cs) = fl.0[r];
+                            *mp.add(e0 + 3 + r + d * cs) = fa.0[r];
+                            *mp.add(d + (e0 + 3 + r) * cs) = fa.0[r];
+                        }
+                    }
+                } else {
+                    for e in e0..e0 + jk.nv() {
+                        let x = data.j[e].dot(&f);
+                        // SAFETY: e, d < nv and the matrix is nv × nv with column stride cs.
+                        unsafe {
+                            *mp.add(e + d * cs) = x;
+                            *mp.add(d + e * cs) = x;
+                        }
                     }
                 }
                 k = model.parents[k];

@@ -80,7 +80,7 @@ impl Coriolis {
 }
 
 /// Workspace and outputs of [`RneaDerivatives::compute`]. Matrices are `nv × nv`, stored
-/// column-major; read them with [`RneaDerivatives::dtau_dq`] etc.
+/// row-major; read them with [`RneaDerivatives::dtau_dq`] etc.
 #[derive(Clone, Debug)]
 pub struct RneaDerivatives {
     nv: usize,
@@ -144,11 +144,11 @@ impl RneaDerivatives {
 
     /// `∂τ/∂q` (tangent perturbation `q ⊕ δ`).
     pub fn dtau_dq(&self) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.dq, self.nv, self.nv)
+        MatRef::from_row_major_slice(&self.dq, self.nv, self.nv)
     }
     /// `∂τ/∂v`.
     pub fn dtau_dv(&self) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.dv, self.nv, self.nv)
+        MatRef::from_row_major_slice(&self.dv, self.nv, self.nv)
     }
     /// `∂τ/∂a = M(q)`, full symmetric.
     pub fn dtau_da(&self) -> MatRef<'_, f64> {
@@ -157,6 +157,7 @@ impl RneaDerivatives {
     pub(crate) fn m_slice(&self) -> &[f64] {
         &self.m
     }
+    /// Row-major `∂τ/∂q`, `∂τ/∂v`.
     pub(crate) fn dq_dv_slices(&self) -> (&[f64], &[f64]) {
         (&self.dq, &self.dv)
     }
@@ -278,8 +279,8 @@ impl RneaDerivatives {
                 // d runs over the dofs supporting c (own joint included).
                 let mut d = iv + jm.nv() - 1;
                 loop {
-                    dq[d * nv + c] = dot(&self.psi[d], &u) + dot(&self.phi[d], &w);
-                    dv[d * nv + c] = dot(&self.j[d], &u) + dot(&self.djpsi[d], &w);
+                    dq[c * nv + d] = dot(&self.psi[d], &u) + dot(&self.phi[d], &w);
+                    dv[c * nv + d] = dot(&self.j[d], &u) + dot(&self.djpsi[d], &w);
                     let mcd = dot(&self.j[d], &w);
                     mm[d * nv + c] = mcd;
                     mm[c * nv + d] = mcd;
@@ -300,8 +301,8 @@ impl RneaDerivatives {
                     let gv = y.mul_motion(&self.djpsi[d]) + b.mul(&self.j[d]);
                     let mut c = first_above;
                     loop {
-                        dq[d * nv + c] = dot(&self.j[c], &gq);
-                        dv[d * nv + c] = dot(&self.j[c], &gv);
+                        dq[c * nv + d] = dot(&self.j[c], &gq);
+                        dv[c * nv + d] = dot(&self.j[c], &gv);
                         c = model.parent_dof[c];
                         if c == usize::MAX {
                             break;
@@ -341,7 +342,7 @@ impl RneaDerivatives {
                 }
                 for &c in &self.chain {
                     for &d in &self.chain {
-                        self.dq[d * nv + c] += self.jp[c].dot(self.j[d].ang);
+                        self.dq[c * nv + d] += self.jp[c].dot(self.j[d].ang);
                     }
                 }
             }
