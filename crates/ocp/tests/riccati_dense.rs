@@ -221,3 +221,30 @@ fn riccati_matches_dense_kkt_a1_sized() {
         assert!(lq.kkt_residual(&rs).max() < 1e-9);
     }
 }
+
+#[test]
+fn safeguard_handles_negative_switching_time_curvature() {
+    let spec = Spec {
+        nx: 4,
+        nu: 2,
+        kinds: kinds(&[3, 3], &['L']),
+        sc: vec![],
+        opt: vec![true],
+        dwell: false,
+        sto_cost: false,
+        seed: 8,
+    };
+    let mut lq = random_problem(&spec);
+    // reduced Hessian in the switching time made negative (non-convex in t)
+    lq.events[0].qtt = -1e3;
+    let set = RiccatiSettings::default();
+    let (sol, st) = riccati(&lq, 0.0, set);
+    assert_eq!(st, RiccatiStatus::Solved { capped_events: 1 });
+    assert!(sol.dts[0].is_finite());
+    let mut r = RiccatiSolver::new(&lq, set).unwrap();
+    let mut s2 = LqSolution::new(&lq.dims);
+    r.solve(&lq, 0.0, &mut s2).unwrap();
+    assert!(r.policies()[0].dts0.abs() <= set.max_dts * (1.0 + 1e-12));
+    // the step stays a consistent linearized step (dynamics hold exactly)
+    assert!(lq.kkt_residual(&s2).dyn_ < 1e-12);
+}

@@ -18,8 +18,9 @@
 //! function gains `½ rᵀS⁻¹r` and the multiplier is `ν = S⁻¹r`.
 //!
 //! # Safeguard
-//! If `|dt0| = |η+ι+h_e|/σ > max_dts` or `σ < √ε`, `σ ← |σ| + |η+ι+h_e|/max_dts` (robotoc-notes
-//! §3.6); the step is then the exact step of a problem with extra curvature on that event.
+//! If `|dt0| = |η+ι+h_e|/σ > max_dts` or `σ < √ε`, `σ ← max(|σ| + |η+ι+h_e|/max_dts, √ε)`
+//! (robotoc-notes §3.6, plus the floor); the step is then the exact step of a problem with extra
+//! curvature on that event.
 
 use crate::lq::{EventLq, GridKind, LqError, LqGrid, LqProblem, LqSolution, PhaseLq};
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
@@ -609,7 +610,8 @@ fn transition(
         let num = eta + vn.iota + ev.h;
         let coef = xi + vn.chi;
         if sigma * max_dts < num.abs() || sigma < f64::EPSILON.sqrt() {
-            sigma = sigma.abs() + num.abs() / max_dts;
+            // floor: a flat reduced Hessian with zero gradient must not divide by ~0
+            sigma = (sigma.abs() + num.abs() / max_dts).max(f64::EPSILON.sqrt());
             capped = true;
         }
         let inv = 1.0 / sigma;
