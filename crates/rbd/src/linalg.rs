@@ -13,16 +13,18 @@ pub fn copy_lower(m: &Mat<f64>, out: &mut [f64]) {
 }
 
 /// In-place Cholesky `A = L Lᵀ` of the lower triangle of the column-major `n × n` buffer `a`.
-/// Returns the index of the first non-positive pivot on failure.
+/// Returns the index of the first non-positive (or numerically zero) pivot on failure.
 pub fn cholesky_in_place(a: &mut [f64], n: usize) -> Result<(), usize> {
     debug_assert!(a.len() >= n * n);
     for j in 0..n {
-        let mut d = a[j * n + j];
+        let diag = a[j * n + j];
+        let mut d = diag;
         for k in 0..j {
             let l = a[k * n + j];
             d -= l * l;
         }
-        if !(d > 0.0) {
+        // A pivot lost to cancellation (relative to its diagonal) means numerical singularity.
+        if !(d > 1e-13 * diag.abs()) {
             return Err(j);
         }
         let d = d.sqrt();

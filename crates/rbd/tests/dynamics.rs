@@ -233,3 +233,40 @@ fn impulse_dynamics_zeroes_contact_velocity() {
         }
     }
 }
+
+#[test]
+#[should_panic(expected = "wrong size of `q`")]
+fn wrong_configuration_size_panics() {
+    let m = common::a1(RootJoint::FreeFlyer);
+    let mut d = Data::new(&m);
+    let q = vec![0.0; m.nq - 1];
+    let v = vec![0.0; m.nv];
+    rnea(&m, &mut d, &q, &v, &v);
+}
+
+#[test]
+#[should_panic(expected = "data is not consistent with model")]
+fn data_of_another_model_panics() {
+    let m = common::a1(RootJoint::FreeFlyer);
+    let fixed = common::a1(RootJoint::Fixed);
+    let mut d = Data::new(&fixed);
+    let mut q = vec![0.0; m.nq];
+    neutral(&m, &mut q);
+    forward_kinematics(&m, &mut d, &q);
+}
+
+#[test]
+fn redundant_contacts_report_a_singular_schur_complement() {
+    let m = common::a1(RootJoint::FreeFlyer);
+    let mut d = Data::new(&m);
+    let mut q = vec![0.0; m.nq];
+    neutral(&m, &mut q);
+    let v = vec![0.0; m.nv];
+    let f = m.frame_id("FL_foot").unwrap();
+    // The same contact twice: J M⁻¹ Jᵀ is singular.
+    let st = impulse_dynamics(&m, &mut d, &q, &v, &[f, f]);
+    assert!(
+        matches!(st, DynamicsStatus::SchurNotPositiveDefinite { .. }),
+        "{st:?}"
+    );
+}
