@@ -6,6 +6,8 @@
 //! the system is `[[H, Cᵀ], [C, 0]]·[z; y] = −[g; c]` for the Lagrangian
 //! `½zᵀHz + gᵀz + yᵀ(Cz + c)` with the sign conventions of [`crate::lq`].
 
+#![allow(clippy::needless_range_loop)] // index arithmetic over blocks reads clearer
+
 use crate::lq::{GridKind, LqProblem, LqSolution};
 use faer::Mat;
 use faer::linalg::solvers::Solve;
@@ -27,15 +29,15 @@ pub struct DenseKkt {
 fn dmap(lq: &LqProblem, toff: &[Option<usize>], k: usize) -> Vec<(usize, f64)> {
     let ne = lq.num_events();
     let mut d = Vec::new();
-    if k >= 1 {
-        if let Some(j) = toff[k - 1] {
-            d.push((j, -1.0));
-        }
+    if k >= 1
+        && let Some(j) = toff[k - 1]
+    {
+        d.push((j, -1.0));
     }
-    if k < ne {
-        if let Some(j) = toff[k] {
-            d.push((j, 1.0));
-        }
+    if k < ne
+        && let Some(j) = toff[k]
+    {
+        d.push((j, 1.0));
     }
     d
 }

@@ -15,6 +15,8 @@
 //! any residual; [`BoxBounds`] and [`FrictionCone`] are the two residual sets written once.
 //! Nothing allocates after [`IpmBlock::new`].
 
+#![allow(clippy::needless_range_loop)] // rows of several parallel vectors
+
 use faer::{ColMut, MatMut, MatRef};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;

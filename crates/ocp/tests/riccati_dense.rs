@@ -26,8 +26,10 @@ fn dense(lq: &LqProblem, reg: f64) -> LqSolution {
     sol
 }
 
-/// Structures: (phase lengths, events, switching constraints (grid, rows)).
-fn structures(nu: usize) -> Vec<(Vec<usize>, Vec<char>, Vec<(usize, usize)>)> {
+/// (phase lengths, events, switching constraints (grid, rows)).
+type Structure = (Vec<usize>, Vec<char>, Vec<(usize, usize)>);
+
+fn structures(nu: usize) -> Vec<Structure> {
     vec![
         (vec![5], vec![], vec![]),
         (vec![3, 3], vec!['L'], vec![]),
@@ -201,7 +203,8 @@ fn default_settings_validate() {
 fn riccati_matches_dense_kkt_a1_sized() {
     // A1 dimensions (nx = 36, nu = 12, 12-row touch-down constraint) on a shortened jump horizon;
     // one flag set here (dense LU of ~770 unknowns), the all-flags sweep runs on smaller dims
-    for opt in [vec![false, true]] {
+    {
+        let opt = vec![false, true];
         let spec = Spec {
             nx: 36,
             nu: 12,

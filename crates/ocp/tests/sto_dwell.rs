@@ -31,8 +31,8 @@ fn sto_phase_time_steps_spread_each_phase_uniformly() {
     let (mut dt, mut t) = ([0.0; 9], [0.0; 9]);
     phase_time_steps(&times, &kinds, &mut dt, &mut t).unwrap();
     let eps = 1e-15;
-    for i in 0..3 {
-        assert!((dt[i] - 0.2 / 3.0).abs() < eps);
+    for d in &dt[..3] {
+        assert!((d - 0.2 / 3.0).abs() < eps);
     }
     assert!((dt[3] - 0.15).abs() < eps && (dt[4] - 0.15).abs() < eps);
     assert_eq!(dt[5], 0.0);

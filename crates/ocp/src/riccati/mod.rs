@@ -220,9 +220,9 @@ fn mv(dst: ColMut<'_, f64>, acc: Accum, lhs: MatRef<'_, f64>, v: ColRef<'_, f64>
     match (vs, ds) {
         (Some(vs), Some(ds)) if lhs.row_stride() == 1 => {
             let (vs, ds) = (vs.as_slice(), ds.as_slice_mut());
-            for j in 0..n {
+            for (j, &vj) in vs.iter().enumerate().take(n) {
                 let c = lhs.col(j).try_as_col_major().unwrap().as_slice();
-                let a = alpha * vs[j];
+                let a = alpha * vj;
                 for (d, x) in ds.iter_mut().zip(c) {
                     *d += a * x;
                 }
@@ -676,7 +676,7 @@ fn step(
         1.0,
     );
 
-    let mut stack = MemStack::new(&mut w.mem);
+    let stack = MemStack::new(&mut w.mem);
     let h = w.h.as_mut().subcols_mut(0, nu);
     let mut h = h;
     if nu > 0 {
@@ -688,19 +688,19 @@ fn step(
         let mut l = f.llt.as_mut().submatrix_mut(0, 0, nu, nu);
         l.copy_from(g.quu_act());
         mm(l.rb_mut(), Accum::Add, b.transpose(), pb.rb(), 1.0);
-        if !chol(l.rb_mut(), &mut stack) {
+        if !chol(l.rb_mut(), stack) {
             return Some(RiccatiStatus::HessianNotPd { grid });
         }
         let l = f.llt.as_ref().submatrix(0, 0, nu, nu);
         // K = −G⁻¹Hᵀ, k = −G⁻¹(lu + Bᵀ pbs)
         let mut kk = f.K.as_mut().subrows_mut(0, nu);
         kk.copy_from(h.rb().transpose());
-        chol_solve(l, kk.rb_mut(), &mut stack);
+        chol_solve(l, kk.rb_mut(), stack);
         kk *= faer::Scale(-1.0);
         let mut k = f.k.as_mut().subrows_mut(0, nu);
         k.copy_from(g.lu_act());
         mv(k.rb_mut(), Accum::Add, b.transpose(), w.pbs.as_ref(), 1.0);
-        chol_solve(l, k.rb_mut().as_mat_mut(), &mut stack);
+        chol_solve(l, k.rb_mut().as_mat_mut(), stack);
         k *= faer::Scale(-1.0);
         // P += H K, s += H k
         mm(f.v.P.as_mut(), Accum::Add, h.rb(), kk.rb(), 1.0);
@@ -732,7 +732,7 @@ fn step(
             mv(psiu.rb_mut(), Accum::Add, b.transpose(), w.pf.as_ref(), 1.0);
             let mut t = f.T.as_mut().subrows_mut(0, nu);
             t.copy_from(psiu.rb());
-            chol_solve(l, t.rb_mut().as_mat_mut(), &mut stack);
+            chol_solve(l, t.rb_mut().as_mat_mut(), stack);
             t *= faer::Scale(-1.0);
             mv(f.v.psi.as_mut(), Accum::Add, h.rb(), t.rb(), 1.0);
             f.v.xi += dot(t.rb(), psiu.rb());
@@ -761,7 +761,7 @@ fn step(
                 );
                 let mut ww = f.W.as_mut().subrows_mut(0, nu);
                 ww.copy_from(phiu.rb());
-                chol_solve(l, ww.rb_mut().as_mat_mut(), &mut stack);
+                chol_solve(l, ww.rb_mut().as_mat_mut(), stack);
                 ww *= faer::Scale(-1.0);
                 mv(f.v.phi.as_mut(), Accum::Add, h.rb(), ww.rb(), 1.0);
                 f.v.rho += dot(ww.rb(), phiu.rb());
@@ -775,11 +775,11 @@ fn step(
         // E = G⁻¹Dᵀ, S = D E
         let mut e = w.e.as_mut().submatrix_mut(0, 0, nu, nc);
         e.copy_from(d.transpose());
-        chol_solve(l, e.rb_mut(), &mut stack);
+        chol_solve(l, e.rb_mut(), stack);
         let mut s = w.s.as_mut().submatrix_mut(0, 0, nc, nc);
         mm(s.rb_mut(), Accum::Replace, d, e.rb(), 1.0);
         symmetrize(s.rb_mut());
-        if !chol(s.rb_mut(), &mut stack) {
+        if !chol(s.rb_mut(), stack) {
             return Some(RiccatiStatus::ConstraintRankDeficient { grid });
         }
         let ls = w.s.as_ref().submatrix(0, 0, nc, nc);
@@ -812,16 +812,16 @@ fn step(
         // ν = S⁻¹ r
         let mut mmat = f.M.as_mut().subrows_mut(0, nc);
         mmat.copy_from(rx.rb());
-        chol_solve(ls, mmat.rb_mut(), &mut stack);
+        chol_solve(ls, mmat.rb_mut(), stack);
         let mut m = f.m.as_mut().subrows_mut(0, nc);
         m.copy_from(r0.rb());
-        chol_solve(ls, m.rb_mut().as_mat_mut(), &mut stack);
+        chol_solve(ls, m.rb_mut().as_mat_mut(), stack);
         let mut mt = f.mt.as_mut().subrows_mut(0, nc);
         mt.copy_from(rd.rb());
-        chol_solve(ls, mt.rb_mut().as_mat_mut(), &mut stack);
+        chol_solve(ls, mt.rb_mut().as_mat_mut(), stack);
         let mut mb = f.mb.as_mut().subrows_mut(0, nc);
         mb.copy_from(rb.rb());
-        chol_solve(ls, mb.rb_mut().as_mat_mut(), &mut stack);
+        chol_solve(ls, mb.rb_mut().as_mat_mut(), stack);
         // V += ½ rᵀS⁻¹r
         let (mmat, m, mt, mb) = (mmat.rb(), m.rb(), mt.rb(), mb.rb());
         mm(f.v.P.as_mut(), Accum::Add, rx.rb().transpose(), mmat, 1.0);

@@ -317,10 +317,10 @@ impl Default for StoRegSettings {
 impl StoRegSettings {
     /// Check the settings.
     pub fn validate(&self) -> Result<(), StoError> {
-        if !(self.value >= 0.0) {
+        if self.value.is_nan() || self.value < 0.0 {
             return Err(StoError::Setting("value"));
         }
-        if !(self.kkt_threshold >= 0.0) {
+        if self.kkt_threshold.is_nan() || self.kkt_threshold < 0.0 {
             return Err(StoError::Setting("kkt_threshold"));
         }
         Ok(())
