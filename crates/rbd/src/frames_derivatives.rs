@@ -103,6 +103,7 @@ pub fn frame_velocity_derivatives(
 /// (Pinocchio's `getFrameAccelerationDerivatives`; its `dv_dq` output is
 /// [`frame_velocity_derivatives`]).
 #[doc(alias = "getFrameAccelerationDerivatives")]
+#[allow(clippy::too_many_arguments)]
 pub fn frame_acceleration_derivatives(
     model: &Model,
     data: &Data,
@@ -131,6 +132,7 @@ pub fn frame_acceleration_derivatives(
 /// Derivatives (3 × nv each) of the classical acceleration of the frame origin,
 /// `a_lin + ω × v_lin` in `rf` (`Local` or `LocalWorldAligned`), w.r.t. q, v and a.
 /// `∂/∂a` is the linear rows of the frame Jacobian in `rf`.
+#[allow(clippy::too_many_arguments)]
 pub fn frame_classical_acceleration_derivatives(
     model: &Model,
     data: &Data,

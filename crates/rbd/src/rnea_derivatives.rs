@@ -173,6 +173,7 @@ impl RneaDerivatives {
     /// Derivatives of RNEA with external forces; `gravity = false` drops the gravity field
     /// (impulse dynamics).
     #[track_caller]
+    #[allow(clippy::too_many_arguments)]
     pub fn compute_with(
         &mut self,
         model: &Model,

@@ -1,6 +1,8 @@
 //! Analytical derivatives against central finite differences taken through `integrate`
 //! (q ⊕ ε e_k), on the A1 with a free-flyer root and with a fixed base.
 
+#![allow(clippy::needless_range_loop)]
+
 use faer::{Mat, MatRef};
 use kairos_rbd::*;
 use rand::rngs::StdRng;
