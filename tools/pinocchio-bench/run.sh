@@ -34,5 +34,11 @@ mkdir -p "$(dirname "$out")"
   echo "| --- | --- | --- | --- |"
   join <(echo "$kai_out" | grep -v pinocchio_version | sort) <(echo "$pin_out" | grep -v pinocchio_version | sort) |
     awk '{printf "| %s | %.0f [%.0f, %.0f] | %.0f [%.0f, %.0f] | %.2f |\n", $1, $2, $3, $4, $5, $6, $7, $2/$5}'
+  echo
+  echo "kairos only (no Pinocchio counterpart timed here), same states and method:"
+  echo
+  echo "| algorithm | kairos median [p10, p90] ns |"
+  echo "| --- | --- |"
+  echo "$kai_out" | awk '$1 ~ /^kairos_only_/ {sub("kairos_only_", "", $1); printf "| %s | %.0f [%.0f, %.0f] |\n", $1, $2, $3, $4}'
 } > "$out"
 cat "$out"

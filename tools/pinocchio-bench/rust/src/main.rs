@@ -151,6 +151,32 @@ fn main() {
             black_box(ad.compute(&model, &mut data, &s.q[i], &s.v[i], &s.tau[i]));
         }),
     );
+    // kairos only (no Pinocchio counterpart in the C++ program; run.sh's join drops them).
+    let mut cd = ContactDynamicsDerivatives::new(&model, 4);
+    let forces = vec![Vec3::new(1.0, -2.0, 40.0); 4];
+    let p_ref = vec![Vec3::ZERO; 4];
+    let lwa = ReferenceFrame::LocalWorldAligned;
+    report(
+        "kairos_only_contact_residual_derivatives_4",
+        time_per_state(n, |i| {
+            let g = Baumgarte::default();
+            cd.compute(
+                &model, &mut data, &s.q[i], &s.v[i], &s.a[i], &s.tau[i], &feet, &forces, &p_ref, g,
+                lwa,
+            );
+            black_box(&cd);
+        }),
+    );
+    let mut id = ImpulseDynamicsDerivatives::new(&model, 4);
+    report(
+        "kairos_only_impulse_residual_derivatives_4",
+        time_per_state(n, |i| {
+            id.compute(
+                &model, &mut data, &s.q[i], &s.v[i], &s.a[i], &feet, &forces, lwa,
+            );
+            black_box(&id);
+        }),
+    );
     report(
         "forward_kinematics",
         time_per_state(n, |i| {
