@@ -663,3 +663,42 @@ fn impulse_residuals_vanish_at_impulse_dynamics_solution() {
         }
     }
 }
+
+#[test]
+fn aba_derivatives_with_joint_forces_match_finite_differences() {
+    let mut rng = StdRng::seed_from_u64(20);
+    for (name, model) in models() {
+        let mut data = Data::new(&model);
+        let mut fd = Data::new(&model);
+        let mut ad = AbaDerivatives::new(&model);
+        let nv = model.nv;
+        let s = random_state(&model, &mut rng);
+        let fext: Vec<Force> = (0..model.njoints)
+            .map(|j| {
+                Force::new(
+                    Vec3::new(1.0, -2.0, 3.0 + j as f64),
+                    Vec3::new(0.1, 0.2, -0.3),
+                )
+            })
+            .collect();
+        assert!(ad.compute_fext(&model, &mut data, &s.q, &s.v, &s.tau, Some(&fext)));
+        let mut f = |q: &[f64], v: &[f64], out: &mut [f64]| {
+            assert!(aba_fext(&model, &mut fd, q, v, &s.tau, &fext).is_success());
+            out.copy_from_slice(&fd.ddq);
+        };
+        let dq = fd_q(&model, &s.q, nv, |q, out| f(q, &s.v, out));
+        assert_close(
+            &format!("{name} fext dddq_dq"),
+            ad.dddq_dq(),
+            dq.as_ref(),
+            FD_TOL,
+        );
+        let dv = fd_vec(&s.v, nv, |v, out| f(&s.q, v, out));
+        assert_close(
+            &format!("{name} fext dddq_dv"),
+            ad.dddq_dv(),
+            dv.as_ref(),
+            FD_TOL,
+        );
+    }
+}
