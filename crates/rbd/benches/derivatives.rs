@@ -1,7 +1,6 @@
 //! Criterion benchmarks of the analytical derivatives on the A1 with a free flyer.
 //!
-//! `cargo bench -p kairos-rbd --bench derivatives` (needs `[[bench]] name = "derivatives"`,
-//! `harness = false` in Cargo.toml). Each iteration takes the next of 1000 random states.
+//! `cargo bench -p kairos-rbd --bench derivatives`. Each iteration takes the next of 1000 random states.
 //! Pinocchio reference (issue 2): RNEA derivatives 6.2 µs, ABA derivatives 12.7 µs.
 
 use std::hint::black_box;
