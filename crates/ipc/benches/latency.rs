@@ -6,8 +6,11 @@
 //! round trip = parent receive time - publish stamp. Child modes: `poll` (busy-polling
 //! `receive`) and `event` (sleeps in the listener until notified, like the estimator).
 //!
-//! Run: `cargo bench -p kairos-ipc --bench latency` (env `KAIROS_BENCH_SAMPLES`, default 5000;
-//! `KAIROS_BENCH_PIN=1` pins parent and child to the last two allowed cores).
+//! Run: `cargo bench -p kairos-ipc --bench latency`. Env: `KAIROS_BENCH_SAMPLES` (default 5000),
+//! `KAIROS_BENCH_PIN=split|same` (parent and child on the last two allowed cores, or both on the
+//! last one), `KAIROS_BENCH_FIFO=<prio>` (SCHED_FIFO for both, shields from other jobs),
+//! `KAIROS_BENCH_MODES=poll,event`. Never combine `same` with `poll` under FIFO (the spinning
+//! child would starve the parent).
 
 use kairos_ipc::*;
 use kairos_rt::{Histogram, monotonic_ns};
@@ -17,19 +20,35 @@ use std::time::Duration;
 const CHILD_ENV: &str = "KAIROS_IPC_BENCH_CHILD";
 const WARMUP: u32 = 500;
 
-fn pin(which_from_end: usize) {
-    if std::env::var("KAIROS_BENCH_PIN").as_deref() == Ok("1") {
-        let cores = kairos_rt::sched::allowed_cores();
-        if cores.len() >= 2 {
-            let c = cores[cores.len() - 1 - which_from_end];
-            let _ = kairos_rt::sched::pin_current_thread(c);
+fn rt_setup(which_from_end: usize) {
+    // Not allowed_cores(): the child inherits the parent's pin.
+    let cores: Vec<usize> = (0..kairos_rt::sched::configured_cores()).collect();
+    let last = cores.len() - 1;
+    let core = match std::env::var("KAIROS_BENCH_PIN").as_deref() {
+        Ok("split") if cores.len() >= 2 => Some(cores[last - which_from_end]),
+        Ok("same") => Some(cores[last]),
+        _ => None,
+    };
+    if let Some(c) = core {
+        assert_eq!(
+            kairos_rt::sched::pin_current_thread(c),
+            kairos_rt::StepStatus::Applied
+        );
+    }
+    if let Some(p) = std::env::var("KAIROS_BENCH_FIFO")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        let st = kairos_rt::sched::set_current_thread_fifo(p);
+        if which_from_end == 0 {
+            eprintln!("bench: pin {core:?}, SCHED_FIFO {p}: {st:?}");
         }
     }
 }
 
 fn child(spec: &str) {
     let (mode, prefix) = spec.split_once(':').unwrap();
-    pin(1);
+    rt_setup(1);
     let s = IpcSettings {
         iox_prefix: prefix.into(),
         ..Default::default()
@@ -144,8 +163,9 @@ fn main() {
     } else {
         100
     };
-    pin(0);
-    for mode in ["poll", "event"] {
+    rt_setup(0);
+    let modes = std::env::var("KAIROS_BENCH_MODES").unwrap_or_else(|_| "poll,event".into());
+    for mode in modes.split(',') {
         run(mode, n);
     }
 }

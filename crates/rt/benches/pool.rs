@@ -47,6 +47,48 @@ fn bench(c: &mut Criterion) {
         }
     }
     g.finish();
+
+    // Realistic stage size: 23 tasks of ~20 µs (calibrated below) -> ideal 2-thread speed-up 2x.
+    let iters = calibrate_20us();
+    let mut g = c.benchmark_group("rt/pool_run_23x20us");
+    for n in [1usize, 2] {
+        let pool = WorkerPool::new(&PoolSettings {
+            n_threads: n,
+            spin_us: 200,
+            ..Default::default()
+        })
+        .unwrap();
+        let out: Vec<AtomicU64> = (0..23).map(|_| AtomicU64::new(0)).collect();
+        let f = |i: usize| out[i].store(spin_work(i as u64, iters), Ordering::Relaxed);
+        g.bench_with_input(BenchmarkId::new("threads", n), &n, |b, _| {
+            b.iter(|| pool.run(black_box(23), &f))
+        });
+    }
+    g.finish();
+}
+
+fn spin_work(seed: u64, iters: u64) -> u64 {
+    let mut x = seed | 1;
+    for _ in 0..iters {
+        x = black_box(
+            x.wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407),
+        );
+    }
+    x
+}
+
+fn calibrate_20us() -> u64 {
+    let mut iters = 1000u64;
+    loop {
+        let t = Instant::now();
+        black_box(spin_work(1, iters));
+        let dt = t.elapsed();
+        if dt >= Duration::from_micros(2_000) {
+            return (iters as f64 * 20e-6 / dt.as_secs_f64()) as u64;
+        }
+        iters *= 2;
+    }
 }
 
 criterion_group! {

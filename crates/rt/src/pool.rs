@@ -185,7 +185,10 @@ impl Shared {
 }
 
 fn worker_loop(sh: &Shared, k: usize) {
-    let mut seen = generation_of(sh.word.0.load(Ordering::Acquire));
+    // The word starts at generation 0 and `run` can only be called after this worker reported
+    // in, so 0 is the last generation it has seen. (Reading the word here instead would race
+    // with a first `run` and make this worker skip that dispatch.)
+    let mut seen = 0u32;
     loop {
         let mut t0 = Instant::now();
         let mut spins = 0u32;
@@ -436,6 +439,12 @@ mod tests {
             s.validate(),
             Err(PoolError::Rt(RtError::BadPriority(0)))
         ));
+    }
+
+    #[test]
+    fn pool_is_send_and_sync() {
+        fn check<T: Send + Sync>() {}
+        check::<WorkerPool>();
     }
 
     #[test]

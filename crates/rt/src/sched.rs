@@ -123,12 +123,23 @@ pub fn allowed_cores() -> Vec<usize> {
         .collect()
 }
 
+/// Number of configured CPUs (valid core ids are `0..n`).
+pub fn configured_cores() -> usize {
+    // SAFETY: plain sysconf query.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_CONF) };
+    if n > 0 { n as usize } else { 1 }
+}
+
+// Checked against the configured CPUs, not the caller's mask: a thread spawned by a pinned
+// thread inherits that pin and must still be able to move to its own core.
 pub(crate) fn validate_core(c: usize) -> Result<(), RtError> {
-    let allowed = allowed_cores();
-    if allowed.contains(&c) {
+    if c < configured_cores() && c < libc::CPU_SETSIZE as usize {
         Ok(())
     } else {
-        Err(RtError::BadCore { core: c, allowed })
+        Err(RtError::BadCore {
+            core: c,
+            allowed: (0..configured_cores()).collect(),
+        })
     }
 }
 
@@ -136,13 +147,20 @@ fn last_errno() -> i32 {
     std::io::Error::last_os_error().raw_os_error().unwrap_or(0)
 }
 
-/// Pins the calling thread to `core`.
+/// Pins the calling thread to `core` (the kernel refuses cores outside the process's cpuset,
+/// e.g. systemd `CPUAffinity=`/`AllowedCPUs=`, with EINVAL).
 pub fn pin_current_thread(core: usize) -> StepStatus {
-    if !allowed_cores().contains(&core) {
-        tracing::warn!(core, "rt: cannot pin, core not in the affinity mask");
+    if validate_core(core).is_err() {
+        tracing::warn!(core, "rt: cannot pin, no such core");
         return StepStatus::Invalid;
     }
-    if core_affinity::set_for_current(core_affinity::CoreId { id: core }) {
+    // SAFETY: cpu_set_t is plain data; CPU_SET index checked above; syscall on this thread.
+    let rc = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(core, &mut set);
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+    };
+    if rc == 0 {
         StepStatus::Applied
     } else {
         let errno = last_errno();
@@ -362,6 +380,26 @@ mod tests {
         std::thread::spawn(move || {
             assert_eq!(pin_current_thread(c), StepStatus::Applied);
             assert_eq!(allowed_cores(), vec![c]);
+        })
+        .join()
+        .unwrap();
+    }
+
+    #[test]
+    fn thread_of_a_pinned_thread_can_move_to_another_core() {
+        let n = configured_cores();
+        if n < 2 {
+            return;
+        }
+        std::thread::spawn(move || {
+            assert_eq!(pin_current_thread(0), StepStatus::Applied);
+            std::thread::spawn(move || {
+                assert_eq!(allowed_cores(), vec![0], "inherited pin");
+                assert_eq!(pin_current_thread(n - 1), StepStatus::Applied);
+                assert_eq!(allowed_cores(), vec![n - 1]);
+            })
+            .join()
+            .unwrap();
         })
         .join()
         .unwrap();

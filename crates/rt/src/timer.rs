@@ -113,8 +113,12 @@ mod tests {
         let first = t.wait();
         std::thread::sleep(std::time::Duration::from_micros(3_500));
         let tick = t.wait();
-        // Deadline was first+1 ms; we came back after >= first+3.5 ms.
-        assert_eq!(tick.deadline_ns, first.deadline_ns + period);
+        // Next deadline was one period after the first (plus any periods the first wake-up already
+        // skipped on a loaded machine); we came back >= 3.5 ms after the first wake-up.
+        assert_eq!(
+            tick.deadline_ns,
+            first.deadline_ns + (first.missed_periods + 1) * period
+        );
         assert!(tick.missed_periods >= 2, "{tick:?}");
         assert!(t.next_deadline_ns() > tick.woke_ns);
         assert_eq!((t.next_deadline_ns() - first.deadline_ns) % period, 0);

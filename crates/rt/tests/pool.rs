@@ -1,38 +1,11 @@
-//! Worker pool contract: same results for 1 and 2 threads, each index exactly once, no
-//! allocation in `run` after warm-up, panics propagate, drop joins the threads.
+//! Worker pool contract: same results for 1 and 2 threads, each index exactly once, panics
+//! propagate, drop joins the threads (no-allocation test: `pool_alloc.rs`).
 
 use kairos_rt::pool::{PoolSettings, WorkerPool};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
-/// Counts allocations made while `COUNTING` is set (any thread).
-struct CountingAlloc;
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for CountingAlloc {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(p, l, n) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: CountingAlloc = CountingAlloc;
-
-// The allocation counter is global; serialise the tests of this binary.
+// Tests share threads' CPU time; serialise them.
 static SERIAL: Mutex<()> = Mutex::new(());
 
 fn pool(n: usize) -> WorkerPool {
@@ -111,38 +84,6 @@ fn every_index_runs_exactly_once() {
 }
 
 #[test]
-fn run_does_not_allocate_after_warm_up() {
-    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    for n in [1, 2] {
-        let p = pool(n);
-        let out: Vec<AtomicU64> = (0..23).map(|_| AtomicU64::new(0)).collect();
-        let f = |i: usize| out[i].store(work(i), Ordering::Relaxed);
-        for _ in 0..10 {
-            p.run(23, &f);
-        }
-        ALLOCS.store(0, Ordering::SeqCst);
-        COUNTING.store(true, Ordering::SeqCst);
-        for k in 0..2000 {
-            p.run(23, &f);
-            if k % 500 == 0 {
-                // Let the worker park so the unpark path is covered too.
-                let t = std::time::Instant::now();
-                while t.elapsed() < std::time::Duration::from_micros(300) {
-                    std::hint::spin_loop();
-                }
-                p.prewake();
-            }
-        }
-        COUNTING.store(false, Ordering::SeqCst);
-        assert_eq!(
-            ALLOCS.load(Ordering::SeqCst),
-            0,
-            "n_threads {n}: run allocated"
-        );
-    }
-}
-
-#[test]
 fn panics_propagate_and_pool_stays_usable() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     for n in [1, 2] {
@@ -183,13 +124,24 @@ fn drop_joins_threads() {
         // The closure (and its clone of `marker`) is dropped when `run` returns.
     }
     assert_eq!(Arc::strong_count(&marker), 1);
-    // Threads are gone: the process has only this test's threads named kairos-pool-*.
-    let dir = std::fs::read_dir("/proc/self/task").unwrap();
-    let names: Vec<String> = dir
-        .filter_map(|e| std::fs::read_to_string(e.ok()?.path().join("comm")).ok())
-        .filter(|n| n.starts_with("kairos-pool"))
-        .collect();
-    assert!(names.is_empty(), "pool threads still alive: {names:?}");
+    // Threads are gone. A joined thread can linger in /proc for a moment while the kernel
+    // finishes its exit, so poll briefly.
+    let t0 = std::time::Instant::now();
+    loop {
+        let dir = std::fs::read_dir("/proc/self/task").unwrap();
+        let names: Vec<String> = dir
+            .filter_map(|e| std::fs::read_to_string(e.ok()?.path().join("comm")).ok())
+            .filter(|n| n.starts_with("kairos-pool"))
+            .collect();
+        if names.is_empty() {
+            break;
+        }
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(2),
+            "pool threads still alive: {names:?}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
 }
 
 #[test]
@@ -206,4 +158,51 @@ fn pinned_pool_reports_and_runs() {
     assert_eq!(p.worker_reports()[0].pin, kairos_rt::StepStatus::Applied);
     let expected: Vec<u64> = (0..23).map(work).collect();
     assert_eq!(run_collect(&p, 23), expected);
+    drop(p);
+
+    // Created from a caller pinned to core 0: the worker inherits that pin and must still move.
+    let n = kairos_rt::sched::configured_cores();
+    if n >= 2 {
+        std::thread::spawn(move || {
+            assert_eq!(
+                kairos_rt::sched::pin_current_thread(0),
+                kairos_rt::StepStatus::Applied
+            );
+            let p = WorkerPool::new(&PoolSettings {
+                n_threads: 2,
+                worker_cores: vec![n - 1],
+                spin_us: 50,
+                ..Default::default()
+            })
+            .unwrap();
+            assert_eq!(p.worker_reports()[0].pin, kairos_rt::StepStatus::Applied);
+            let expected: Vec<u64> = (0..23).map(work).collect();
+            assert_eq!(run_collect(&p, 23), expected);
+        })
+        .join()
+        .unwrap();
+    }
+}
+
+/// Regression: a worker must take part in the very first dispatch after `new` (it once read
+/// its starting generation after reporting in, racing the first `run`, and skipped it). Two
+/// tasks that wait for each other deadlock unless both threads run one.
+#[test]
+fn first_run_after_new_uses_the_worker() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for _ in 0..50 {
+        let p = pool(2);
+        let arrived = AtomicUsize::new(0);
+        let t0 = std::time::Instant::now();
+        p.run(2, &|_| {
+            arrived.fetch_add(1, Ordering::SeqCst);
+            while arrived.load(Ordering::SeqCst) < 2 {
+                assert!(
+                    t0.elapsed() < std::time::Duration::from_secs(10),
+                    "worker never joined"
+                );
+                std::hint::spin_loop();
+            }
+        });
+    }
 }
