@@ -4,6 +4,7 @@
 //! LowCmd. Creating the iceoryx2 node first removes resources of a killed predecessor, so a
 //! restart after SIGKILL works. SIGINT/SIGTERM send damping stop frames, then exit.
 
+use std::io::Write;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -228,7 +229,12 @@ fn main() -> ExitCode {
         }
     };
     if args.check {
-        println!("{}", toml::to_string(&cfg).unwrap_or_default());
+        // A closed pipe (`| head`) is not an error worth a panic.
+        let _ = writeln!(
+            std::io::stdout(),
+            "{}",
+            toml::to_string(&cfg).unwrap_or_default()
+        );
         return ExitCode::SUCCESS;
     }
     match run(cfg) {
