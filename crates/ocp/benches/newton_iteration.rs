@@ -1,0 +1,79 @@
+//! One Newton iteration of the offline A1 forward jump (23 grids), 1 and 2
+//! threads: evaluation (with the TEMPORARY finite-difference linearization),
+//! Riccati, and the expansion/step, each timed on its own and together.
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use common::*;
+use criterion::{Criterion, criterion_group, criterion_main};
+use kairos_ocp::contact::ContactSequence;
+use kairos_ocp::rbd_robot::RbdRobot;
+use kairos_ocp::settings::{CostSettings, OcpSettings, SolverSettings};
+use kairos_ocp::solver::OcpSolver;
+use kairos_rbd::RootJoint;
+use std::hint::black_box;
+
+fn jump(threads: usize) -> OcpSolver<RbdRobot> {
+    let robot = a1(RootJoint::FreeFlyer, &FEET);
+    let q = standing_q(true);
+    let ground = phase(&robot, &q, &[0, 1, 2, 3], 0.5);
+    let air = phase(&robot, &q, &[], 0.5);
+    let mut landing = ground;
+    for i in 0..4 {
+        landing.positions[i][0] += 0.6;
+    }
+    let mut cs = ContactSequence::new(4, ground, 4).unwrap();
+    cs.push_back(air, 0.2, false).unwrap();
+    cs.push_back(landing, 0.5, false).unwrap();
+    let mut q_ref = q.clone();
+    q_ref[0] += 0.6;
+    let ocp = OcpSettings {
+        horizon: 0.8,
+        n_grids: 20,
+        cost: CostSettings::a1_jump(q_ref),
+        ..Default::default()
+    };
+    let settings = SolverSettings {
+        max_iter: 5,
+        n_threads: threads,
+        ..Default::default()
+    };
+    let mut s = OcpSolver::new(robot, ocp, settings, cs, &q).unwrap();
+    // A few iterations so that the iterate is not the trivial initial guess.
+    s.solve(&q, &vec![0.0; 18]);
+    assert_eq!(s.n_grids(), 23);
+    s
+}
+
+fn bench(c: &mut Criterion) {
+    for threads in [1, 2] {
+        let mut s = jump(threads);
+        c.bench_function(&format!("ocp/newton_iteration/a1_jump/{threads}t"), |b| {
+            b.iter(|| black_box(s.newton_direction().unwrap()))
+        });
+        c.bench_function(&format!("ocp/evaluation/a1_jump/{threads}t"), |b| {
+            b.iter(|| black_box(s.evaluate().unwrap()))
+        });
+        // Split of one iteration from the solver's own phase timers.
+        let mut s = jump(threads);
+        let q = standing_q(true);
+        s.solve(&q, &vec![0.0; 18]);
+        let st = s.stats();
+        let n = st.iterations.max(1) as f64;
+        eprintln!(
+            "split per iteration ({threads} thread(s), {} iterations): evaluation {:.3} ms, riccati {:.3} ms, step {:.3} ms",
+            st.iterations,
+            1e3 * st.times.evaluation / n,
+            1e3 * st.times.riccati / n,
+            1e3 * st.times.step / n
+        );
+    }
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(20);
+    targets = bench
+}
+criterion_main!(benches);
