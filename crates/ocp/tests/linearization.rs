@@ -5,6 +5,7 @@
 //! must shrink quadratically with the perturbation size.
 
 mod common;
+const SEC: f64 = 1e-3;
 
 use common::*;
 use kairos_ocp::contact::{ContactSequence, MAX_CONTACTS};
@@ -14,10 +15,7 @@ use kairos_ocp::settings::{CostSettings, OcpSettings, SolverSettings};
 use kairos_ocp::solver::OcpSolver;
 use kairos_rbd::RootJoint;
 
-// Currently FAILS from grid 2 on: the mismatch is first order in the
-// perturbation (grids 0 and 1 are second order); see the crate report.
 #[test]
-#[ignore]
 fn condensed_dynamics_match_nonlinear_step() {
     let robot = a1(RootJoint::FreeFlyer, &FEET);
     let q = standing_q(true);
@@ -44,8 +42,60 @@ fn condensed_dynamics_match_nonlinear_step() {
     )
     .unwrap();
     solver.solve(&q, &vec![0.0; 18]);
-    solver.evaluate().unwrap();
     let nv = 18;
+    // Put each stage on its constraint manifold E(z) = 0 (solve for w): away from
+    // it the exact elimination differs from the linear one at first order by
+    // (∂E_w/∂x)·w0, which is not a linearization error.
+    for i in 0..solver.n_grids() - 1 {
+        let g = *solver.grids().grid(i);
+        let l = solver.model.layout(&g, solver.contact_sequence());
+        let s = solver.solution(i).clone();
+        let sn = solver.solution(i + 1).clone();
+        let m = &solver.model;
+        let mut d = m.robot.new_data();
+        let mut kin = [ContactKinematics::default(); MAX_CONTACTS];
+        let (mut tq, mut tv) = (vec![0.0; m.nq], vec![0.0; nv]);
+        let rows = l.n_rows(nv);
+        let mut eval = |w: &[f64], out: &mut Vec<f64>| {
+            m.residuals(
+                &mut d,
+                &mut kin,
+                &mut tq,
+                &mut tv,
+                &l,
+                &g,
+                solver.contact_sequence(),
+                &s.q,
+                &s.v,
+                &s.u,
+                w,
+                Some((&sn.q, &sn.v)),
+                &mut out[..],
+            );
+        };
+        let mut w = s.w.clone();
+        let mut r0 = vec![0.0; rows];
+        eval(&w, &mut r0);
+        let mut ew = faer::Mat::<f64>::zeros(l.nw, l.nw);
+        for k in 0..l.nw {
+            let mut wk = w.clone();
+            wk[k] += 1.0;
+            let mut rk = vec![0.0; rows];
+            eval(&wk, &mut rk);
+            for r in 0..l.nw {
+                ew[(r, k)] = rk[r] - r0[r];
+            }
+        }
+        use faer::linalg::solvers::Solve;
+        let dw = ew
+            .partial_piv_lu()
+            .solve(&faer::Mat::<f64>::from_fn(l.nw, 1, |r, _| -r0[r]));
+        for k in 0..l.nw {
+            w[k] += dw[(k, 0)];
+        }
+        solver.solution_mut(i).w.copy_from_slice(&w);
+    }
+    solver.evaluate().unwrap();
     let m = &solver.model;
     let mut rng = Lcg(7);
     let mut checked = 0;
@@ -101,11 +151,11 @@ fn condensed_dynamics_match_nonlinear_step() {
             let mut ew = faer::Mat::<f64>::zeros(l.nw, l.nw);
             for k in 0..l.nw {
                 let mut wk = w.clone();
-                wk[k] += 1.0;
+                wk[k] += SEC;
                 let mut rk = vec![0.0; rows];
                 eval(&wk, &mut rk);
                 for r in 0..l.nw {
-                    ew[(r, k)] = rk[r] - r0[r];
+                    ew[(r, k)] = (rk[r] - r0[r]) / SEC;
                 }
             }
             let rhs = faer::Mat::<f64>::from_fn(l.nw, 1, |r, _| -r0[r]);
