@@ -42,8 +42,9 @@ pub fn jump_solver(settings: SolverSettings) -> (OcpSolver<RbdRobot>, Vec<f64>, 
     (solver, q, targets)
 }
 
-// Currently FAILS: the iteration makes progress (KKT 1.4e3 → ~1–10) but stalls
-// there with full steps; see the crate report. Run with `--ignored`.
+// Currently FAILS: KKT falls from 1.4e3 to ~0.2 in ~20 iterations, then full
+// Newton steps make it grow again (Gauss–Newton model not good enough there,
+// under investigation). Run with `--ignored`.
 #[test]
 #[ignore]
 fn a1_forward_jump_converges() {
