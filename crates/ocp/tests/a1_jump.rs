@@ -32,12 +32,14 @@ pub fn jump_solver(settings: SolverSettings) -> (OcpSolver<RbdRobot>, Vec<f64>, 
     cs.push_back(landing, 0.5, false).unwrap();
     let mut q_ref = q.clone();
     q_ref[0] += JUMP;
-    let ocp = OcpSettings {
+    let mut ocp = OcpSettings {
         horizon: 0.8,
         n_grids: 20,
         cost: CostSettings::a1_jump(q_ref),
         ..Default::default()
     };
+    // robotoc-notes §6.2: no friction cone on impulses in the reference settings.
+    ocp.constraints.impulse_friction_cone = false;
     let solver = OcpSolver::new(robot, ocp, settings, cs, &q).unwrap();
     (solver, q, targets)
 }
