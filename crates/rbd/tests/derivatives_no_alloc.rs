@@ -1,38 +1,13 @@
 //! The derivative routines allocate nothing once their workspaces are built: counted by a
 //! global allocator (one test function, since the counter is global).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-
+#[path = "support/counting_alloc.rs"]
+mod counting_alloc;
+use counting_alloc::count;
 use faer::Mat;
 use kairos_rbd::*;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-
-struct Counting;
-static COUNT: AtomicUsize = AtomicUsize::new(0);
-static ARMED: AtomicBool = AtomicBool::new(false);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
-            COUNT.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
-            COUNT.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(p, l, n) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 #[test]
 fn derivatives_do_not_allocate() {
@@ -131,12 +106,8 @@ fn derivatives_do_not_allocate() {
             center_of_mass_velocity_derivatives(&m, &d, &kd, &mut cw, c1.as_mut());
         };
         all(); // warm-up
-        COUNT.store(0, Ordering::SeqCst);
-        ARMED.store(true, Ordering::SeqCst);
-        all();
-        ARMED.store(false, Ordering::SeqCst);
         assert_eq!(
-            COUNT.load(Ordering::SeqCst),
+            count(&mut all),
             0,
             "{root:?}: allocations in derivative routines"
         );
