@@ -196,6 +196,9 @@ fn quat_to_rpy([w, x, y, z]: [f64; 4]) -> [f64; 3] {
 impl SimRobot {
     pub fn new(cfg: &SimConfig) -> Result<Self, SimError> {
         let mut sim = Sim::from_urdf_file(resolve(&cfg.urdf), cfg.physics.clone())?;
+        // The IMU averages over the physics steps of one LowState period (decimation filter), so
+        // its accelerometer integrates to the velocity change between two LowStates.
+        sim.set_imu_average_steps(cfg.steps_per_period())?;
         sim.reset_on_floor(&cfg.start.joints, cfg.start.clearance);
         Ok(Self {
             sim,

@@ -17,8 +17,13 @@ pub mod settings;
 mod sim;
 
 pub use motor::{MotorCommand, MotorMode, NJ, motor_torque};
-pub use settings::{Cone, ContactSettings, Integrator, NoiseSettings, SettingsError, SimSettings};
-pub use sim::{ImuReading, NFEET, NQ, NV, SensorReading, Sim, SimError, State, StepStatus};
+pub use settings::{
+    Cone, ContactSettings, Integrator, MAX_IMU_AVERAGE_STEPS, NoiseSettings, SettingsError,
+    SimSettings,
+};
+pub use sim::{
+    ImuBias, ImuReading, NFEET, NQ, NV, SensorReading, Sim, SimError, State, StepStatus,
+};
 
 /// Stand pose used by tests and tools (hip, thigh, calf per leg), rad.
 pub const STAND_JOINTS: [f64; NJ] = [

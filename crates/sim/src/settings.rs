@@ -66,7 +66,8 @@ impl Default for ContactSettings {
     }
 }
 
-/// White Gaussian sensor noise (standard deviations); all zero = noise off. Ground truth is never noisy.
+/// Sensor noise: white Gaussian per reading (standard deviations) plus IMU turn-on biases and bias
+/// random walks; all zero = noise off. Ground truth is never noisy.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NoiseSettings {
@@ -85,6 +86,14 @@ pub struct NoiseSettings {
     pub joint_torque: f64,
     /// N, on each component of the foot force
     pub foot_force: f64,
+    /// Turn-on gyro bias: each axis drawn uniformly in ±`gyro_bias` rad/s at reset.
+    pub gyro_bias: f64,
+    /// Turn-on accelerometer bias: each axis uniform in ±`accel_bias` m/s² at reset.
+    pub accel_bias: f64,
+    /// Gyro bias random walk, rad/s/√s (stepped with the physics, independent of reads).
+    pub gyro_bias_walk: f64,
+    /// Accelerometer bias random walk, m/s²/√s.
+    pub accel_bias_walk: f64,
 }
 
 impl Default for NoiseSettings {
@@ -98,6 +107,10 @@ impl Default for NoiseSettings {
             joint_velocity: 0.0,
             joint_torque: 0.0,
             foot_force: 0.0,
+            gyro_bias: 0.0,
+            accel_bias: 0.0,
+            gyro_bias_walk: 0.0,
+            accel_bias_walk: 0.0,
         }
     }
 }
@@ -112,6 +125,10 @@ impl NoiseSettings {
             self.joint_velocity,
             self.joint_torque,
             self.foot_force,
+            self.gyro_bias,
+            self.accel_bias,
+            self.gyro_bias_walk,
+            self.accel_bias_walk,
         ]
         .iter()
         .all(|&s| s == 0.0)
@@ -136,7 +153,14 @@ pub struct SimSettings {
     pub foot_links: [String; 4],
     /// Link that carries the IMU site.
     pub imu_link: String,
+    /// The gyro and accelerometer report the mean over the last this many physics steps (a real
+    /// IMU's anti-alias/decimation filter); set it to the physics steps per sample so that the
+    /// accelerometer integrates to the velocity change between samples. 1 = the last step only.
+    pub imu_average_steps: usize,
 }
+
+/// Largest [`SimSettings::imu_average_steps`] (fixed history, no allocation while stepping).
+pub const MAX_IMU_AVERAGE_STEPS: usize = 64;
 
 impl Default for SimSettings {
     fn default() -> Self {
@@ -149,6 +173,7 @@ impl Default for SimSettings {
             noise: NoiseSettings::default(),
             foot_links: ["FL_foot", "FR_foot", "RL_foot", "RR_foot"].map(String::from),
             imu_link: "imu_link".into(),
+            imu_average_steps: 1,
         }
     }
 }
@@ -233,8 +258,12 @@ impl SimSettings {
             ("noise.joint_velocity", n.joint_velocity),
             ("noise.joint_torque", n.joint_torque),
             ("noise.foot_force", n.foot_force),
+            ("noise.gyro_bias", n.gyro_bias),
+            ("noise.accel_bias", n.accel_bias),
+            ("noise.gyro_bias_walk", n.gyro_bias_walk),
+            ("noise.accel_bias_walk", n.accel_bias_walk),
         ] {
-            check(field, v, v >= 0.0, "standard deviation must be >= 0")?;
+            check(field, v, v >= 0.0, "must be >= 0")?;
         }
         if self.foot_links.iter().any(|s| s.is_empty()) {
             return Err(SettingsError::BadName {
@@ -250,6 +279,13 @@ impl SimSettings {
                 });
             }
         }
+        let k = self.imu_average_steps;
+        check(
+            "imu_average_steps",
+            k as f64,
+            (1..=MAX_IMU_AVERAGE_STEPS).contains(&k),
+            "must be in 1..=64",
+        )?;
         if self.imu_link.is_empty() {
             return Err(SettingsError::BadName {
                 field: "imu_link",

@@ -9,7 +9,7 @@ use rand::{Rng, SeedableRng};
 
 use crate::motor::{MotorCommand, NJ, motor_torque};
 use crate::scene::{self, Scene, SceneError};
-use crate::settings::{NoiseSettings, SettingsError, SimSettings};
+use crate::settings::{MAX_IMU_AVERAGE_STEPS, NoiseSettings, SettingsError, SimSettings};
 
 /// Configuration size in the rbd model's convention: [p, quat (x y z w), 12 joints].
 pub const NQ: usize = 7 + NJ;
@@ -54,7 +54,9 @@ pub struct State {
 }
 
 /// IMU reading at the IMU site (A1 conventions: quaternion w first; gyro and accelerometer in the
-/// IMU frame, the accelerometer reads about +9.81 on z when standing).
+/// IMU frame, the accelerometer reads about +9.81 on z when standing). The quaternion is the
+/// current orientation; gyro and accelerometer are means over the last
+/// [`SimSettings::imu_average_steps`] physics steps (see [`Sim::imu_truth`]).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct ImuReading {
     pub quat_wxyz: [f64; 4],
@@ -77,20 +79,109 @@ pub struct SensorReading {
     pub foot_force: [[f64; 3]; NFEET],
 }
 
-/// Gaussian noise from a seeded generator (Box–Muller, so no extra dependency).
+/// Gaussian sample from a seeded generator (Box–Muller, so no extra dependency).
+fn gauss(rng: &mut SmallRng, std: f64) -> f64 {
+    if std == 0.0 {
+        return 0.0;
+    }
+    let u1: f64 = 1.0 - rng.random::<f64>(); // (0, 1]
+    let u2: f64 = rng.random::<f64>();
+    std * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// True IMU biases, added to the gyro and accelerometer readings of [`Sim::sensors`].
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ImuBias {
+    /// rad/s, IMU frame
+    pub gyro: [f64; 3],
+    /// m/s², IMU frame
+    pub accel: [f64; 3],
+}
+
+/// Sensor noise: per-reading white noise and the IMU bias process. The bias has its own
+/// generator and moves with the physics steps, so it does not depend on how often one reads.
 struct Noise {
     s: NoiseSettings,
     rng: SmallRng,
+    bias_rng: SmallRng,
+    bias: ImuBias,
 }
 
 impl Noise {
-    fn gauss(&mut self, std: f64) -> f64 {
-        if std == 0.0 {
-            return 0.0;
+    fn new(s: &NoiseSettings) -> Self {
+        let mut n = Self {
+            s: s.clone(),
+            rng: SmallRng::seed_from_u64(0),
+            bias_rng: SmallRng::seed_from_u64(0),
+            bias: ImuBias::default(),
+        };
+        n.reseed();
+        n
+    }
+
+    /// Restarts both generators from the seed and draws new turn-on biases.
+    fn reseed(&mut self) {
+        self.rng = SmallRng::seed_from_u64(self.s.seed);
+        self.bias_rng = SmallRng::seed_from_u64(self.s.seed ^ 0x9e37_79b9_7f4a_7c15);
+        let (bg, ba) = (self.s.gyro_bias, self.s.accel_bias);
+        let r = &mut self.bias_rng;
+        self.bias.gyro = [0; 3].map(|_| bg * (2.0 * r.random::<f64>() - 1.0));
+        self.bias.accel = [0; 3].map(|_| ba * (2.0 * r.random::<f64>() - 1.0));
+    }
+
+    fn walk_bias(&mut self, dt: f64) {
+        let (sg, sa) = (
+            self.s.gyro_bias_walk * dt.sqrt(),
+            self.s.accel_bias_walk * dt.sqrt(),
+        );
+        if sg == 0.0 && sa == 0.0 {
+            return;
         }
-        let u1: f64 = 1.0 - self.rng.random::<f64>(); // (0, 1]
-        let u2: f64 = self.rng.random::<f64>();
-        std * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        for k in 0..3 {
+            self.bias.gyro[k] += gauss(&mut self.bias_rng, sg);
+            self.bias.accel[k] += gauss(&mut self.bias_rng, sa);
+        }
+    }
+
+    fn gauss(&mut self, std: f64) -> f64 {
+        gauss(&mut self.rng, std)
+    }
+}
+
+/// Gyro and accelerometer of the last physics steps (ring buffer), for the IMU's averaging.
+struct ImuHistory {
+    /// [gyro, accel] per step, IMU frame.
+    buf: [[f64; 6]; MAX_IMU_AVERAGE_STEPS],
+    next: usize,
+    len: usize,
+}
+
+impl ImuHistory {
+    fn clear(&mut self) {
+        self.next = 0;
+        self.len = 0;
+    }
+
+    fn push(&mut self, x: [f64; 6]) {
+        self.buf[self.next] = x;
+        self.next = (self.next + 1) % MAX_IMU_AVERAGE_STEPS;
+        self.len = (self.len + 1).min(MAX_IMU_AVERAGE_STEPS);
+    }
+
+    /// Mean of the newest `n` entries (fewer if fewer were pushed); `None` if empty.
+    fn mean(&self, n: usize) -> Option<[f64; 6]> {
+        let n = n.min(self.len);
+        if n == 0 {
+            return None;
+        }
+        let mut m = [0.0; 6];
+        for i in 0..n {
+            let x = &self.buf[(self.next + MAX_IMU_AVERAGE_STEPS - 1 - i) % MAX_IMU_AVERAGE_STEPS];
+            for k in 0..6 {
+                m[k] += x[k];
+            }
+        }
+        Some(m.map(|x| x / n as f64))
     }
 }
 
@@ -138,6 +229,9 @@ pub struct Sim {
     floor_geom: usize,
     foot_geom: [usize; NFEET],
     imu_adr: [usize; 3],
+    /// Rotation of the IMU site in the base frame (row-major), for the gyro from the base velocity.
+    imu_in_base: [[f64; 3]; 3],
+    imu_hist: ImuHistory,
     cmd: MotorCommand,
     tau: [f64; NJ],
     /// Kinematics, sensors and contact forces are consistent with the current state and command.
@@ -213,10 +307,8 @@ impl Sim {
             imu_adr[k] = model.sensor_adr()[id(MjtObjBase::mjOBJ_SENSOR, name)?] as usize;
         }
         let total_mass = model.body_mass().iter().sum();
-        let noise = (!settings.noise.is_off()).then(|| Noise {
-            s: settings.noise.clone(),
-            rng: SmallRng::seed_from_u64(settings.noise.seed),
-        });
+        let imu_site = id(MjtObjBase::mjOBJ_SITE, scene::IMU_SITE)?;
+        let noise = (!settings.noise.is_off()).then(|| Noise::new(&settings.noise));
         let data = MjData::new(Box::new(model));
         let mut sim = Self {
             data,
@@ -231,6 +323,12 @@ impl Sim {
             floor_geom,
             foot_geom,
             imu_adr,
+            imu_in_base: [[0.0; 3]; 3],
+            imu_hist: ImuHistory {
+                buf: [[0.0; 6]; MAX_IMU_AVERAGE_STEPS],
+                next: 0,
+                len: 0,
+            },
             cmd: MotorCommand::zero_torque(),
             tau: [0.0; NJ],
             fresh: false,
@@ -238,6 +336,19 @@ impl Sim {
             total_mass,
         };
         sim.refresh();
+        // The site is rigid on the base: R_base^T R_site is constant.
+        let (qpos, xs) = (sim.data.qpos(), sim.data.site_xmat()[imu_site]);
+        let rb = quat_to_mat([
+            qpos[free_q + 3],
+            qpos[free_q + 4],
+            qpos[free_q + 5],
+            qpos[free_q + 6],
+        ]);
+        for i in 0..3 {
+            for j in 0..3 {
+                sim.imu_in_base[i][j] = (0..3).map(|k| rb[k][i] * xs[3 * k + j]).sum();
+            }
+        }
         Ok(sim)
     }
 
@@ -269,8 +380,9 @@ impl Sim {
         self.cmd = MotorCommand::zero_torque();
         self.tau = [0.0; NJ];
         if let Some(n) = &mut self.noise {
-            n.rng = SmallRng::seed_from_u64(n.s.seed);
+            n.reseed();
         }
+        self.imu_hist.clear();
         self.fresh = false;
         self.refresh();
     }
@@ -341,11 +453,31 @@ impl Sim {
             self.apply_motor_law();
             self.data.step2();
             self.fresh = false;
+            self.record_imu();
             if self.bad_state_warnings() != warnings {
                 return StepStatus::Diverged { step: i + 1 };
             }
         }
         StepStatus::Ok
+    }
+
+    /// Stores this step's gyro and accelerometer. mj_step2 evaluated the accelerometer at the
+    /// pre-step state with the applied torques, i.e. the acceleration that produced this step's
+    /// velocity change; the gyro is the post-step angular velocity, the one that rotated the
+    /// base over the step (semi-implicit integration).
+    fn record_imu(&mut self) {
+        let c = self.imu_adr[2];
+        let s = self.data.sensordata();
+        let accel = [s[c], s[c + 1], s[c + 2]];
+        let w = &self.data.qvel()[self.free_v + 3..self.free_v + 6];
+        let r = &self.imu_in_base;
+        let gyro = [0, 1, 2].map(|i| (0..3).map(|k| r[k][i] * w[k]).sum::<f64>());
+        self.imu_hist
+            .push([gyro[0], gyro[1], gyro[2], accel[0], accel[1], accel[2]]);
+        let dt = self.settings.timestep;
+        if let Some(n) = &mut self.noise {
+            n.walk_bias(dt);
+        }
     }
 
     /// Makes kinematics, sensors and contact forces consistent with the current state, with the
@@ -430,8 +562,34 @@ impl Sim {
         self.tau
     }
 
-    /// Noise-free IMU reading.
+    /// Noise- and bias-free IMU reading. The quaternion is the current orientation. Gyro and
+    /// accelerometer are the means over the last `imu_average_steps` physics steps, so the
+    /// accelerometer is (Δv/Δt − g) of the site over that window, as a real IMU's decimation
+    /// filter delivers it. (The instantaneous acceleration at the current state would use the
+    /// held command, which the next command replaces: it read 8–10 % low in a jump push-off.)
+    /// Before the first step after a reset, the instantaneous values at the current state.
     pub fn imu_truth(&mut self) -> ImuReading {
+        self.refresh();
+        let s = self.data.sensordata();
+        let [a, b, c] = self.imu_adr;
+        let quat_wxyz = [s[a], s[a + 1], s[a + 2], s[a + 3]];
+        match self.imu_hist.mean(self.settings.imu_average_steps) {
+            Some(m) => ImuReading {
+                quat_wxyz,
+                gyro: [m[0], m[1], m[2]],
+                accel: [m[3], m[4], m[5]],
+            },
+            None => ImuReading {
+                quat_wxyz,
+                gyro: [s[b], s[b + 1], s[b + 2]],
+                accel: [s[c], s[c + 1], s[c + 2]],
+            },
+        }
+    }
+
+    /// The IMU's instantaneous gyro and accelerometer at the current state under the held command
+    /// (MuJoCo's sensors after `mj_forward`), noise-free; for comparison with [`Sim::imu_truth`].
+    pub fn imu_instantaneous(&mut self) -> ImuReading {
         self.refresh();
         let s = self.data.sensordata();
         let [a, b, c] = self.imu_adr;
@@ -440,6 +598,20 @@ impl Sim {
             gyro: [s[b], s[b + 1], s[b + 2]],
             accel: [s[c], s[c + 1], s[c + 2]],
         }
+    }
+
+    /// True IMU biases now (zero without a bias model).
+    pub fn imu_bias(&self) -> ImuBias {
+        self.noise.as_ref().map_or(ImuBias::default(), |n| n.bias)
+    }
+
+    /// Changes the IMU averaging window (physics steps; see [`SimSettings::imu_average_steps`]).
+    pub fn set_imu_average_steps(&mut self, n: usize) -> Result<(), SimError> {
+        let mut s = self.settings.clone();
+        s.imu_average_steps = n;
+        s.validate()?;
+        self.settings.imu_average_steps = n;
+        Ok(())
     }
 
     /// World-frame force of the floor on each foot sphere, N, in foot order.
@@ -505,8 +677,8 @@ impl Sim {
         if let Some(n) = &mut self.noise {
             let s = n.s.clone();
             for k in 0..3 {
-                r.imu.gyro[k] += n.gauss(s.gyro);
-                r.imu.accel[k] += n.gauss(s.accel);
+                r.imu.gyro[k] += n.bias.gyro[k] + n.gauss(s.gyro);
+                r.imu.accel[k] += n.bias.accel[k] + n.gauss(s.accel);
             }
             if s.orientation > 0.0 {
                 // Small body-frame rotation exp(δ/2).
