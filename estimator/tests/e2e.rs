@@ -77,4 +77,6 @@ fn shipped_config_loads_and_validates() {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/estimator.toml");
     let cfg = ProcessConfig::load(std::path::Path::new(path)).unwrap();
     cfg.estimator.validate().unwrap();
+    // The file documents the defaults: keep them in step.
+    assert_eq!(cfg, ProcessConfig::default());
 }

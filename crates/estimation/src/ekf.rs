@@ -119,6 +119,19 @@ impl InEkf {
     /// IMU strapdown propagation over `dt` with raw gyro and specific-force readings (body frame).
     /// `foot_scale[j]` multiplies foot j's random-walk variance (stance trust ramp).
     pub fn propagate(&mut self, gyro: V3, accel: V3, dt: f64, foot_scale: [f64; NUM_LEGS]) {
+        self.propagate_inflated(gyro, accel, dt, foot_scale, 0.0);
+    }
+
+    /// [`InEkf::propagate`] with `accel_var` (m²/s⁴, per axis) added to the accelerometer's
+    /// variance over this step, e.g. for a saturated reading whose true value is unknown.
+    pub fn propagate_inflated(
+        &mut self,
+        gyro: V3,
+        accel: V3,
+        dt: f64,
+        foot_scale: [f64; NUM_LEGS],
+        accel_var: f64,
+    ) {
         let r0 = self.rot;
         let (v0, p0) = (self.vel, self.pos);
         let w = gyro - self.bias_gyro;
@@ -157,7 +170,8 @@ impl InEkf {
                 self.add_block(blocks[a].0, blocks[b].0, q);
             }
         }
-        let qa = self.noise.accel.powi(2) * dt;
+        // A step-constant acceleration error of variance σ² gives σ² dt² on v (density σ² dt).
+        let qa = self.noise.accel.powi(2) * dt + accel_var * dt * dt;
         let qbg = self.noise.gyro_bias.powi(2) * dt;
         let qba = if self.estimate_accel_bias {
             self.noise.accel_bias.powi(2) * dt
@@ -312,6 +326,37 @@ impl InEkf {
         let mut n = [[0.0; 3]; 3];
         n[0][0] = sigma * sigma;
         self.update(&h, 1, [height - self.feet[j][2], 0.0, 0.0], n, gate)
+    }
+
+    /// Zero-velocity pseudo-measurement (robot standing still): v = 0 ± `sigma` per axis.
+    /// v ≈ v̂ + ξv + φ × v̂, so H = (−[v̂]× at R, I at v).
+    pub fn correct_zero_velocity(&mut self, sigma: f64, gate: f64) -> UpdateStatus {
+        let mut h = [[0.0; DIM]; 3];
+        let sk = -self.vel.skew();
+        for (k, row) in h.iter_mut().enumerate() {
+            for c in 0..3 {
+                row[IR + c] = sk.0[k][c];
+            }
+            row[IV + k] = 1.0;
+        }
+        let n = (M3::I * (sigma * sigma)).0;
+        let z = -self.vel;
+        self.update(&h, 3, [z[0], z[1], z[2]], n, gate)
+    }
+
+    /// Zero-rate pseudo-measurement (robot standing still): the gyro reads its bias,
+    /// `gyro` = b_g ± `sigma` per axis, which makes all three gyro biases observable.
+    pub fn correct_zero_rate(&mut self, gyro: V3, sigma: f64, gate: f64) -> UpdateStatus {
+        if !gyro.is_finite() {
+            return UpdateStatus::Numerical;
+        }
+        let mut h = [[0.0; DIM]; 3];
+        for (k, row) in h.iter_mut().enumerate() {
+            row[IBG + k] = 1.0;
+        }
+        let n = (M3::I * (sigma * sigma)).0;
+        let z = gyro - self.bias_gyro;
+        self.update(&h, 3, [z[0], z[1], z[2]], n, gate)
     }
 
     /// Error-state indices in use: base, biases and the active foot slots (inactive slots have

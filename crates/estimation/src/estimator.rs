@@ -61,6 +61,10 @@ pub struct EstimatorOutput {
     pub dropped_joints: u64,
     /// False when the state went non-finite and the filter restarted.
     pub healthy: bool,
+    /// The standing-still lock (zero velocity and rate) was applied this tick.
+    pub standing: bool,
+    /// Samples whose accelerometer reading was saturated (variance inflated).
+    pub accel_saturated: u64,
 }
 
 impl Default for EstimatorOutput {
@@ -84,6 +88,8 @@ impl Default for EstimatorOutput {
             dropped_imu: 0,
             dropped_joints: 0,
             healthy: true,
+            standing: false,
+            accel_saturated: 0,
         }
     }
 }
@@ -126,6 +132,13 @@ pub struct Estimator<L: LegKinematics> {
     fn_slow: [f64; NUM_LEGS],
     leg_seen: [bool; NUM_LEGS],
     gated_since: [Option<f64>; NUM_LEGS],
+    /// Slow filters of q̇, ω̃ − b̂_g and f̃ − b̂_a for the standing-still detection.
+    still_dq: [f64; 12],
+    still_w: V3,
+    still_f: V3,
+    still_init: bool,
+    still_since: Option<f64>,
+    a_still: f64,
     a_tau: f64,
     a_dq: f64,
     a_acc: f64,
@@ -151,6 +164,12 @@ impl<L: LegKinematics> Estimator<L> {
             a_dq: lpf_alpha(settings.dq_lpf_hz, dt),
             a_acc: lpf_alpha(settings.accel_lpf_hz, dt),
             a_slow: lpf_alpha(10.0, dt),
+            a_still: lpf_alpha(settings.standing.detect_lpf_hz, dt),
+            still_dq: [0.0; 12],
+            still_w: V3::ZERO,
+            still_f: V3::ZERO,
+            still_init: false,
+            still_since: None,
             detector: ContactDetector::new(settings.contact.clone()),
             settings,
             legs,
@@ -218,6 +237,8 @@ impl<L: LegKinematics> Estimator<L> {
         self.q = q;
         self.leg_seen = [true; NUM_LEGS];
         self.gated_since = [None; NUM_LEGS];
+        self.still_init = false;
+        self.still_since = None;
         self.accel_f = -(rot.t() * self.ekf.gravity);
         self.status = EstimatorStatus::Running;
         self.out.healthy = true;
@@ -351,8 +372,24 @@ impl<L: LegKinematics> Estimator<L> {
                 scale[j] = st.stance_ramp_scale;
             }
         }
+        let sat = &st.saturation;
+        let saturated = sat.accel_range > 0.0
+            && self
+                .accel
+                .0
+                .iter()
+                .any(|a| a.abs() >= sat.fraction * sat.accel_range);
+        if saturated {
+            self.out.accel_saturated += 1;
+        }
         if dt > 0.0 {
-            self.ekf.propagate(self.gyro, self.accel, dt, scale);
+            let extra = if saturated {
+                sat.sigma * sat.sigma
+            } else {
+                0.0
+            };
+            self.ekf
+                .propagate_inflated(self.gyro, self.accel, dt, scale, extra);
         }
         let acc = self.accel - self.ekf.bias_accel;
         self.accel_f = self.accel_f * self.a_acc + acc * (1.0 - self.a_acc);
@@ -443,6 +480,42 @@ impl<L: LegKinematics> Estimator<L> {
                 }
             }
         }
+        self.standing_lock(stamp, leg_ok);
+    }
+
+    /// Standing-still detection and lock (zero velocity, zero rate) after the leg updates.
+    fn standing_lock(&mut self, stamp: f64, leg_ok: [bool; NUM_LEGS]) {
+        let sl = &self.settings.standing;
+        self.out.standing = false;
+        if !sl.enabled {
+            return;
+        }
+        // Filter the signals first, then take magnitudes (the mean of |noise| is not small).
+        let a = if self.still_init { self.a_still } else { 0.0 };
+        self.still_init = true;
+        for (f, x) in self.still_dq.iter_mut().zip(&self.dq) {
+            *f = a * *f + (1.0 - a) * x;
+        }
+        self.still_w = self.still_w * a + (self.gyro - self.ekf.bias_gyro) * (1.0 - a);
+        self.still_f = self.still_f * a + (self.accel - self.ekf.bias_accel) * (1.0 - a);
+        let dq_max = self.still_dq.iter().fold(0f64, |m, x| m.max(x.abs()));
+        let rate = self.still_w.norm();
+        let acc = (self.still_f.norm() - self.settings.gravity).abs();
+        let four = self.detector.contact().iter().all(|&c| c) && leg_ok.iter().all(|&o| o);
+        let still = four && dq_max < sl.joint_speed_max && rate < sl.rate_max && acc < sl.accel_tol;
+        if !still {
+            self.still_since = None;
+            return;
+        }
+        let t0 = *self.still_since.get_or_insert(stamp);
+        if stamp - t0 < sl.hold_time {
+            return;
+        }
+        let gate = self.settings.chi2_gate;
+        let (sv, sr) = (sl.velocity_sigma, sl.rate_sigma);
+        self.ekf.correct_zero_velocity(sv, gate);
+        self.ekf.correct_zero_rate(self.gyro, sr, gate);
+        self.out.standing = true;
     }
 
     fn write_output(&mut self) {

@@ -85,6 +85,66 @@ impl Default for FlatGround {
     }
 }
 
+/// Standing-still lock (Pronto's "bias lock"): while all four feet are in contact and the
+/// slow-filtered joint speeds and body rate stay small for `hold_time`, the filter adds a
+/// zero-velocity and a zero-rate measurement. The zero rate makes all three gyro biases
+/// observable (yaw included), the zero velocity pins the accelerometer bias with the legs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StandingLock {
+    pub enabled: bool,
+    /// Largest |q̇| of any joint (rad/s), low-passed at `detect_lpf_hz`.
+    pub joint_speed_max: f64,
+    /// Largest |ω̃ − b̂_g| (rad/s), low-passed at `detect_lpf_hz`.
+    pub rate_max: f64,
+    /// Largest | |f̃ − b̂_a| − g | (m/s²), low-passed at `detect_lpf_hz`.
+    pub accel_tol: f64,
+    /// The conditions must hold this long (s).
+    pub hold_time: f64,
+    pub detect_lpf_hz: f64,
+    /// σ of the per-sample zero-velocity measurement (m/s).
+    pub velocity_sigma: f64,
+    /// σ of the per-sample zero-rate measurement (rad/s); about the gyro's per-sample noise.
+    pub rate_sigma: f64,
+}
+
+impl Default for StandingLock {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            joint_speed_max: 0.1,
+            rate_max: 0.02,
+            accel_tol: 0.5,
+            hold_time: 0.25,
+            detect_lpf_hz: 5.0,
+            velocity_sigma: 0.02,
+            rate_sigma: 0.03,
+        }
+    }
+}
+
+/// Accelerometer saturation: a reading with any |component| ≥ `fraction`·`accel_range` is
+/// clipped, the true value unknown, so its variance is inflated by `sigma`² for that step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Saturation {
+    /// Full-scale range (m/s²; 156.96 = 16 g); 0 = no saturation handling.
+    pub accel_range: f64,
+    pub fraction: f64,
+    /// Added acceleration σ (m/s²) while saturated.
+    pub sigma: f64,
+}
+
+impl Default for Saturation {
+    fn default() -> Self {
+        Self {
+            accel_range: 156.96,
+            fraction: 0.98,
+            sigma: 30.0,
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EstimatorSettings {
@@ -121,6 +181,8 @@ pub struct EstimatorSettings {
     pub dq_lpf_hz: f64,
     /// Low-pass of the specific force used for the apparent gravity on the legs (Hz).
     pub accel_lpf_hz: f64,
+    pub standing: StandingLock,
+    pub saturation: Saturation,
 }
 
 impl Default for EstimatorSettings {
@@ -149,6 +211,8 @@ impl Default for EstimatorSettings {
             torque_lpf_hz: 50.0,
             dq_lpf_hz: 50.0,
             accel_lpf_hz: 250.0,
+            standing: StandingLock::default(),
+            saturation: Saturation::default(),
         }
     }
 }
@@ -209,6 +273,20 @@ impl EstimatorSettings {
         nonneg(self.torque_lpf_hz, "torque_lpf_hz")?;
         nonneg(self.dq_lpf_hz, "dq_lpf_hz")?;
         nonneg(self.accel_lpf_hz, "accel_lpf_hz")?;
+        let sl = &self.standing;
+        pos(sl.joint_speed_max, "standing.joint_speed_max")?;
+        pos(sl.rate_max, "standing.rate_max")?;
+        pos(sl.accel_tol, "standing.accel_tol")?;
+        nonneg(sl.hold_time, "standing.hold_time")?;
+        pos(sl.detect_lpf_hz, "standing.detect_lpf_hz")?;
+        pos(sl.velocity_sigma, "standing.velocity_sigma")?;
+        pos(sl.rate_sigma, "standing.rate_sigma")?;
+        let sat = &self.saturation;
+        nonneg(sat.accel_range, "saturation.accel_range")?;
+        if !(sat.fraction > 0.0 && sat.fraction <= 1.0) {
+            return Err(SettingsError::BadValue("saturation.fraction"));
+        }
+        nonneg(sat.sigma, "saturation.sigma")?;
         self.contact.validate()
     }
 }

@@ -3,82 +3,57 @@
 
 use kairos_estimation::math::V3;
 use kairos_estimation::so3;
-use kairos_estimation::synth::Rng;
 use kairos_estimation::{A1Legs, Estimator, EstimatorSettings, LegEvent, LowStateSample, NUM_LEGS};
 use kairos_sim::{MotorCommand, NJ, NoiseSettings, STAND_JOINTS, Sim, SimSettings, StepStatus};
 
-/// Sim sensors plus an IMU bias model (the simulator's noise is white only). The specific force
-/// is the finite difference of the true trunk velocity (the author's simulator does the same,
-/// estimator.md §3.1): the MuJoCo accelerometer of kairos-sim reads 8–10 % below Δv/Δt during
-/// the push-off (see `imu_alignment`), which a real IMU would not.
+/// The simulated A1 with its own sensor model: IMU white noise, turn-on bias and bias random
+/// walk, accelerometer averaged over the sample (kairos-sim), noisy q, q̇ and τ.
 struct Rig {
     sim: Sim,
-    rng: Rng,
-    bg: V3,
-    ba: V3,
-    v_prev: V3,
+}
+
+/// Sensor noise of the acceptance runs (estimator.md §6.2): white noise per 1 ms sample,
+/// turn-on biases, bias random walks 10× the filter's densities.
+fn sim_noise(seed: u64) -> NoiseSettings {
+    NoiseSettings {
+        seed,
+        gyro: 0.01,
+        accel: 0.1,
+        joint_position: 0.001,
+        joint_velocity: 0.1,
+        joint_torque: 0.3,
+        gyro_bias: 0.01,
+        accel_bias: 0.1,
+        gyro_bias_walk: 1e-4,
+        accel_bias_walk: 1e-3,
+        ..Default::default()
+    }
 }
 
 impl Rig {
     fn new(seed: u64) -> Self {
         let settings = SimSettings {
-            noise: NoiseSettings {
-                seed,
-                gyro: 0.01,
-                accel: 0.1,
-                joint_position: 0.001,
-                joint_velocity: 0.1,
-                joint_torque: 0.3,
-                ..Default::default()
-            },
+            noise: sim_noise(seed),
             ..Default::default()
         };
         let mut sim = Sim::a1(settings).expect("A1 scene");
         sim.reset_on_floor(&STAND_JOINTS, 0.001);
         sim.set_command(&MotorCommand::hold(STAND_JOINTS, 60.0, 2.0));
-        let mut rng = Rng::new(seed);
-        let bg = V3::new(
-            rng.uniform() - 0.5,
-            rng.uniform() - 0.5,
-            rng.uniform() - 0.5,
-        ) * 0.02;
-        let ba = V3::new(
-            rng.uniform() - 0.5,
-            rng.uniform() - 0.5,
-            rng.uniform() - 0.5,
-        ) * 0.2;
-        Self {
-            sim,
-            rng,
-            bg,
-            ba,
-            v_prev: V3::ZERO,
-        }
+        Self { sim }
     }
 
-    fn world_velocity(&self) -> (kairos_estimation::math::M3, V3) {
-        let st = self.sim.state();
-        let r = so3::from_quat_xyzw([st.q[3], st.q[4], st.q[5], st.q[6]]);
-        (r, r * V3::new(st.v[0], st.v[1], st.v[2]))
+    fn bias(&self) -> (V3, V3) {
+        let b = self.sim.imu_bias();
+        (V3(b.gyro), V3(b.accel))
     }
 
     fn step(&mut self) -> LowStateSample {
         assert_eq!(self.sim.step(1), StepStatus::Ok);
-        self.bg += self.rng.normal3(1e-5);
-        self.ba += self.rng.normal3(1e-4);
         let s = self.sim.sensors();
-        let (r, v) = self.world_velocity();
-        let g = V3::new(0.0, 0.0, -self.sim.settings().gravity);
-        let dt = self.sim.timestep();
-        let mut accel = r.t() * ((v - self.v_prev) * (1.0 / dt) - g) + self.rng.normal3(0.1);
-        if std::env::var_os("KAIROS_SIM_ACCEL").is_some() {
-            accel = V3(s.imu.accel); // the simulator's own accelerometer, for comparison
-        }
-        self.v_prev = v;
         LowStateSample {
             stamp: s.t,
-            gyro: (V3(s.imu.gyro) + self.bg).0,
-            accel: (accel + self.ba).0,
+            gyro: s.imu.gyro,
+            accel: s.imu.accel,
             q: s.q,
             dq: s.dq,
             tau: s.tau,
@@ -134,9 +109,11 @@ fn standing_ten_seconds() {
     let mut err = Errors::default();
     let calib = est.settings().init.calibration_time;
     let mut false_events = 0;
+    let mut standing_ticks = 0;
     for k in 0..((calib + 10.0) * 1000.0) as usize {
         let s = rig.step();
         let out = est.step(&s, None);
+        standing_ticks += out.standing as usize;
         false_events += out
             .leg_events
             .iter()
@@ -152,15 +129,15 @@ fn standing_ten_seconds() {
         }
     }
     println!(
-        "standing: vel RMSE {:.4} m/s, roll/pitch RMS {:.3} deg (max {:.3}), max height error {:.4} m, bias g {:?} (true {:?}), a {:?} (true {:?})",
+        "standing: lock on {standing_ticks} ticks, vel RMSE {:.4} m/s, roll/pitch RMS {:.3} deg (max {:.3}), max height error {:.4} m, bias g {:?} (true {:?}), a {:?} (true {:?})",
         err.vel_rmse(),
         err.tilt_rms_deg(),
         err.max_tilt_deg,
         err.max_height,
         est.output().bias_gyro,
-        rig.bg,
+        rig.bias().0,
         est.output().bias_accel,
-        rig.ba
+        rig.bias().1
     );
     assert_eq!(false_events, 0);
     // Static stand: the torque-based forces carry the robot's weight.
@@ -171,6 +148,78 @@ fn standing_ten_seconds() {
     assert!(err.max_height <= 0.01, "{err:?}");
     assert!(err.tilt_rms_deg() <= 0.5, "{err:?}");
     assert!(err.vel_rmse() <= 0.05, "{err:?}");
+}
+
+/// Biases really are estimated: the filter starts (standing, without the static calibration)
+/// from zero bias estimates while the IMU carries its turn-on bias plus a known offset; the
+/// legs, the flat-ground prior and the standing lock must find the biases, yaw-rate included.
+/// The filter's IMU noise is matched to the simulated sensor (the default is the author's,
+/// ~30× above it, which slows the bias convergence to tens of seconds).
+#[test]
+fn injected_bias_is_recovered() {
+    let mut rig = Rig::new(41);
+    for _ in 0..500 {
+        rig.step();
+    }
+    let mut settings = EstimatorSettings::default();
+    let n = sim_noise(0);
+    let sqrt_dt = rig.sim.timestep().sqrt();
+    settings.imu.gyro = n.gyro * sqrt_dt;
+    settings.imu.accel = n.accel * sqrt_dt;
+    settings.imu.gyro_bias = n.gyro_bias_walk;
+    settings.imu.accel_bias = n.accel_bias_walk;
+    let mut est = Estimator::new(settings, A1Legs::default()).unwrap();
+    let dg = V3::new(0.006, -0.004, 0.008);
+    let da = V3::new(0.08, -0.06, 0.1);
+    let st = rig.sim.state();
+    let mut q = [0.0; NJ];
+    q.copy_from_slice(&st.q[7..]);
+    est.init(
+        st.t,
+        so3::from_quat_xyzw([st.q[3], st.q[4], st.q[5], st.q[6]]),
+        V3::ZERO,
+        V3::new(st.q[0], st.q[1], st.q[2]),
+        V3::ZERO,
+        V3::ZERO,
+        q,
+        [true; 4],
+    );
+    let mut err_after = (0f64, 0f64);
+    let mut standing = 0;
+    let end = st.t + 8.0;
+    while rig.sim.time() < end {
+        let mut s = rig.step();
+        s.gyro = (V3(s.gyro) + dg).0;
+        s.accel = (V3(s.accel) + da).0;
+        let out = *est.step(&s, None);
+        standing += out.standing as usize;
+        if s.stamp >= end - 1.0 {
+            // Last second: worst per-axis error against the true bias plus the offset.
+            let (bg, ba) = rig.bias();
+            let eg = V3(out.bias_gyro) - (bg + dg);
+            let ea = V3(out.bias_accel) - (ba + da);
+            err_after.0 = err_after
+                .0
+                .max(eg.0.iter().fold(0f64, |m, x| m.max(x.abs())));
+            err_after.1 = err_after
+                .1
+                .max(ea.0.iter().fold(0f64, |m, x| m.max(x.abs())));
+        }
+    }
+    let (bg, ba) = rig.bias();
+    println!(
+        "bias from zero: gyro est {:?} (true {:?}); accel est {:?} (true {:?}); worst error in the last 1 s: gyro {:.2e} rad/s, accel {:.3} m/s²; lock on {standing} ticks",
+        est.output().bias_gyro,
+        bg + dg,
+        est.output().bias_accel,
+        ba + da,
+        err_after.0,
+        err_after.1
+    );
+    assert!(standing > 5000, "standing lock on {standing} ticks");
+    // Biases of norm ~0.018 rad/s and ~0.21 m/s²: recovered per axis to 1e-3 and 0.01.
+    assert!(err_after.0 < 1e-3, "gyro bias error {}", err_after.0);
+    assert!(err_after.1 < 0.01, "accel bias error {}", err_after.1);
 }
 
 /// Scripted jump: crouch, push with a stiff PD towards an extended pose, back to the stand pose
@@ -220,32 +269,6 @@ fn jump_command(t: f64, t0: f64, js: JumpScript) -> MotorCommand {
         q[3 * l..3 * l + 3].copy_from_slice(&leg);
     }
     MotorCommand::hold(q, kp, kd)
-}
-
-#[test]
-#[ignore = "exploratory: accelerometer vs finite difference of the true velocity"]
-fn imu_alignment() {
-    let mut rig = Rig::new(5);
-    let mut prev_v = V3::ZERO;
-    let mut prev_a = V3::ZERO;
-    for k in 0..1800 {
-        let t = (k + 1) as f64 * 1e-3;
-        rig.sim.set_command(&jump_command(t, 1.0, JUMP));
-        assert_eq!(rig.sim.step(1), StepStatus::Ok);
-        let st = rig.sim.state();
-        let rt = so3::from_quat_xyzw([st.q[3], st.q[4], st.q[5], st.q[6]]);
-        let vw = rt * V3::new(st.v[0], st.v[1], st.v[2]);
-        let a = rt * V3(rig.sim.imu_truth().accel) - V3::new(0.0, 0.0, 9.81);
-        let fd = (vw - prev_v) * 1000.0;
-        if (1.6..1.68).contains(&t) && k % 4 == 0 {
-            println!(
-                "{t:.3} fd {:.3} imu(k) {:.3} imu(k-1) {:.3}",
-                fd[2], a[2], prev_a[2]
-            );
-        }
-        prev_v = vw;
-        prev_a = a;
-    }
 }
 
 #[test]

@@ -157,6 +157,9 @@ pub struct SimSettings {
     /// IMU's anti-alias/decimation filter); set it to the physics steps per sample so that the
     /// accelerometer integrates to the velocity change between samples. 1 = the last step only.
     pub imu_average_steps: usize,
+    /// Accelerometer full-scale range, m/s² per axis: noisy readings are clipped to ±this
+    /// (e.g. 16 g = 156.96); 0 = unlimited. Ground truth is never clipped.
+    pub imu_accel_range: f64,
 }
 
 /// Largest [`SimSettings::imu_average_steps`] (fixed history, no allocation while stepping).
@@ -174,6 +177,7 @@ impl Default for SimSettings {
             foot_links: ["FL_foot", "FR_foot", "RL_foot", "RR_foot"].map(String::from),
             imu_link: "imu_link".into(),
             imu_average_steps: 1,
+            imu_accel_range: 0.0,
         }
     }
 }
@@ -285,6 +289,12 @@ impl SimSettings {
             k as f64,
             (1..=MAX_IMU_AVERAGE_STEPS).contains(&k),
             "must be in 1..=64",
+        )?;
+        check(
+            "imu_accel_range",
+            self.imu_accel_range,
+            self.imu_accel_range >= 0.0,
+            "must be >= 0 (0 = unlimited)",
         )?;
         if self.imu_link.is_empty() {
             return Err(SettingsError::BadName {

@@ -657,7 +657,8 @@ impl Sim {
         self.foot_geom.map(|g| xpos[g])
     }
 
-    /// The robot's sensors, with noise if configured.
+    /// The robot's sensors, with noise and IMU bias if configured, the accelerometer clipped to
+    /// `imu_accel_range`.
     pub fn sensors(&mut self) -> SensorReading {
         let imu = self.imu_truth();
         let foot_force = self.foot_forces();
@@ -703,6 +704,10 @@ impl Sim {
                     *x += n.gauss(s.foot_force);
                 }
             }
+        }
+        let range = self.settings.imu_accel_range;
+        if range > 0.0 {
+            r.imu.accel = r.imu.accel.map(|a| a.clamp(-range, range));
         }
         r
     }

@@ -235,3 +235,27 @@ fn bias_does_not_depend_on_reads() {
     a.reset_on_floor(&STAND_JOINTS, 0.001);
     assert_eq!(a.imu_bias(), b_first);
 }
+
+#[test]
+fn accelerometer_clips_at_its_range() {
+    let range = 2.0 * 9.81;
+    let mut sim = Sim::a1(SimSettings {
+        imu_accel_range: range,
+        ..Default::default()
+    })
+    .unwrap();
+    sim.reset_on_floor(&STAND_JOINTS, 0.2);
+    sim.set_command(&MotorCommand::hold(STAND_JOINTS, 60.0, 2.0));
+    let (mut clipped, mut truth_max) = (0, 0f64);
+    for _ in 0..500 {
+        assert_eq!(sim.step(1), StepStatus::Ok);
+        let (r, t) = (sim.sensors(), sim.imu_truth());
+        assert!(r.imu.accel.iter().all(|a| a.abs() <= range));
+        truth_max = truth_max.max(t.accel.iter().fold(0f64, |m, a| m.max(a.abs())));
+        if t.accel.iter().any(|a| a.abs() > range) {
+            clipped += 1;
+        }
+    }
+    // The landing from 0.2 m exceeds 2 g: the reading saturates while the truth does not.
+    assert!(clipped > 0 && truth_max > range, "truth max {truth_max}");
+}
