@@ -131,7 +131,8 @@ pub struct Saturation {
     /// Full-scale range (m/s²; 156.96 = 16 g); 0 = no saturation handling.
     pub accel_range: f64,
     pub fraction: f64,
-    /// Added acceleration σ (m/s²) while saturated.
+    /// Added acceleration σ (m/s²) while saturated; ~2× a 16 g range, so that the legs, not the
+    /// clipped reading, carry the velocity through a landing spike.
     pub sigma: f64,
 }
 
@@ -140,7 +141,7 @@ impl Default for Saturation {
         Self {
             accel_range: 156.96,
             fraction: 0.98,
-            sigma: 30.0,
+            sigma: 300.0,
         }
     }
 }

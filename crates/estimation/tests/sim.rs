@@ -3,7 +3,9 @@
 
 use kairos_estimation::math::V3;
 use kairos_estimation::so3;
-use kairos_estimation::{A1Legs, Estimator, EstimatorSettings, LegEvent, LowStateSample, NUM_LEGS};
+use kairos_estimation::{
+    A1Legs, Estimator, EstimatorSettings, LegEvent, LowStateSample, NUM_LEGS, ScheduleHint,
+};
 use kairos_sim::{MotorCommand, NJ, NoiseSettings, STAND_JOINTS, Sim, SimSettings, StepStatus};
 
 /// The simulated A1 with its own sensor model: IMU white noise, turn-on bias and bias random
@@ -512,4 +514,150 @@ fn drop_from_a_quarter_metre() {
         "{err:?} {}",
         err.vel_rmse()
     );
+}
+
+/// Drop from 0.25 m with an accelerometer that clips at 3 g: the landing saturates it for
+/// ~60 ms and the clipped reading misses ~1 m/s of deceleration. With the saturation inflation
+/// (default σ 300 m/s²) the legs take over the velocity; without it, the filter trusts the
+/// clipped reading. Both are bounded; the inflation halves the worst error.
+#[test]
+fn saturated_accelerometer_at_landing() {
+    let range = 3.0 * 9.81;
+    let run = |handle: bool| {
+        let settings = SimSettings {
+            noise: sim_noise(37),
+            imu_accel_range: range,
+            ..Default::default()
+        };
+        let mut sim = Sim::a1(settings).unwrap();
+        sim.reset_on_floor(&STAND_JOINTS, 0.25);
+        sim.set_command(&MotorCommand::hold(STAND_JOINTS, 60.0, 2.0));
+        let mut rig = Rig { sim };
+        let mut es = EstimatorSettings::default();
+        es.saturation.accel_range = if handle { range } else { 0.0 };
+        let mut est = Estimator::new(es, A1Legs::default()).unwrap();
+        let st = rig.sim.state();
+        let mut q = [0.0; NJ];
+        q.copy_from_slice(&st.q[7..]);
+        let (bg, ba) = rig.bias();
+        est.init(
+            0.0,
+            so3::from_quat_xyzw([st.q[3], st.q[4], st.q[5], st.q[6]]),
+            V3::ZERO,
+            V3::new(st.q[0], st.q[1], st.q[2]),
+            bg,
+            ba,
+            q,
+            [false; 4],
+        );
+        let mut err = Errors::default();
+        let mut worst_after = 0f64;
+        let mut saturated_true = 0;
+        let mut td = None;
+        for _ in 0..1000 {
+            let s = rig.step();
+            let out = *est.step(&s, None);
+            if s.accel.iter().any(|a| a.abs() >= 0.999 * range) {
+                saturated_true += 1;
+            }
+            if td.is_none() && rig.sim.foot_forces().iter().any(|f| f[2] > 0.0) {
+                td = Some(s.stamp);
+            }
+            err.add(&est, &rig.sim);
+            if td.is_some_and(|t| s.stamp - t < 0.1) {
+                let st = rig.sim.state();
+                let dv = V3::new(out.v[0] - st.v[0], out.v[1] - st.v[1], out.v[2] - st.v[2]);
+                worst_after = worst_after.max(dv.norm());
+            }
+        }
+        (
+            err.vel_rmse(),
+            worst_after,
+            saturated_true,
+            est.output().accel_saturated,
+        )
+    };
+    let (rmse_on, worst_on, n_sat, flagged) = run(true);
+    let (rmse_off, worst_off, _, _) = run(false);
+    println!(
+        "saturated landing: {n_sat} clipped samples ({flagged} flagged); vel RMSE {rmse_on:.4} / worst in 100 ms after touch-down {worst_on:.3} m/s with inflation, {rmse_off:.4} / {worst_off:.3} without"
+    );
+    assert!(n_sat > 0, "the landing must saturate the accelerometer");
+    assert!(flagged as usize >= n_sat);
+    assert!(
+        rmse_on <= 0.1 && rmse_on < 0.5 * rmse_off,
+        "vel RMSE {rmse_on} vs {rmse_off}"
+    );
+    assert!(worst_on < 0.6 * worst_off, "{worst_on} vs {worst_off}");
+}
+
+/// Contact gating by the planned schedule: mid-flight, leg 0's torques read their standing
+/// values for 8 ms (a glitch that looks like load). Ungated, that is a false touch-down; with
+/// the MPC's schedule (landing allowed from 60 ms after take-off) it is rejected, and the real
+/// landing is still detected on time.
+#[test]
+fn schedule_gating_rejects_a_flight_glitch() {
+    let run = |gating: bool| {
+        let mut rig = Rig::new(53);
+        for _ in 0..500 {
+            rig.step();
+        }
+        let stand_tau = rig.step().tau;
+        let mut settings = EstimatorSettings::default();
+        settings.contact.schedule_gating = gating;
+        let mut est = Estimator::new(settings, A1Legs::default()).unwrap();
+        let t0 = 2.0;
+        let (mut takeoff, mut true_td) = (None::<f64>, [None::<f64>; 4]);
+        let (mut false_td, mut lat) = (0, Vec::new());
+        let mut seen = [false; 4];
+        while rig.sim.time() < t0 + 1.6 {
+            let t = rig.sim.time() + 1e-3;
+            rig.sim.set_command(&jump_command(t, t0, JUMP));
+            let mut s = rig.step();
+            let f = rig.sim.foot_forces();
+            let air = f.iter().all(|f| f[2] <= 0.0);
+            if air && takeoff.is_none() && t > t0 + 0.6 {
+                takeoff = Some(s.stamp);
+            }
+            if let Some(to) = takeoff {
+                for j in 0..4 {
+                    if f[j][2] > 0.0 && true_td[j].is_none() && s.stamp > to + 0.01 {
+                        true_td[j] = Some(s.stamp);
+                    }
+                }
+                if (to + 0.03..to + 0.038).contains(&s.stamp) && true_td[0].is_none() {
+                    s.tau[..3].copy_from_slice(&stand_tau[..3]);
+                }
+            }
+            let may_land = takeoff.map_or(true, |to| s.stamp >= to + 0.06);
+            let hint = ScheduleHint {
+                may_land: [may_land; 4],
+            };
+            let out = *est.step(&s, Some(&hint));
+            if takeoff.is_some() {
+                for j in 0..4 {
+                    if let LegEvent::TouchDown { .. } = out.leg_events[j] {
+                        if seen[j] {
+                            continue;
+                        }
+                        seen[j] = true;
+                        match true_td[j] {
+                            Some(td) => lat.push(s.stamp - td),
+                            None => false_td += 1,
+                        }
+                    }
+                }
+            }
+        }
+        (false_td, lat)
+    };
+    let (false_off, _) = run(false);
+    let (false_on, lat) = run(true);
+    println!(
+        "schedule gating: false touch-downs {false_off} ungated, {false_on} gated; gated latencies {lat:?}"
+    );
+    assert!(false_off >= 1, "the glitch must fool the ungated detector");
+    assert_eq!(false_on, 0);
+    assert_eq!(lat.len(), 4);
+    assert!(lat.iter().all(|&l| (0.0..=0.010).contains(&l)), "{lat:?}");
 }
