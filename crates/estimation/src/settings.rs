@@ -149,7 +149,8 @@ impl Default for Saturation {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EstimatorSettings {
-    /// Nominal sample period (s); a sample's dt is clamped to [0, max_dt_factor · dt].
+    /// Nominal sample period (s); a sample's dt is clamped to [0, max_dt_factor · dt] (an
+    /// outage up to that long is bridged with the last IMU reading).
     pub dt: f64,
     pub max_dt_factor: f64,
     pub gravity: f64,

@@ -103,3 +103,62 @@ fn monte_carlo_nees_inside_95_percent_band() {
         inside * 100.0
     );
 }
+
+/// One long walk (120 s, stepping gait at 0.3 m/s, contacts switching all the time): the
+/// time-averaged NEES stays near its dimension and does not grow (no slow divergence).
+#[test]
+fn long_walk_nees_stays_bounded() {
+    let mut rng = Rng::new(4242);
+    let bg = rng.normal3(0.005);
+    let ba = rng.normal3(0.05);
+    let noise = SensorNoise {
+        tau: 0.1,
+        ..SensorNoise::nominal(bg, ba)
+    };
+    let cfg = SynthConfig {
+        noise,
+        seed: 99,
+        gait: true,
+        forward_speed: 0.3,
+        ..Default::default()
+    };
+    let settings = matched_settings(cfg.dt, &noise);
+    let mut synth = Synth::new(cfg);
+    let mut est = Estimator::new(settings, CartesianLegs).unwrap();
+    let tr = synth.initial();
+    est.init(
+        0.0,
+        tr.rot,
+        tr.vel,
+        tr.pos,
+        V3::ZERO,
+        V3::ZERO,
+        synth.initial_q(),
+        [true; 4],
+    );
+    let seconds = 120;
+    let mut per_second = vec![0.0; seconds];
+    let every = 10;
+    for k in 0..seconds * 1000 {
+        let (smp, tr) = synth.next_sample();
+        let out = est.step(&smp, None);
+        assert!(out.healthy && out.q.iter().all(|x| x.is_finite()));
+        if k % every == 0 {
+            let e = error15(&est.ekf, &tr);
+            per_second[k / 1000] += nees(&est.ekf, &e, &IDX15) * every as f64 / 1000.0;
+        }
+    }
+    let mean =
+        |r: std::ops::Range<usize>| per_second[r.clone()].iter().sum::<f64>() / r.len() as f64;
+    let (all, first, last) = (mean(5..seconds), mean(5..35), mean(seconds - 30..seconds));
+    let worst = per_second[5..].iter().cloned().fold(0f64, f64::max);
+    println!(
+        "long walk NEES (15 dims): mean {all:.2}, 5–35 s {first:.2}, last 30 s {last:.2}, worst 1-s mean {worst:.2}"
+    );
+    assert!((10.0..=22.0).contains(&all), "mean NEES {all}");
+    assert!(
+        last < 2.0 * first.max(15.0),
+        "NEES grows: {first} -> {last}"
+    );
+    assert!(worst < 40.0, "worst 1-s NEES {worst}");
+}

@@ -661,3 +661,69 @@ fn schedule_gating_rejects_a_flight_glitch() {
     assert_eq!(lat.len(), 4);
     assert!(lat.iter().all(|&l| (0.0..=0.010).contains(&l)), "{lat:?}");
 }
+
+/// Sensor dropouts over a jump in the simulator: NaN IMU samples, NaN joint data, infinite
+/// torques, NaN stamps, repeated (stale) samples and a 15 ms outage at take-off (bridged with
+/// the next IMU reading).
+#[test]
+fn no_nan_under_dropouts_over_a_jump() {
+    let mut rig = Rig::new(61);
+    for _ in 0..500 {
+        rig.step();
+    }
+    let mut est = estimator();
+    let mut rng = kairos_estimation::synth::Rng::new(5);
+    let t0 = 2.0;
+    let mut err = Errors::default();
+    let mut last = None;
+    let (mut fed, mut skipped) = (0, 0);
+    while rig.sim.time() < t0 + 2.0 {
+        let t = rig.sim.time() + 1e-3;
+        rig.sim.set_command(&jump_command(t, t0, JUMP));
+        let mut s = rig.step();
+        let u = rng.uniform();
+        if (t0 + 0.72..t0 + 0.735).contains(&s.stamp) {
+            skipped += 1;
+            continue; // outage
+        }
+        if u < 0.05 {
+            s.gyro[1] = f64::NAN;
+        } else if u < 0.10 {
+            s.q[4] = f64::NAN;
+        } else if u < 0.12 {
+            s.tau[7] = f64::INFINITY;
+        } else if u < 0.13 {
+            s.stamp = f64::NAN;
+        } else if u < 0.15 {
+            if let Some(prev) = last {
+                s = prev; // stale repeat
+            }
+        }
+        last = Some(s);
+        fed += 1;
+        let out = est.step(&s, None);
+        assert!(
+            out.q
+                .iter()
+                .chain(&out.v)
+                .chain(&out.cov_diag)
+                .all(|x| x.is_finite()),
+            "non-finite output at {}",
+            rig.sim.time()
+        );
+        if est.status() == kairos_estimation::EstimatorStatus::Running && rig.sim.time() > t0 {
+            err.add(&est, &rig.sim);
+        }
+    }
+    let o = est.output();
+    println!(
+        "dropouts over a jump: {fed} samples fed, {skipped} skipped, {} IMU / {} joint samples dropped, vel RMSE {:.4} m/s, max height error {:.4} m",
+        o.dropped_imu,
+        o.dropped_joints,
+        err.vel_rmse(),
+        err.max_height
+    );
+    assert!(o.healthy);
+    assert!(o.dropped_imu > 0 && o.dropped_joints > 0);
+    assert!(err.vel_rmse() <= 0.05 && err.max_height <= 0.02, "{err:?}");
+}
