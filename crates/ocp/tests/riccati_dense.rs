@@ -251,3 +251,71 @@ fn safeguard_handles_negative_switching_time_curvature() {
     // the step stays a consistent linearized step (dynamics hold exactly)
     assert!(lq.kkt_residual(&s2).dyn_ < 1e-12);
 }
+
+#[test]
+fn riccati_portable_and_simd_kernels_agree_on_the_a1_jump_shape() {
+    use kairos_ocp::riccati::Isa;
+    let spec = Spec {
+        nx: 36,
+        nu: 12,
+        kinds: kinds(&[5, 8, 8], &['L', 'I']),
+        sc: vec![(11, 12)],
+        opt: vec![true, true],
+        dwell: true,
+        sto_cost: true,
+        seed: 31,
+    };
+    let mut lq = random_problem(&spec);
+    // A = I + O(dt) as in a discretized system keeps the 23-grid recursion well conditioned
+    for g in lq.grids.iter_mut() {
+        for j in 0..36 {
+            for i in 0..36 {
+                let id = if i == j { 1.0 } else { 0.0 };
+                g.a[(i, j)] = id + 0.2 * (g.a[(i, j)] - id);
+            }
+        }
+    }
+    let mut sols = Vec::new();
+    for isa in [Isa::detect(), Isa::Portable] {
+        let mut r = RiccatiSolver::new(&lq, exact()).unwrap();
+        r.set_isa(isa);
+        assert_eq!(r.isa(), isa);
+        let mut sol = LqSolution::new(&lq.dims);
+        assert!(r.solve(&lq, 0.0, &mut sol).unwrap().is_solved());
+        // relative to |P|·|dx|: random A ≈ I + U(±0.25) grows the value function along
+        // the 23 grids, so absolute residuals scale with it
+        let pmax = r.factors()[..lq.num_grids()]
+            .iter()
+            .fold(1.0f64, |m, f| m.max(f.v.P.norm_max()));
+        let xmax = sol.dx[..lq.num_grids()]
+            .iter()
+            .fold(1.0f64, |m, x| m.max(x.norm_max()));
+        let res = lq.kkt_residual(&sol);
+        assert!(
+            res.max() < 1e-14 * pmax * xmax,
+            "{isa:?} {res:?} |P| {pmax:e} |dx| {xmax:e}"
+        );
+        sols.push(sol);
+    }
+    let d = rel_diff(&lq, &sols[0], &sols[1]);
+    // different summation orders; the problem's conditioning (~1e6) bounds the agreement
+    assert!(d < 1e-9, "{d:e}");
+}
+
+#[test]
+fn riccati_reports_the_grid_of_an_indefinite_control_hessian() {
+    let spec = Spec {
+        nx: 6,
+        nu: 3,
+        kinds: kinds(&[3, 4, 3], &['L', 'I']),
+        sc: vec![],
+        opt: vec![false, true],
+        dwell: false,
+        sto_cost: false,
+        seed: 12,
+    };
+    let mut lq = random_problem(&spec);
+    lq.grids[4].quu[(1, 1)] = -1e4;
+    let (_, st) = riccati(&lq, 0.0, exact());
+    assert_eq!(st, RiccatiStatus::HessianNotPd { grid: 4 });
+}

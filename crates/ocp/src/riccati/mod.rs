@@ -22,6 +22,10 @@
 //! (robotoc-notes §3.6, plus the floor); the step is then the exact step of a problem with extra
 //! curvature on that event.
 
+mod kernels;
+use kernels::Init;
+pub use kernels::Isa;
+
 use crate::lq::{EventLq, GridKind, LqError, LqGrid, LqProblem, LqSolution, PhaseLq};
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt;
@@ -171,19 +175,31 @@ pub struct StoPolicy {
 }
 
 struct Work {
-    atp: Mat<f64>,
-    pb: Mat<f64>,
     h: Mat<f64>,
-    pbs: Col<f64>,
-    pf: Col<f64>,
-    psiu: Col<f64>,
-    phiu: Col<f64>,
     e: Mat<f64>,
     s: Mat<f64>,
     rx: Mat<f64>,
     r0: Col<f64>,
     rd: Col<f64>,
     rb: Col<f64>,
+    /// `[A B]ᵀ`, `(nx+nu) × nx`.
+    abt: Mat<f64>,
+    /// `[A B]ᵀP′`, `(nx+nu) × nx`.
+    yt: Mat<f64>,
+    /// `[defect ft]` and `P′[defect ft]`, `nx × 2`.
+    vin: Mat<f64>,
+    vout: Mat<f64>,
+    /// `[pbs pf Φ′]`, `nx × 3`, and `[A B]ᵀ` times it.
+    rhs: Mat<f64>,
+    t3: Mat<f64>,
+    /// `Kᵀ` during its solve, `nx × nu`.
+    kt: Mat<f64>,
+    /// `[k T W]`, `nu × 3`, their right-hand sides, and `H[k T W]`, `nx × 3`.
+    ktw: Mat<f64>,
+    /// Right-hand sides of `[k T W]` as rows (`3 × nu`) and their solution.
+    rhsut: Mat<f64>,
+    kwt: Mat<f64>,
+    hk3: Mat<f64>,
     mem: MemBuffer,
 }
 
@@ -198,6 +214,7 @@ pub struct RiccatiSolver {
     w: Work,
     vm: ValueFn,
     vtmp: Col<f64>,
+    isa: Isa,
 }
 
 fn mm(dst: MatMut<'_, f64>, acc: Accum, lhs: MatRef<'_, f64>, rhs: MatRef<'_, f64>, alpha: f64) {
@@ -340,19 +357,24 @@ impl RiccatiSolver {
             llt::solve::solve_in_place_scratch::<f64>(nu.max(nc).max(1), nx.max(1), Par::Seq),
         ]);
         let w = Work {
-            atp: Mat::zeros(nx, nx),
-            pb: Mat::zeros(nx, nu),
             h: Mat::zeros(nx, nu),
-            pbs: Col::zeros(nx),
-            pf: Col::zeros(nx),
-            psiu: Col::zeros(nu),
-            phiu: Col::zeros(nu),
             e: Mat::zeros(nu, nc),
             s: Mat::zeros(nc, nc),
             rx: Mat::zeros(nc, nx),
             r0: Col::zeros(nc),
             rd: Col::zeros(nc),
             rb: Col::zeros(nc),
+            abt: Mat::zeros(nx + nu, nx),
+            yt: Mat::zeros(nx + nu, nx),
+            vin: Mat::zeros(nx, 2),
+            vout: Mat::zeros(nx, 2),
+            rhs: Mat::zeros(nx, 3),
+            t3: Mat::zeros(nx + nu, 3),
+            kt: Mat::zeros(nx, nu),
+            ktw: Mat::zeros(nu, 3),
+            rhsut: Mat::zeros(3, nu),
+            kwt: Mat::zeros(3, nu),
+            hk3: Mat::zeros(nx, 3),
             mem: MemBuffer::new(req),
         };
         Ok(Self {
@@ -365,12 +387,28 @@ impl RiccatiSolver {
             w,
             vm: ValueFn::new(nx),
             vtmp: Col::zeros(nx),
+            isa: Isa::detect(),
         })
     }
 
     /// Settings in use.
     pub fn settings(&self) -> &RiccatiSettings {
         &self.settings
+    }
+
+    /// Kernel instruction set in use (detected at construction).
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    /// Use the portable kernels (`Isa::Portable`), e.g. to test them; requesting a SIMD set the
+    /// CPU lacks keeps the portable one.
+    pub fn set_isa(&mut self, isa: Isa) {
+        self.isa = if isa == Isa::detect() {
+            isa
+        } else {
+            Isa::Portable
+        };
     }
 
     /// Per-grid factorizations (valid after [`RiccatiSolver::backward`]).
@@ -453,7 +491,7 @@ impl RiccatiSolver {
                 capped += c as usize;
             }
             let vn = if next_is_vm { &self.vm } else { &tail[0].v };
-            let status = step(g, vn, f, w, sto, stob, i);
+            let status = step(g, vn, f, w, sto, stob, i, self.isa);
             if let Some(s) = status {
                 return Ok(s);
             }
@@ -515,7 +553,7 @@ impl RiccatiSolver {
             {
                 let mut l = sol.dlmd[i].as_mut();
                 l.copy_from(&f.v.s);
-                mv(l.rb_mut(), Accum::Add, f.v.P.as_ref(), x, 1.0);
+                gv(self.isa, l.rb_mut(), true, f.v.P.as_ref(), x, 1.0);
                 axpy(l.rb_mut(), delta, f.v.psi.as_ref());
                 axpy(l.rb_mut(), beta, f.v.phi.as_ref());
             }
@@ -528,7 +566,14 @@ impl RiccatiSolver {
             let mut u = u.subrows_mut(0, nu);
             if nu > 0 {
                 u.copy_from(f.k.as_ref().subrows(0, nu));
-                mv(u.rb_mut(), Accum::Add, f.K.as_ref().subrows(0, nu), x, 1.0);
+                gv(
+                    self.isa,
+                    u.rb_mut(),
+                    true,
+                    f.K.as_ref().subrows(0, nu),
+                    x,
+                    1.0,
+                );
                 axpy(u.rb_mut(), delta, f.T.as_ref().subrows(0, nu));
                 axpy(u.rb_mut(), beta, f.W.as_ref().subrows(0, nu));
             }
@@ -536,15 +581,22 @@ impl RiccatiSolver {
                 let nc = g.nc;
                 let mut nv = sol.dnu[i].as_mut().subrows_mut(0, nc);
                 nv.copy_from(f.m.as_ref().subrows(0, nc));
-                mv(nv.rb_mut(), Accum::Add, f.M.as_ref().subrows(0, nc), x, 1.0);
+                gv(
+                    self.isa,
+                    nv.rb_mut(),
+                    true,
+                    f.M.as_ref().subrows(0, nc),
+                    x,
+                    1.0,
+                );
                 axpy(nv.rb_mut(), delta, f.mt.as_ref().subrows(0, nc));
                 axpy(nv.rb_mut(), beta, f.mb.as_ref().subrows(0, nc));
             }
             let mut xn = rest[0].as_mut();
             xn.copy_from(&g.defect);
-            mv(xn.rb_mut(), Accum::Add, g.a.as_ref(), x, 1.0);
+            gv(self.isa, xn.rb_mut(), true, g.a.as_ref(), x, 1.0);
             if nu > 0 {
-                mv(xn.rb_mut(), Accum::Add, g.b_act(), u.rb(), 1.0);
+                gv(self.isa, xn.rb_mut(), true, g.b_act(), u.rb(), 1.0);
             }
             axpy(xn.rb_mut(), delta, g.sto.ft.as_ref());
         }
@@ -615,13 +667,14 @@ fn transition(
             capped = true;
         }
         let inv = 1.0 / sigma;
-        mm(
-            out.P.as_mut(),
-            Accum::Add,
-            v.as_mat(),
-            v.as_mat().transpose(),
-            -inv,
-        );
+        let n = v.nrows();
+        for j in 0..n {
+            let c = -inv * v[j];
+            let mut pj = out.P.as_mut().col_mut(j);
+            for i in 0..n {
+                pj[i] += c * v[i];
+            }
+        }
         axpy(out.s.as_mut(), -num * inv, v.as_ref());
         if start_opt {
             out.phi.copy_from(v.as_ref());
@@ -645,7 +698,34 @@ fn transition(
     capped
 }
 
+/// `dst (=|+=) alpha·lhs·v` through the blocked kernel.
+fn gv(
+    isa: Isa,
+    dst: ColMut<'_, f64>,
+    acc: bool,
+    lhs: MatRef<'_, f64>,
+    v: ColRef<'_, f64>,
+    alpha: f64,
+) {
+    let init = if acc { Init::Acc } else { Init::Zero };
+    kernels::gemm(isa, dst.as_mat_mut(), init, lhs, v.as_mat(), alpha, false);
+}
+
+/// `y += x` on columns.
+fn add_to(y: ColMut<'_, f64>, x: ColRef<'_, f64>) {
+    let mut y = y;
+    for i in 0..x.nrows() {
+        y[i] += x[i];
+    }
+}
+
 /// Backward step of one non-terminal grid; `Some(status)` on failure.
+///
+/// With `[A B]ᵀ` transposed once, every product is a unit-stride `A·B` for the blocked kernel:
+/// `Yᵀ = [A B]ᵀP′`, `P = Qxx + (AᵀP′)A` (lower triangle only), `H = Qxu + (AᵀP′)B`,
+/// `G = Quu + (BᵀP′)B`; the vector terms of all sensitivities go through one product each
+/// (`P′[d ft]`, `[A B]ᵀ[pbs pf φ′]`, `H[k T W]`), and `K = −G⁻¹Hᵀ` by column operations on H.
+#[allow(clippy::too_many_arguments)]
 fn step(
     g: &LqGrid,
     vn: &ValueFn,
@@ -654,122 +734,209 @@ fn step(
     sto: bool,
     stob: bool,
     grid: usize,
+    isa: Isa,
 ) -> Option<RiccatiStatus> {
+    let nx = g.a.nrows();
     let nu = g.nu();
     let nc = g.nc;
+    let nab = nx + nu;
     let a = g.a.as_ref();
     let b = g.b_act();
     let pn = vn.P.as_ref();
-    // AᵀP′, P = Qxx + AᵀP′A
-    mm(w.atp.as_mut(), Accum::Replace, a.transpose(), pn, 1.0);
-    f.v.P.copy_from(&g.qxx);
-    mm(f.v.P.as_mut(), Accum::Add, w.atp.as_ref(), a, 1.0);
-    // pbs = P′·defect + s′; s = lx + Aᵀ pbs
-    w.pbs.copy_from(&vn.s);
-    mv(w.pbs.as_mut(), Accum::Add, pn, g.defect.as_ref(), 1.0);
-    f.v.s.copy_from(&g.lx);
-    mv(
-        f.v.s.as_mut(),
-        Accum::Add,
-        a.transpose(),
-        w.pbs.as_ref(),
-        1.0,
+    debug_assert!(
+        !stob || sto,
+        "an optimized phase-end event moves the phase duration"
     );
-
-    let stack = MemStack::new(&mut w.mem);
-    let h = w.h.as_mut().subcols_mut(0, nu);
-    let mut h = h;
+    // [A B]ᵀ and Yᵀ = [A B]ᵀ P′
+    kernels::transpose_into(w.abt.as_mut().subrows_mut(0, nx), a);
     if nu > 0 {
-        // H = Qxu + AᵀP′B, G = Quu + BᵀP′B
-        h.copy_from(g.qxu_act());
-        mm(h.rb_mut(), Accum::Add, w.atp.as_ref(), b, 1.0);
-        let mut pb = w.pb.as_mut().subcols_mut(0, nu);
-        mm(pb.rb_mut(), Accum::Replace, pn, b, 1.0);
-        let mut l = f.llt.as_mut().submatrix_mut(0, 0, nu, nu);
-        l.copy_from(g.quu_act());
-        mm(l.rb_mut(), Accum::Add, b.transpose(), pb.rb(), 1.0);
-        if !chol(l.rb_mut(), stack) {
-            return Some(RiccatiStatus::HessianNotPd { grid });
-        }
-        let l = f.llt.as_ref().submatrix(0, 0, nu, nu);
-        // K = −G⁻¹Hᵀ, k = −G⁻¹(lu + Bᵀ pbs)
-        let mut kk = f.K.as_mut().subrows_mut(0, nu);
-        kk.copy_from(h.rb().transpose());
-        chol_solve(l, kk.rb_mut(), stack);
-        kk *= faer::Scale(-1.0);
-        let mut k = f.k.as_mut().subrows_mut(0, nu);
-        k.copy_from(g.lu_act());
-        mv(k.rb_mut(), Accum::Add, b.transpose(), w.pbs.as_ref(), 1.0);
-        chol_solve(l, k.rb_mut().as_mat_mut(), stack);
-        k *= faer::Scale(-1.0);
-        // P += H K, s += H k
-        mm(f.v.P.as_mut(), Accum::Add, h.rb(), kk.rb(), 1.0);
-        mv(f.v.s.as_mut(), Accum::Add, h.rb(), k.rb(), 1.0);
+        kernels::transpose_into(w.abt.as_mut().subrows_mut(nx, nu), b);
     }
+    let abt = w.abt.as_ref().subrows(0, nab);
+    kernels::gemm(
+        isa,
+        w.yt.as_mut().subrows_mut(0, nab),
+        Init::Zero,
+        abt,
+        pn,
+        1.0,
+        false,
+    );
+    let yt = w.yt.as_ref().subrows(0, nab);
+    // P = Qxx + AᵀP′A (lower)
+    let qxx = Init::From(g.qxx.as_ref());
+    kernels::gemm(isa, f.v.P.as_mut(), qxx, yt.subrows(0, nx), a, 1.0, true);
+    // P′[d ft]; rhs = [pbs pf φ′] with pbs = P′d + s′, pf = P′ft + Ψ′
+    let nv = 1 + sto as usize;
+    w.vin.col_mut(0).copy_from(&g.defect);
+    if sto {
+        w.vin.col_mut(1).copy_from(&g.sto.ft);
+    }
+    kernels::gemm(
+        isa,
+        w.vout.as_mut().subcols_mut(0, nv),
+        Init::Zero,
+        pn,
+        w.vin.as_ref().subcols(0, nv),
+        1.0,
+        false,
+    );
+    let ncol = nv + stob as usize;
+    {
+        let (mut r, vo) = (w.rhs.as_mut(), w.vout.as_ref());
+        r.rb_mut().col_mut(0).copy_from(vo.col(0));
+        add_to(r.rb_mut().col_mut(0), vn.s.as_ref());
+        if sto {
+            r.rb_mut().col_mut(1).copy_from(vo.col(1));
+            add_to(r.rb_mut().col_mut(1), vn.psi.as_ref());
+        }
+        if stob {
+            r.rb_mut().col_mut(2).copy_from(&vn.phi);
+        }
+    }
+    kernels::gemm(
+        isa,
+        w.t3.as_mut().submatrix_mut(0, 0, nab, ncol),
+        Init::Zero,
+        abt,
+        w.rhs.as_ref().subcols(0, ncol),
+        1.0,
+        false,
+    );
+    let pbs = w.rhs.as_ref().col(0);
+    let pf = w.rhs.as_ref().col(1);
+    let t3 = w.t3.as_ref();
+    // s = lx + Aᵀpbs
+    f.v.s.copy_from(&g.lx);
+    add_to(f.v.s.as_mut(), t3.col(0).subrows(0, nx));
     zero_sto(&mut f.v);
     f.T.fill(0.0);
     f.W.fill(0.0);
-    let l = f.llt.as_ref().submatrix(0, 0, nu, nu);
+    let ft = g.sto.ft.as_ref();
     if sto {
-        // pf = P′ft + Ψ′; Ψ = hx + Aᵀpf (+ H T)
-        let ft = g.sto.ft.as_ref();
-        w.pf.copy_from(&vn.psi);
-        mv(w.pf.as_mut(), Accum::Add, pn, ft, 1.0);
+        // Ψ = hx + Aᵀpf (+ H T)
         f.v.psi.copy_from(&g.sto.hx);
-        mv(
-            f.v.psi.as_mut(),
-            Accum::Add,
-            a.transpose(),
-            w.pf.as_ref(),
+        add_to(f.v.psi.as_mut(), t3.col(1).subrows(0, nx));
+        f.v.xi = g.sto.qtt + dot(ft, pf) + dot(vn.psi.as_ref(), ft) + vn.xi;
+        f.v.eta = g.sto.h + dot(ft, pbs) + dot(vn.psi.as_ref(), g.defect.as_ref()) + vn.eta;
+    }
+    if stob {
+        // Φ = AᵀΦ′ (+ H W)
+        f.v.phi.copy_from(t3.col(2).subrows(0, nx));
+        f.v.chi = dot(vn.phi.as_ref(), ft) + vn.chi;
+        f.v.rho = vn.rho;
+        f.v.iota = vn.iota + dot(vn.phi.as_ref(), g.defect.as_ref());
+    }
+    if nu > 0 {
+        // H = Qxu + AᵀP′B, G = Quu + BᵀP′B (lower), G = LLᵀ (substitution, not an explicit
+        // inverse: G is ill-conditioned when P′ ≫ Quu)
+        let qxu = Init::From(g.qxu_act());
+        kernels::gemm(
+            isa,
+            w.h.as_mut().subcols_mut(0, nu),
+            qxu,
+            yt.subrows(0, nx),
+            b,
             1.0,
+            false,
         );
-        f.v.xi = g.sto.qtt + dot(ft, w.pf.as_ref()) + dot(vn.psi.as_ref(), ft) + vn.xi;
-        f.v.eta =
-            g.sto.h + dot(ft, w.pbs.as_ref()) + dot(vn.psi.as_ref(), g.defect.as_ref()) + vn.eta;
-        if nu > 0 {
-            let mut psiu = w.psiu.as_mut().subrows_mut(0, nu);
-            psiu.copy_from(g.sto.hu.as_ref().subrows(0, nu));
-            mv(psiu.rb_mut(), Accum::Add, b.transpose(), w.pf.as_ref(), 1.0);
-            let mut t = f.T.as_mut().subrows_mut(0, nu);
-            t.copy_from(psiu.rb());
-            chol_solve(l, t.rb_mut().as_mat_mut(), stack);
-            t *= faer::Scale(-1.0);
-            mv(f.v.psi.as_mut(), Accum::Add, h.rb(), t.rb(), 1.0);
-            f.v.xi += dot(t.rb(), psiu.rb());
-            f.v.eta += dot(psiu.rb(), f.k.as_ref().subrows(0, nu));
+        let mut l = f.llt.as_mut().submatrix_mut(0, 0, nu, nu);
+        let quu = Init::From(g.quu_act());
+        kernels::gemm(isa, l.rb_mut(), quu, yt.subrows(nx, nu), b, 1.0, true);
+        if !kernels::chol_lower(l.rb_mut()) {
+            return Some(RiccatiStatus::HessianNotPd { grid });
         }
-        if stob {
-            f.v.phi.fill(0.0);
-            mv(
-                f.v.phi.as_mut(),
-                Accum::Replace,
-                a.transpose(),
-                vn.phi.as_ref(),
-                1.0,
-            );
-            f.v.chi = dot(vn.phi.as_ref(), ft) + vn.chi;
-            f.v.rho = vn.rho;
-            f.v.iota = vn.iota + dot(vn.phi.as_ref(), g.defect.as_ref());
-            if nu > 0 {
-                let mut phiu = w.phiu.as_mut().subrows_mut(0, nu);
-                mv(
-                    phiu.rb_mut(),
-                    Accum::Replace,
-                    b.transpose(),
-                    vn.phi.as_ref(),
-                    1.0,
-                );
-                let mut ww = f.W.as_mut().subrows_mut(0, nu);
-                ww.copy_from(phiu.rb());
-                chol_solve(l, ww.rb_mut().as_mat_mut(), stack);
-                ww *= faer::Scale(-1.0);
-                mv(f.v.phi.as_mut(), Accum::Add, h.rb(), ww.rb(), 1.0);
-                f.v.rho += dot(ww.rb(), phiu.rb());
-                f.v.iota += dot(phiu.rb(), f.k.as_ref().subrows(0, nu));
-                f.v.chi += dot(f.T.as_ref().subrows(0, nu), phiu.rb());
+        let l = f.llt.as_ref().submatrix(0, 0, nu, nu);
+        let h = w.h.as_ref().subcols(0, nu);
+        // [k T W] = −G⁻¹[lu + Bᵀpbs, hu + Bᵀpf, BᵀΦ′], solved as rows of their transpose
+        let tb = t3.subrows(nx, nu);
+        {
+            let mut r = w.rhsut.as_mut();
+            for i in 0..nu {
+                r[(0, i)] = g.lu[i] + tb[(i, 0)];
+            }
+            if sto {
+                for i in 0..nu {
+                    r[(1, i)] = g.sto.hu[i] + tb[(i, 1)];
+                }
+            }
+            if stob {
+                for i in 0..nu {
+                    r[(2, i)] = tb[(i, 2)];
+                }
+            }
+            w.kwt
+                .as_mut()
+                .submatrix_mut(0, 0, ncol, nu)
+                .copy_from(r.rb().submatrix(0, 0, ncol, nu));
+        }
+        kernels::chol_solve_right(isa, l, w.kwt.as_mut().submatrix_mut(0, 0, ncol, nu));
+        {
+            let (kwt, rhs) = (w.kwt.as_ref(), w.rhsut.as_ref());
+            let mut ktw = w.ktw.as_mut();
+            for c in 0..ncol {
+                for i in 0..nu {
+                    ktw[(i, c)] = -kwt[(c, i)];
+                }
+            }
+            let rowdot =
+                |a: usize, b: usize| -> f64 { (0..nu).map(|i| kwt[(a, i)] * rhs[(b, i)]).sum() };
+            // T·psiu, psiu·k, W·phiu, phiu·k, T·phiu (k, T, W are minus the solved rows)
+            if sto {
+                f.v.xi -= rowdot(1, 1);
+                f.v.eta -= rowdot(0, 1);
+            }
+            if stob {
+                f.v.rho -= rowdot(2, 2);
+                f.v.iota -= rowdot(0, 2);
+                f.v.chi -= rowdot(1, 2);
             }
         }
+        // Kᵀ = −H G⁻¹ by column operations, then K
+        let mut kt = w.kt.as_mut().subcols_mut(0, nu);
+        kt.copy_from(h);
+        kernels::chol_solve_right(isa, l, kt.rb_mut());
+        let mut kk = f.K.as_mut().subrows_mut(0, nu);
+        kernels::transpose_into(kk.rb_mut(), kt.rb());
+        kk *= faer::Scale(-1.0);
+        // P += H K (lower); [s Ψ Φ] += H [k T W]
+        kernels::gemm(
+            isa,
+            f.v.P.as_mut(),
+            Init::Acc,
+            h,
+            f.K.as_ref().subrows(0, nu),
+            1.0,
+            true,
+        );
+        kernels::gemm(
+            isa,
+            w.hk3.as_mut().subcols_mut(0, ncol),
+            Init::Zero,
+            h,
+            w.ktw.as_ref().submatrix(0, 0, nu, ncol),
+            1.0,
+            false,
+        );
+        add_to(f.v.s.as_mut(), w.hk3.col(0));
+        f.k.as_mut()
+            .subrows_mut(0, nu)
+            .copy_from(w.ktw.col(0).subrows(0, nu));
+        if sto {
+            add_to(f.v.psi.as_mut(), w.hk3.col(1));
+            f.T.as_mut()
+                .subrows_mut(0, nu)
+                .copy_from(w.ktw.col(1).subrows(0, nu));
+        }
+        if stob {
+            add_to(f.v.phi.as_mut(), w.hk3.col(2));
+            f.W.as_mut()
+                .subrows_mut(0, nu)
+                .copy_from(w.ktw.col(2).subrows(0, nu));
+        }
     }
+    let l = f.llt.as_ref().submatrix(0, 0, nu, nu);
+    let stack = MemStack::new(&mut w.mem);
     if nc > 0 {
         let d = g.phiu_act();
         // E = G⁻¹Dᵀ, S = D E
@@ -844,6 +1011,7 @@ fn step(
         mv(f.T.as_mut().subrows_mut(0, nu), Accum::Add, e, mt, -1.0);
         mv(f.W.as_mut().subrows_mut(0, nu), Accum::Add, e, mb, -1.0);
     }
-    symmetrize(f.v.P.as_mut());
+    // P was built in its lower triangle (the constraint terms are symmetric)
+    kernels::fill_upper(f.v.P.as_mut());
     None
 }

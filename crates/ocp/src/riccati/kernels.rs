@@ -1,0 +1,595 @@
+//! Small dense kernels for the Riccati recursion (column-major `f64`, sizes ≲ 50).
+//!
+//! At nx = 36, nu = 12 faer's GEMM dispatch and packing cost as much as the arithmetic, so
+//! the recursion uses one register-blocked `C (+)= α·A·B` kernel (AVX-512 when the CPU has it,
+//! chosen once at run time; a portable loop otherwise) plus scalar helpers for the 12×12
+//! Cholesky and the triangular solves. Transposed products are formed by transposing the
+//! left operand once (`transpose_into`) so that every product is an A·B with unit row stride.
+
+use faer::{MatMut, MatRef};
+
+/// Instruction set used by the kernels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Isa {
+    /// AVX-512F register-blocked kernel.
+    Avx512,
+    /// Plain loops (any CPU).
+    Portable,
+}
+
+impl Isa {
+    /// Best available on this CPU.
+    pub fn detect() -> Self {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return Isa::Avx512;
+            }
+        }
+        Isa::Portable
+    }
+}
+
+/// Raw column-major operand: pointer, rows, cols, column stride (row stride 1).
+#[derive(Clone, Copy)]
+struct Raw {
+    ptr: *const f64,
+    m: usize,
+    n: usize,
+    ld: usize,
+}
+
+#[track_caller]
+fn raw(a: MatRef<'_, f64>) -> Raw {
+    assert!(
+        a.row_stride() == 1 || a.nrows() <= 1,
+        "kernels need unit row stride"
+    );
+    assert!(
+        a.col_stride() >= 0,
+        "kernels need a non-negative column stride"
+    );
+    Raw {
+        ptr: a.as_ptr(),
+        m: a.nrows(),
+        n: a.ncols(),
+        ld: (a.col_stride() as usize).max(a.nrows()),
+    }
+}
+
+/// What `C` starts from in [`gemm`].
+#[derive(Clone, Copy)]
+pub enum Init<'a> {
+    /// `C = α·A·B`.
+    Zero,
+    /// `C += α·A·B`.
+    Acc,
+    /// `C = C0 + α·A·B` (saves a separate copy pass).
+    From(MatRef<'a, f64>),
+}
+
+/// `C (=|+=) α·A·B` as told by `init`. With `lower`, only entries on and below the diagonal of
+/// `C` are guaranteed (some above it may be written too).
+///
+/// # Panics
+/// On mismatched dimensions or non-unit row strides.
+#[track_caller]
+pub fn gemm(
+    isa: Isa,
+    c: MatMut<'_, f64>,
+    init: Init<'_>,
+    a: MatRef<'_, f64>,
+    b: MatRef<'_, f64>,
+    alpha: f64,
+    lower: bool,
+) {
+    let mut c = c;
+    let (ra, rb) = (raw(a), raw(b));
+    let c0 = match init {
+        Init::From(c0) => {
+            assert!(
+                c0.nrows() == c.nrows() && c0.ncols() == c.ncols(),
+                "gemm init dims"
+            );
+            Some(raw(c0))
+        }
+        _ => None,
+    };
+    let acc = !matches!(init, Init::Zero);
+    assert!(
+        ra.m == c.nrows() && rb.n == c.ncols() && ra.n == rb.m,
+        "gemm dims"
+    );
+    assert!(
+        c.row_stride() == 1 || c.nrows() <= 1,
+        "kernels need unit row stride"
+    );
+    if lower {
+        assert!(c.nrows() == c.ncols(), "lower gemm needs a square C");
+    }
+    let (m, n, k) = (ra.m, rb.n, ra.n);
+    if m == 0 || n == 0 {
+        return;
+    }
+    let ldc = (c.col_stride() as usize).max(m);
+    let cp = c.rb_mut().as_ptr_mut();
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the CPU has AVX-512F (Isa::Avx512 only comes from detection); the views'
+        // extents were checked above and the kernel touches only rows < m, cols < n, k < ra.n.
+        Isa::Avx512 => unsafe { avx512::gemm(m, n, k, ra, rb, cp, ldc, c0, alpha, acc, lower) },
+        _ => {
+            for j in 0..n {
+                let i0 = if lower { j } else { 0 };
+                for i in i0..m {
+                    let mut s = 0.0;
+                    for p in 0..k {
+                        s += a[(i, p)] * b[(p, j)];
+                    }
+                    let v = alpha * s;
+                    // SAFETY: i < m, j < n inside C's (and C0's) extent.
+                    unsafe {
+                        let d = cp.add(i + j * ldc);
+                        *d = match c0 {
+                            Some(r) => *r.ptr.add(i + j * r.ld) + v,
+                            None if acc => *d + v,
+                            None => v,
+                        };
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `dst = srcᵀ`.
+#[track_caller]
+pub fn transpose_into(dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
+    let mut dst = dst;
+    assert!(dst.nrows() == src.ncols() && dst.ncols() == src.nrows());
+    let (m, n) = (src.nrows(), src.ncols());
+    if m == 0 || n == 0 {
+        return;
+    }
+    let s = raw(src);
+    assert!(
+        dst.row_stride() == 1 || dst.nrows() <= 1,
+        "kernels need unit row stride"
+    );
+    let ldd = (dst.col_stride() as usize).max(n);
+    let d = dst.rb_mut().as_ptr_mut();
+    // 8×8 tiles keep both sides in cache lines
+    for j0 in (0..n).step_by(8) {
+        for i0 in (0..m).step_by(8) {
+            for j in j0..(j0 + 8).min(n) {
+                for i in i0..(i0 + 8).min(m) {
+                    // SAFETY: i < m, j < n: inside src (m × n) and dst (n × m).
+                    unsafe { *d.add(j + i * ldd) = *s.ptr.add(i + j * s.ld) };
+                }
+            }
+        }
+    }
+}
+
+/// Copy the lower triangle onto the upper one.
+pub fn fill_upper(m: MatMut<'_, f64>) {
+    let mut m = m;
+    let n = m.nrows();
+    assert!(m.ncols() == n && (m.row_stride() == 1 || n <= 1));
+    if n == 0 {
+        return;
+    }
+    let ld = (m.col_stride() as usize).max(n);
+    let p = m.rb_mut().as_ptr_mut();
+    for j in 0..n {
+        for i in (j + 1)..n {
+            // SAFETY: i, j < n.
+            unsafe { *p.add(j + i * ld) = *p.add(i + j * ld) };
+        }
+    }
+}
+
+/// In-place Cholesky `A = L Lᵀ` of the lower triangle (the upper triangle is left as is);
+/// `false` if a pivot is not positive (or not finite).
+pub fn chol_lower(a: MatMut<'_, f64>) -> bool {
+    let mut a = a;
+    let n = a.nrows();
+    for j in 0..n {
+        let mut d = a[(j, j)];
+        for p in 0..j {
+            d -= a[(j, p)] * a[(j, p)];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let d = d.sqrt();
+        a[(j, j)] = d;
+        let inv = 1.0 / d;
+        for i in (j + 1)..n {
+            let mut s = a[(i, j)];
+            for p in 0..j {
+                s -= a[(i, p)] * a[(j, p)];
+            }
+            a[(i, j)] = s * inv;
+        }
+    }
+    true
+}
+
+/// `X ← X·(L Lᵀ)⁻¹` in place (`X` is `m × n`, `L` the lower factor of [`chol_lower`]): the
+/// transpose of the solve `G⁻¹Xᵀ`, done as operations on contiguous columns of X.
+#[track_caller]
+pub fn chol_solve_right(isa: Isa, l: MatRef<'_, f64>, x: MatMut<'_, f64>) {
+    let mut x = x;
+    let n = l.nrows();
+    assert!(l.ncols() == n && x.ncols() == n, "chol_solve_right dims");
+    assert!(
+        x.row_stride() == 1 || x.nrows() <= 1,
+        "kernels need unit row stride"
+    );
+    let m = x.nrows();
+    if m == 0 || n == 0 {
+        return;
+    }
+    let rl = raw(l);
+    let ldx = (x.col_stride() as usize).max(m);
+    let xp = x.rb_mut().as_ptr_mut();
+    match isa {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: AVX-512F detected; extents checked above.
+        Isa::Avx512 => unsafe { avx512::chol_solve_right(m, n, rl, xp, ldx) },
+        _ => {
+            let lv = |i: usize, j: usize| unsafe { *rl.ptr.add(i + j * rl.ld) };
+            // SAFETY (all accesses below): rows < m, columns < n.
+            let at = |i: usize, j: usize| unsafe { xp.add(i + j * ldx) };
+            for r in 0..m {
+                // Y Lᵀ = X, then Z L = Y
+                for i in 0..n {
+                    let mut s = unsafe { *at(r, i) };
+                    for p in 0..i {
+                        s -= lv(i, p) * unsafe { *at(r, p) };
+                    }
+                    unsafe { *at(r, i) = s / lv(i, i) };
+                }
+                for i in (0..n).rev() {
+                    let mut s = unsafe { *at(r, i) };
+                    for p in (i + 1)..n {
+                        s -= lv(p, i) * unsafe { *at(r, p) };
+                    }
+                    unsafe { *at(r, i) = s / lv(i, i) };
+                }
+            }
+        }
+    }
+}
+
+use faer::prelude::ReborrowMut;
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::Raw;
+    use core::arch::x86_64::*;
+
+    /// Rows per register-block (6 zmm vectors) and columns per block.
+    const MR: usize = 48;
+    const NR: usize = 4;
+
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn gemm(
+        m: usize,
+        n: usize,
+        k: usize,
+        a: Raw,
+        b: Raw,
+        c: *mut f64,
+        ldc: usize,
+        c0: Option<Raw>,
+        alpha: f64,
+        acc: bool,
+        lower: bool,
+    ) {
+        let mut j0 = 0;
+        while j0 < n {
+            let nr = NR.min(n - j0);
+            // rows needed for the lower triangle of this column block, 8-aligned
+            let r_start = if lower { j0 / 8 * 8 } else { 0 };
+            let mut i0 = r_start;
+            while i0 < m {
+                let mr = MR.min(m - i0);
+                let mv = mr.div_ceil(8);
+                let rem = mr - 8 * (mv - 1);
+                let mask: __mmask8 = if rem == 8 { 0xff } else { (1u8 << rem) - 1 };
+                // SAFETY: block rows i0..i0+mr < m, cols j0..j0+nr < n; the last vector of
+                // each column is masked to the rows inside the block.
+                unsafe {
+                    let ap = a.ptr.add(i0);
+                    let bp = b.ptr.add(j0 * b.ld);
+                    let cp = c.add(i0 + j0 * ldc);
+                    // the initial value is read from C0 or from C itself
+                    let (sp, lds) = match c0 {
+                        Some(r) => (r.ptr.add(i0 + j0 * r.ld), r.ld),
+                        None => (cp as *const f64, ldc),
+                    };
+                    dispatch(
+                        mv, nr, k, ap, a.ld, bp, b.ld, cp, ldc, sp, lds, alpha, acc, mask,
+                    );
+                }
+                i0 += mr;
+            }
+            j0 += nr;
+        }
+    }
+
+    /// See [`super::chol_solve_right`]; 8 rows of X per pass.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn chol_solve_right(m: usize, n: usize, l: Raw, x: *mut f64, ldx: usize) {
+        // SAFETY: rows r0..r0+8 are masked to < m, columns < n, L is n × n.
+        unsafe {
+            let lv = |i: usize, j: usize| *l.ptr.add(i + j * l.ld);
+            let mut r0 = 0;
+            while r0 < m {
+                let rem = (m - r0).min(8);
+                let mask: __mmask8 = if rem == 8 { 0xff } else { (1u8 << rem) - 1 };
+                let base = x.add(r0);
+                for i in 0..n {
+                    let mut acc = _mm512_maskz_loadu_pd(mask, base.add(i * ldx));
+                    for p in 0..i {
+                        let y = _mm512_maskz_loadu_pd(mask, base.add(p * ldx));
+                        acc = _mm512_fnmadd_pd(_mm512_set1_pd(lv(i, p)), y, acc);
+                    }
+                    acc = _mm512_div_pd(acc, _mm512_set1_pd(lv(i, i)));
+                    _mm512_mask_storeu_pd(base.add(i * ldx), mask, acc);
+                }
+                for i in (0..n).rev() {
+                    let mut acc = _mm512_maskz_loadu_pd(mask, base.add(i * ldx));
+                    for p in (i + 1)..n {
+                        let z = _mm512_maskz_loadu_pd(mask, base.add(p * ldx));
+                        acc = _mm512_fnmadd_pd(_mm512_set1_pd(lv(p, i)), z, acc);
+                    }
+                    acc = _mm512_div_pd(acc, _mm512_set1_pd(lv(i, i)));
+                    _mm512_mask_storeu_pd(base.add(i * ldx), mask, acc);
+                }
+                r0 += 8;
+            }
+        }
+    }
+
+    macro_rules! dispatch_table {
+        ($mv:expr, $nr:expr, $args:tt; $(($a:literal, $b:literal)),*) => {
+            match ($mv, $nr) {
+                $(($a, $b) => kern::<$a, $b> $args,)*
+                _ => unreachable!(),
+            }
+        };
+    }
+
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn dispatch(
+        mv: usize,
+        nr: usize,
+        k: usize,
+        a: *const f64,
+        lda: usize,
+        b: *const f64,
+        ldb: usize,
+        c: *mut f64,
+        ldc: usize,
+        src: *const f64,
+        lds: usize,
+        alpha: f64,
+        acc: bool,
+        mask: __mmask8,
+    ) {
+        // SAFETY: forwarded from `gemm`.
+        unsafe {
+            dispatch_table!(mv, nr, (k, a, lda, b, ldb, c, ldc, src, lds, alpha, acc, mask);
+                (1, 1), (1, 2), (1, 3), (1, 4),
+                (2, 1), (2, 2), (2, 3), (2, 4),
+                (3, 1), (3, 2), (3, 3), (3, 4),
+                (4, 1), (4, 2), (4, 3), (4, 4),
+                (5, 1), (5, 2), (5, 3), (5, 4),
+                (6, 1), (6, 2), (6, 3), (6, 4))
+        }
+    }
+
+    /// `C[0..8·MV (last vector masked), 0..NR] (+)= α·A[.., 0..k]·B[0..k, 0..NR]`.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn kern<const MV: usize, const NRB: usize>(
+        k: usize,
+        a: *const f64,
+        lda: usize,
+        b: *const f64,
+        ldb: usize,
+        c: *mut f64,
+        ldc: usize,
+        src: *const f64,
+        lds: usize,
+        alpha: f64,
+        acc: bool,
+        mask: __mmask8,
+    ) {
+        // SAFETY: pointer arithmetic stays inside the block described by the caller; masked
+        // loads and stores do not touch the masked-out lanes.
+        unsafe {
+            let mut r = [[_mm512_setzero_pd(); MV]; NRB];
+            for p in 0..k {
+                let ap = a.add(p * lda);
+                let mut av = [_mm512_setzero_pd(); MV];
+                for (v, x) in av.iter_mut().enumerate() {
+                    *x = if v + 1 == MV {
+                        _mm512_maskz_loadu_pd(mask, ap.add(8 * v))
+                    } else {
+                        _mm512_loadu_pd(ap.add(8 * v))
+                    };
+                }
+                for (j, rj) in r.iter_mut().enumerate() {
+                    let bj = _mm512_set1_pd(*b.add(p + j * ldb));
+                    for v in 0..MV {
+                        rj[v] = _mm512_fmadd_pd(av[v], bj, rj[v]);
+                    }
+                }
+            }
+            let al = _mm512_set1_pd(alpha);
+            for (j, rj) in r.iter().enumerate() {
+                let cj = c.add(j * ldc);
+                let sj = src.add(j * lds);
+                for (v, &x) in rj.iter().enumerate() {
+                    let mk = if v + 1 == MV { mask } else { 0xff };
+                    let y = if acc {
+                        _mm512_fmadd_pd(x, al, _mm512_maskz_loadu_pd(mk, sj.add(8 * v)))
+                    } else {
+                        _mm512_mul_pd(x, al)
+                    };
+                    _mm512_mask_storeu_pd(cj.add(8 * v), mk, y);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faer::Mat;
+
+    fn rnd(m: usize, n: usize, seed: u64) -> Mat<f64> {
+        let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+        Mat::from_fn(m, n, |_, _| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        })
+    }
+
+    #[test]
+    fn gemm_matches_faer_all_block_shapes() {
+        for isa in [Isa::detect(), Isa::Portable] {
+            for (m, n, k) in [
+                (36, 36, 36),
+                (48, 12, 36),
+                (1, 1, 1),
+                (13, 7, 5),
+                (50, 9, 3),
+                (36, 1, 36),
+            ] {
+                let a = rnd(m, k, 1);
+                let b = rnd(k, n, 2);
+                let c0 = rnd(m, n, 3);
+                let want = &c0 + &a * &b * faer::Scale(-0.5);
+                let mut c = c0.clone();
+                gemm(
+                    isa,
+                    c.as_mut(),
+                    Init::Acc,
+                    a.as_ref(),
+                    b.as_ref(),
+                    -0.5,
+                    false,
+                );
+                assert!((&c - &want).norm_max() < 1e-13, "{isa:?} {m} {n} {k}");
+                let mut c = c0.clone();
+                gemm(
+                    isa,
+                    c.as_mut(),
+                    Init::Zero,
+                    a.as_ref(),
+                    b.as_ref(),
+                    2.0,
+                    false,
+                );
+                assert!((&c - &a * &b * faer::Scale(2.0)).norm_max() < 1e-13);
+                let mut c = rnd(m, n, 9);
+                gemm(
+                    isa,
+                    c.as_mut(),
+                    Init::From(c0.as_ref()),
+                    a.as_ref(),
+                    b.as_ref(),
+                    -0.5,
+                    false,
+                );
+                assert!((&c - &want).norm_max() < 1e-13);
+                if m == n {
+                    let mut c = c0.clone();
+                    gemm(
+                        isa,
+                        c.as_mut(),
+                        Init::Acc,
+                        a.as_ref(),
+                        b.as_ref(),
+                        -0.5,
+                        true,
+                    );
+                    for j in 0..n {
+                        for i in j..m {
+                            assert!((c[(i, j)] - want[(i, j)]).abs() < 1e-13);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn gemm_on_strided_subviews() {
+        let isa = Isa::detect();
+        let big = rnd(40, 40, 4);
+        let b = rnd(40, 40, 5);
+        let mut c = Mat::<f64>::zeros(40, 40);
+        let a = big.as_ref().submatrix(3, 2, 20, 30);
+        let bb = b.as_ref().submatrix(1, 4, 30, 10);
+        gemm(
+            isa,
+            c.as_mut().submatrix_mut(5, 6, 20, 10),
+            Init::Zero,
+            a,
+            bb,
+            1.0,
+            false,
+        );
+        let want = a * bb;
+        assert!((c.as_ref().submatrix(5, 6, 20, 10) - &want).norm_max() < 1e-13);
+        // nothing outside the target block
+        let mut outside = 0.0f64;
+        for j in 0..40 {
+            for i in 0..40 {
+                if !((5..25).contains(&i) && (6..16).contains(&j)) {
+                    outside = outside.max(c[(i, j)].abs());
+                }
+            }
+        }
+        assert_eq!(outside, 0.0);
+    }
+
+    #[test]
+    fn cholesky_and_solves() {
+        let r = rnd(12, 12, 6);
+        let g = r.transpose() * &r + Mat::<f64>::identity(12, 12);
+        let mut l = g.clone();
+        assert!(chol_lower(l.as_mut()));
+        for isa in [Isa::detect(), Isa::Portable] {
+            for m in [36, 3, 1, 9] {
+                let h = rnd(m, 12, 7);
+                let mut x = h.clone();
+                chol_solve_right(isa, l.as_ref(), x.as_mut());
+                assert!((&x * &g - &h).norm_max() < 1e-12, "{isa:?} {m}");
+            }
+        }
+        let h2 = rnd(8, 8, 3);
+        let mut t = Mat::<f64>::zeros(8, 8);
+        transpose_into(t.as_mut(), h2.as_ref());
+        assert!((t.transpose() - &h2).norm_max() == 0.0);
+        let h3 = rnd(13, 5, 3);
+        let mut t3 = Mat::<f64>::zeros(5, 13);
+        transpose_into(t3.as_mut(), h3.as_ref());
+        assert!((t3.transpose() - &h3).norm_max() == 0.0);
+        let mut bad = g.clone();
+        bad[(4, 4)] = -100.0;
+        assert!(!chol_lower(bad.as_mut()));
+    }
+}
