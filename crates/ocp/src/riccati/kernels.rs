@@ -144,7 +144,7 @@ pub fn gemm(
 
 /// `dst = srcᵀ`.
 #[track_caller]
-pub fn transpose_into(dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
+pub fn transpose_into(isa: Isa, dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
     let mut dst = dst;
     assert!(dst.nrows() == src.ncols() && dst.ncols() == src.nrows());
     let (m, n) = (src.nrows(), src.ncols());
@@ -158,6 +158,13 @@ pub fn transpose_into(dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
     );
     let ldd = (dst.col_stride() as usize).max(n);
     let d = dst.rb_mut().as_ptr_mut();
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: AVX-512F detected; extents checked above.
+        unsafe { avx512::transpose(m, n, s, d, ldd) };
+        return;
+    }
+    let _ = isa;
     // 8×8 tiles keep both sides in cache lines
     for j0 in (0..n).step_by(8) {
         for i0 in (0..m).step_by(8) {
@@ -321,36 +328,138 @@ mod avx512 {
         }
     }
 
-    /// See [`super::chol_solve_right`]; 8 rows of X per pass.
+    /// See [`super::chol_solve_right`]. Up to 48 rows of X per pass so that the substitution
+    /// chains of 6 vectors interleave (a single chain is FMA-latency bound).
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn chol_solve_right(m: usize, n: usize, l: Raw, x: *mut f64, ldx: usize) {
-        // SAFETY: rows r0..r0+8 are masked to < m, columns < n, L is n × n.
+        let mut r0 = 0;
+        while r0 < m {
+            let mr = (m - r0).min(48);
+            let mv = mr.div_ceil(8);
+            let rem = mr - 8 * (mv - 1);
+            let mask: __mmask8 = if rem == 8 { 0xff } else { (1u8 << rem) - 1 };
+            // SAFETY: rows r0..r0+mr < m (last vector masked), columns < n, L is n × n.
+            unsafe {
+                let base = x.add(r0);
+                match mv {
+                    1 => trsm_rows::<1>(n, l, base, ldx, mask),
+                    2 => trsm_rows::<2>(n, l, base, ldx, mask),
+                    3 => trsm_rows::<3>(n, l, base, ldx, mask),
+                    4 => trsm_rows::<4>(n, l, base, ldx, mask),
+                    5 => trsm_rows::<5>(n, l, base, ldx, mask),
+                    _ => trsm_rows::<6>(n, l, base, ldx, mask),
+                }
+            }
+            r0 += mr;
+        }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn trsm_rows<const MV: usize>(
+        n: usize,
+        l: Raw,
+        base: *mut f64,
+        ldx: usize,
+        mask: __mmask8,
+    ) {
+        // SAFETY: see `chol_solve_right`.
         unsafe {
             let lv = |i: usize, j: usize| *l.ptr.add(i + j * l.ld);
-            let mut r0 = 0;
-            while r0 < m {
-                let rem = (m - r0).min(8);
-                let mask: __mmask8 = if rem == 8 { 0xff } else { (1u8 << rem) - 1 };
-                let base = x.add(r0);
-                for i in 0..n {
-                    let mut acc = _mm512_maskz_loadu_pd(mask, base.add(i * ldx));
-                    for p in 0..i {
-                        let y = _mm512_maskz_loadu_pd(mask, base.add(p * ldx));
-                        acc = _mm512_fnmadd_pd(_mm512_set1_pd(lv(i, p)), y, acc);
-                    }
-                    acc = _mm512_div_pd(acc, _mm512_set1_pd(lv(i, i)));
-                    _mm512_mask_storeu_pd(base.add(i * ldx), mask, acc);
+            let mk = |v: usize| if v + 1 == MV { mask } else { 0xff };
+            let load = |j: usize, acc: &mut [__m512d; MV]| {
+                for (v, a) in acc.iter_mut().enumerate() {
+                    *a = _mm512_maskz_loadu_pd(mk(v), base.add(j * ldx + 8 * v));
                 }
-                for i in (0..n).rev() {
-                    let mut acc = _mm512_maskz_loadu_pd(mask, base.add(i * ldx));
-                    for p in (i + 1)..n {
-                        let z = _mm512_maskz_loadu_pd(mask, base.add(p * ldx));
-                        acc = _mm512_fnmadd_pd(_mm512_set1_pd(lv(p, i)), z, acc);
+            };
+            let mut acc = [_mm512_setzero_pd(); MV];
+            let mut y = [_mm512_setzero_pd(); MV];
+            // Y Lᵀ = X
+            for i in 0..n {
+                load(i, &mut acc);
+                for p in 0..i {
+                    load(p, &mut y);
+                    let c = _mm512_set1_pd(lv(i, p));
+                    for v in 0..MV {
+                        acc[v] = _mm512_fnmadd_pd(c, y[v], acc[v]);
                     }
-                    acc = _mm512_div_pd(acc, _mm512_set1_pd(lv(i, i)));
-                    _mm512_mask_storeu_pd(base.add(i * ldx), mask, acc);
                 }
-                r0 += 8;
+                let d = _mm512_set1_pd(1.0 / lv(i, i));
+                for (v, a) in acc.iter().enumerate() {
+                    _mm512_mask_storeu_pd(base.add(i * ldx + 8 * v), mk(v), _mm512_mul_pd(*a, d));
+                }
+            }
+            // Z L = Y
+            for i in (0..n).rev() {
+                load(i, &mut acc);
+                for p in (i + 1)..n {
+                    load(p, &mut y);
+                    let c = _mm512_set1_pd(lv(p, i));
+                    for v in 0..MV {
+                        acc[v] = _mm512_fnmadd_pd(c, y[v], acc[v]);
+                    }
+                }
+                let d = _mm512_set1_pd(1.0 / lv(i, i));
+                for (v, a) in acc.iter().enumerate() {
+                    _mm512_mask_storeu_pd(base.add(i * ldx + 8 * v), mk(v), _mm512_mul_pd(*a, d));
+                }
+            }
+        }
+    }
+
+    /// `dst = srcᵀ` by 8×8 register transposes (masked at the edges).
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn transpose(m: usize, n: usize, s: Raw, d: *mut f64, ldd: usize) {
+        // SAFETY: tiles are masked to rows < m, cols < n of src (and the mirrored extent of dst).
+        unsafe {
+            let ia = _mm512_setr_epi64(0, 1, 8, 9, 4, 5, 12, 13);
+            let ib = _mm512_setr_epi64(2, 3, 10, 11, 6, 7, 14, 15);
+            let ic = _mm512_setr_epi64(0, 1, 2, 3, 8, 9, 10, 11);
+            let id = _mm512_setr_epi64(4, 5, 6, 7, 12, 13, 14, 15);
+            let mut j0 = 0;
+            while j0 < n {
+                let nc = (n - j0).min(8);
+                let cmask: __mmask8 = if nc == 8 { 0xff } else { (1u8 << nc) - 1 };
+                let mut i0 = 0;
+                while i0 < m {
+                    let nr = (m - i0).min(8);
+                    let rmask: __mmask8 = if nr == 8 { 0xff } else { (1u8 << nr) - 1 };
+                    let mut v = [_mm512_setzero_pd(); 8];
+                    for (j, vj) in v.iter_mut().enumerate().take(nc) {
+                        *vj = _mm512_maskz_loadu_pd(rmask, s.ptr.add(i0 + (j0 + j) * s.ld));
+                    }
+                    let t0 = _mm512_unpacklo_pd(v[0], v[1]);
+                    let t1 = _mm512_unpackhi_pd(v[0], v[1]);
+                    let t2 = _mm512_unpacklo_pd(v[2], v[3]);
+                    let t3 = _mm512_unpackhi_pd(v[2], v[3]);
+                    let t4 = _mm512_unpacklo_pd(v[4], v[5]);
+                    let t5 = _mm512_unpackhi_pd(v[4], v[5]);
+                    let t6 = _mm512_unpacklo_pd(v[6], v[7]);
+                    let t7 = _mm512_unpackhi_pd(v[6], v[7]);
+                    let u0 = _mm512_permutex2var_pd(t0, ia, t2);
+                    let u2 = _mm512_permutex2var_pd(t0, ib, t2);
+                    let u1 = _mm512_permutex2var_pd(t1, ia, t3);
+                    let u3 = _mm512_permutex2var_pd(t1, ib, t3);
+                    let u4 = _mm512_permutex2var_pd(t4, ia, t6);
+                    let u6 = _mm512_permutex2var_pd(t4, ib, t6);
+                    let u5 = _mm512_permutex2var_pd(t5, ia, t7);
+                    let u7 = _mm512_permutex2var_pd(t5, ib, t7);
+                    let o = [
+                        _mm512_permutex2var_pd(u0, ic, u4),
+                        _mm512_permutex2var_pd(u1, ic, u5),
+                        _mm512_permutex2var_pd(u2, ic, u6),
+                        _mm512_permutex2var_pd(u3, ic, u7),
+                        _mm512_permutex2var_pd(u0, id, u4),
+                        _mm512_permutex2var_pd(u1, id, u5),
+                        _mm512_permutex2var_pd(u2, id, u6),
+                        _mm512_permutex2var_pd(u3, id, u7),
+                    ];
+                    for (i, oi) in o.iter().enumerate().take(nr) {
+                        _mm512_mask_storeu_pd(d.add(j0 + (i0 + i) * ldd), cmask, *oi);
+                    }
+                    i0 += 8;
+                }
+                j0 += 8;
             }
         }
     }
@@ -580,14 +689,19 @@ mod tests {
                 assert!((&x * &g - &h).norm_max() < 1e-12, "{isa:?} {m}");
             }
         }
-        let h2 = rnd(8, 8, 3);
-        let mut t = Mat::<f64>::zeros(8, 8);
-        transpose_into(t.as_mut(), h2.as_ref());
-        assert!((t.transpose() - &h2).norm_max() == 0.0);
-        let h3 = rnd(13, 5, 3);
-        let mut t3 = Mat::<f64>::zeros(5, 13);
-        transpose_into(t3.as_mut(), h3.as_ref());
-        assert!((t3.transpose() - &h3).norm_max() == 0.0);
+        for isa in [Isa::detect(), Isa::Portable] {
+            for (m, n) in [(8, 8), (13, 5), (36, 36), (36, 12), (12, 36), (1, 3)] {
+                let h = rnd(m, n, 3);
+                let mut t = Mat::<f64>::zeros(n + 2, m + 1);
+                transpose_into(isa, t.as_mut().submatrix_mut(1, 0, n, m), h.as_ref());
+                assert!((t.as_ref().submatrix(1, 0, n, m).transpose() - &h).norm_max() == 0.0);
+                // nothing written outside the target
+                assert!(
+                    t.as_ref().row(0).norm_max() == 0.0 && t.as_ref().row(n + 1).norm_max() == 0.0
+                );
+                assert!(t.as_ref().col(m).norm_max() == 0.0);
+            }
+        }
         let mut bad = g.clone();
         bad[(4, 4)] = -100.0;
         assert!(!chol_lower(bad.as_mut()));

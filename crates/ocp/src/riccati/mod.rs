@@ -748,9 +748,9 @@ fn step(
         "an optimized phase-end event moves the phase duration"
     );
     // [A B]ᵀ and Yᵀ = [A B]ᵀ P′
-    kernels::transpose_into(w.abt.as_mut().subrows_mut(0, nx), a);
+    kernels::transpose_into(isa, w.abt.as_mut().subrows_mut(0, nx), a);
     if nu > 0 {
-        kernels::transpose_into(w.abt.as_mut().subrows_mut(nx, nu), b);
+        kernels::transpose_into(isa, w.abt.as_mut().subrows_mut(nx, nu), b);
     }
     let abt = w.abt.as_ref().subrows(0, nab);
     kernels::gemm(
@@ -897,7 +897,7 @@ fn step(
         kt.copy_from(h);
         kernels::chol_solve_right(isa, l, kt.rb_mut());
         let mut kk = f.K.as_mut().subrows_mut(0, nu);
-        kernels::transpose_into(kk.rb_mut(), kt.rb());
+        kernels::transpose_into(isa, kk.rb_mut(), kt.rb());
         kk *= faer::Scale(-1.0);
         // P += H K (lower); [s Ψ Φ] += H [k T W]
         kernels::gemm(
