@@ -6,7 +6,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use kairos_estimation::legs::A1Legs;
 use kairos_estimation::math::{M3, V3};
 use kairos_estimation::synth::{CartesianLegs, SensorNoise, Synth, SynthConfig};
-use kairos_estimation::{Estimator, EstimatorSettings, LowStateSample};
+use kairos_estimation::{Estimator, EstimatorSettings, LowStateSample, RbdLegs};
 
 fn samples(n: usize) -> (Synth, Vec<LowStateSample>) {
     let cfg = SynthConfig {
@@ -96,7 +96,35 @@ fn bench_tick(c: &mut Criterion) {
         ..Default::default()
     };
     let mut t = 0.0;
+    // Static sample: after 0.25 s the standing lock adds its two updates (the longest path).
     c.bench_function("estimation/tick/four_feet_a1", |b| {
+        b.iter(|| {
+            t += 1e-3;
+            s.stamp = t;
+            black_box(est.step(black_box(&s), None).q[2])
+        })
+    });
+    assert!(
+        est.output().standing,
+        "bench should exercise the standing lock"
+    );
+
+    // The process's legs: kinematics and gravity torques from the URDF through kairos-rbd.
+    let urdf = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/a1/a1.urdf");
+    let legs = RbdLegs::from_urdf_file(urdf).unwrap();
+    let mut est = Estimator::new(EstimatorSettings::default(), legs).unwrap();
+    est.init(
+        0.0,
+        M3::I,
+        V3::ZERO,
+        V3::new(0.0, 0.0, 0.338),
+        V3::ZERO,
+        V3::ZERO,
+        q0,
+        [true; 4],
+    );
+    let mut t = 0.0;
+    c.bench_function("estimation/tick/four_feet_rbd", |b| {
         b.iter(|| {
             t += 1e-3;
             s.stamp = t;
