@@ -2,11 +2,15 @@
 //! [`RobotModel`] for a `kairos_rbd::Model` with a list of point-contact frames.
 
 use crate::contact::{ContactMask, MAX_CONTACTS};
-use crate::robot::{ContactKinematics, RobotModel};
+use crate::robot::{ContactKinematics, EqLinearization, RobotModel};
+use faer::MatMut;
+use kairos_rbd::joint_configuration::ArgumentPosition;
 use kairos_rbd::{
-    Data, FrameIndex, Model, Motion, ReferenceFrame, Vec3, difference, forward_kinematics,
-    forward_kinematics_acc, frame_classical_acceleration, frame_velocity, integrate,
-    rnea_frame_forces, update_frame_placement,
+    Baumgarte, ContactDynamicsDerivatives, Data, FrameIndex, ImpulseDynamicsDerivatives, Model,
+    Motion, ReferenceFrame, Vec3, compute_frame_jacobian, compute_joint_jacobians, d_difference,
+    d_integrate, difference, forward_kinematics, forward_kinematics_acc,
+    frame_classical_acceleration, frame_jacobian, frame_velocity, integrate,
+    jacobian_center_of_mass, rnea_frame_forces, update_frame_placement, update_joint_jacobians,
 };
 
 /// A URDF model with its contact frames (in contact-index order).
@@ -24,6 +28,13 @@ pub struct RbdData {
     data: Data,
     frames: [FrameIndex; MAX_CONTACTS],
     forces: [Vec3; MAX_CONTACTS],
+    rots: [[[f64; 3]; 3]; MAX_CONTACTS],
+    // Derivative workspaces (fast stage evaluation).
+    cdd: ContactDynamicsDerivatives,
+    idd: ImpulseDynamicsDerivatives,
+    zeros: Vec<f64>,
+    /// 6 × nv frame Jacobian, row-major.
+    j6: Vec<f64>,
 }
 
 impl RbdRobot {
@@ -63,6 +74,11 @@ impl RobotModel for RbdRobot {
             data: Data::new(&self.model),
             frames: [0; MAX_CONTACTS],
             forces: [Vec3::ZERO; MAX_CONTACTS],
+            rots: [[[0.0; 3]; 3]; MAX_CONTACTS],
+            cdd: ContactDynamicsDerivatives::new(&self.model, MAX_CONTACTS),
+            idd: ImpulseDynamicsDerivatives::new(&self.model, MAX_CONTACTS),
+            zeros: vec![0.0; self.model.nv],
+            j6: vec![0.0; 6 * self.model.nv],
         }
     }
     fn nq(&self) -> usize {
@@ -173,5 +189,254 @@ impl RobotModel for RbdRobot {
     fn effort_limits(&self) -> &[f64] {
         let v = &self.model.effort_limit;
         &v[v.len() - self.nu..]
+    }
+
+    fn d_difference(&self, q0: &[f64], q1: &[f64], wrt_q1: bool, out: &mut [f64]) {
+        let nv = self.model.nv;
+        let arg = if wrt_q1 {
+            ArgumentPosition::Arg1
+        } else {
+            ArgumentPosition::Arg0
+        };
+        let m = MatMut::from_row_major_slice_mut(&mut out[..nv * nv], nv, nv);
+        d_difference(&self.model, q0, q1, arg, m);
+    }
+    fn d_integrate(&self, q: &[f64], v: &[f64], wrt_v: bool, out: &mut [f64]) {
+        let nv = self.model.nv;
+        let arg = if wrt_v {
+            ArgumentPosition::Arg1
+        } else {
+            ArgumentPosition::Arg0
+        };
+        let m = MatMut::from_row_major_slice_mut(&mut out[..nv * nv], nv, nv);
+        d_integrate(&self.model, q, v, arg, m);
+    }
+    fn lifted_linearization(
+        &self,
+        d: &mut RbdData,
+        q: &[f64],
+        v: &[f64],
+        a: &[f64],
+        mask: ContactMask,
+        f: &[f64],
+        kp: f64,
+        kv: f64,
+        p_ref: &[[f64; 3]],
+        out: &mut EqLinearization,
+    ) {
+        let nv = self.model.nv;
+        let n = self.stack_local(d, q, mask, f);
+        // The position error is in world axes, unlike rbd's Local residual: take kp = 0 there
+        // and add kp·(p − p_ref) with ∂p/∂q = R·J_local below.
+        let gains = Baumgarte { kp: 0.0, kv };
+        let pr = [Vec3::ZERO; MAX_CONTACTS];
+        d.cdd.compute(
+            &self.model,
+            &mut d.data,
+            q,
+            v,
+            a,
+            &d.zeros,
+            &d.frames[..n],
+            &d.forces[..n],
+            &pr[..n],
+            gains,
+            ReferenceFrame::Local,
+        );
+        let c = &d.cdd;
+        out.nf = 3 * n;
+        out.id.copy_from_slice(&c.id_residual);
+        copy_rm(c.id_dq(), &mut out.id_dq);
+        copy_rm(c.id_dv(), &mut out.id_dv);
+        copy_rm(c.id_da(), &mut out.m);
+        copy_rm(c.contact_dq(), &mut out.c_dq);
+        copy_rm(c.contact_dv(), &mut out.c_dv);
+        copy_rm(c.contact_da(), &mut out.jc);
+        self.world_force_terms(d, out);
+        for (k, ci) in mask.iter().enumerate() {
+            let fr = &self.model.frames[d.frames[k]];
+            let omf = d.data.omi[fr.parent_joint].compose(&fr.placement);
+            for x in 0..3 {
+                let row = 3 * k + x;
+                out.c[row] = d.cdd.contact_residual[row] + kp * (omf.trans.0[x] - p_ref[ci][x]);
+                for j in 0..nv {
+                    out.c_dq[row * nv + j] += kp * out.jf[row * nv + j];
+                }
+            }
+        }
+    }
+    fn impulse_linearization(
+        &self,
+        d: &mut RbdData,
+        q: &[f64],
+        v: &[f64],
+        dv: &[f64],
+        mask: ContactMask,
+        lam: &[f64],
+        out: &mut EqLinearization,
+    ) {
+        let n = self.stack_local(d, q, mask, lam);
+        d.idd.compute(
+            &self.model,
+            &mut d.data,
+            q,
+            v,
+            dv,
+            &d.frames[..n],
+            &d.forces[..n],
+            ReferenceFrame::Local,
+        );
+        let c = &d.idd;
+        out.nf = 3 * n;
+        out.id.copy_from_slice(&c.impulse_residual);
+        out.c[..3 * n].copy_from_slice(&c.velocity_residual[..3 * n]);
+        copy_rm(c.impulse_dq(), &mut out.id_dq);
+        out.id_dv.fill(0.0);
+        copy_rm(c.impulse_ddv(), &mut out.m);
+        copy_rm(c.velocity_dq(), &mut out.c_dq);
+        copy_rm(c.velocity_dv(), &mut out.c_dv);
+        copy_rm(c.velocity_dv(), &mut out.jc);
+        self.world_force_terms(d, out);
+    }
+    fn contact_jacobians(
+        &self,
+        d: &mut RbdData,
+        q: &[f64],
+        mask: ContactMask,
+        lin_world: &mut [f64],
+        ang_local: &mut [f64],
+        kin: &mut [ContactKinematics],
+    ) {
+        let nv = self.model.nv;
+        compute_joint_jacobians(&self.model, &mut d.data, q);
+        for (k, c) in mask.iter().enumerate() {
+            let fid = self.contact_frames[c];
+            let m = update_frame_placement(&self.model, &mut d.data, fid);
+            frame_jacobian(
+                &self.model,
+                &d.data,
+                fid,
+                ReferenceFrame::Local,
+                MatMut::from_row_major_slice_mut(&mut d.j6, 6, nv),
+            );
+            let r = &m.rot.0;
+            for x in 0..3 {
+                let row = (3 * k + x) * nv;
+                for j in 0..nv {
+                    lin_world[row + j] =
+                        r[x][0] * d.j6[j] + r[x][1] * d.j6[nv + j] + r[x][2] * d.j6[2 * nv + j];
+                }
+                ang_local[row..row + nv].copy_from_slice(&d.j6[(3 + x) * nv..(4 + x) * nv]);
+            }
+            kin[c].position = m.trans.0;
+            kin[c].rotation = m.rot.0;
+        }
+    }
+    fn frame_position_jacobian(
+        &self,
+        d: &mut RbdData,
+        q: &[f64],
+        frame: usize,
+        out: &mut [f64],
+    ) -> [f64; 3] {
+        let nv = self.model.nv;
+        compute_frame_jacobian(
+            &self.model,
+            &mut d.data,
+            q,
+            frame,
+            ReferenceFrame::LocalWorldAligned,
+            MatMut::from_row_major_slice_mut(&mut d.j6, 6, nv),
+        );
+        out[..3 * nv].copy_from_slice(&d.j6[..3 * nv]);
+        d.data.omf[frame].trans.0
+    }
+    fn com_jacobian(&self, d: &mut RbdData, q: &[f64], out: &mut [f64]) -> [f64; 3] {
+        let nv = self.model.nv;
+        let jc = jacobian_center_of_mass(&self.model, &mut d.data, q);
+        for r in 0..3 {
+            for j in 0..nv {
+                out[r * nv + j] = jc[(r, j)];
+            }
+        }
+        d.data.com[0].0
+    }
+}
+
+impl RbdRobot {
+    /// Frames and LOCAL forces `Rᵀ f` (f world-aligned) of the contacts in `mask` into the
+    /// scratch, with the rotations at q; returns their count.
+    fn stack_local(&self, d: &mut RbdData, q: &[f64], mask: ContactMask, f: &[f64]) -> usize {
+        forward_kinematics(&self.model, &mut d.data, q);
+        let mut n = 0;
+        for c in mask.iter() {
+            let fid = self.contact_frames[c];
+            let fr = &self.model.frames[fid];
+            let r = d.data.omi[fr.parent_joint].compose(&fr.placement).rot.0;
+            d.frames[n] = fid;
+            d.rots[n] = r;
+            let fw = [f[3 * n], f[3 * n + 1], f[3 * n + 2]];
+            let mut fl = [0.0; 3];
+            for a in 0..3 {
+                fl[a] = r[0][a] * fw[0] + r[1][a] * fw[1] + r[2][a] * fw[2];
+            }
+            d.forces[n] = Vec3(fl);
+            n += 1;
+        }
+        n
+    }
+
+    /// With world-aligned forces, `f_local = Rᵀ f` depends on q: `∂f_l/∂q = [f_l]× J_ang`, so
+    /// `∂ID/∂q −= J_lᵀ [f_l]× J_ang`; and `∂ID/∂f = −(R J_l)ᵀ`. Needs `data.omi` at q.
+    fn world_force_terms(&self, d: &mut RbdData, out: &mut EqLinearization) {
+        let nv = self.model.nv;
+        let n = out.nf / 3;
+        update_joint_jacobians(&self.model, &mut d.data);
+        for k in 0..n {
+            frame_jacobian(
+                &self.model,
+                &d.data,
+                d.frames[k],
+                ReferenceFrame::Local,
+                MatMut::from_row_major_slice_mut(&mut d.j6, 6, nv),
+            );
+            let fl = d.forces[k].0;
+            let r = d.rots[k];
+            let jl = &out.jc[3 * k * nv..(3 * k + 3) * nv];
+            // a = [f_l]× J_ang (3 × nv) into the linear rows of j6 (no longer needed).
+            for j in 0..nv {
+                let w = [d.j6[3 * nv + j], d.j6[4 * nv + j], d.j6[5 * nv + j]];
+                d.j6[j] = fl[1] * w[2] - fl[2] * w[1];
+                d.j6[nv + j] = fl[2] * w[0] - fl[0] * w[2];
+                d.j6[2 * nv + j] = fl[0] * w[1] - fl[1] * w[0];
+            }
+            for i in 0..nv {
+                let (j0, j1, j2) = (jl[i], jl[nv + i], jl[2 * nv + i]);
+                if j0 == 0.0 && j1 == 0.0 && j2 == 0.0 {
+                    continue;
+                }
+                let row = &mut out.id_dq[i * nv..(i + 1) * nv];
+                for j in 0..nv {
+                    row[j] -= j0 * d.j6[j] + j1 * d.j6[nv + j] + j2 * d.j6[2 * nv + j];
+                }
+            }
+            for x in 0..3 {
+                let row = (3 * k + x) * nv;
+                for j in 0..nv {
+                    out.jf[row + j] =
+                        r[x][0] * jl[j] + r[x][1] * jl[nv + j] + r[x][2] * jl[2 * nv + j];
+                }
+            }
+        }
+    }
+}
+
+/// Copies a matrix into a row-major slice.
+fn copy_rm(m: faer::MatRef<'_, f64>, out: &mut [f64]) {
+    let nc = m.ncols();
+    for i in 0..m.nrows() {
+        for j in 0..nc {
+            out[i * nc + j] = m[(i, j)];
+        }
     }
 }

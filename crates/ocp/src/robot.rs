@@ -75,4 +75,104 @@ pub trait RobotModel: Sync {
     fn velocity_limits(&self) -> &[f64];
     /// Joint torque limits (symmetric), nu.
     fn effort_limits(&self) -> &[f64];
+
+    // Analytical derivative queries for the fast stage evaluation (`stage::fast`).
+    // Matrices are row-major slices with `nv` columns; q is perturbed as `q ⊕ δ`.
+    /// `∂(q1 ⊖ q0)/∂q0` (`wrt_q1 = false`) or `/∂q1`, nv × nv.
+    fn d_difference(&self, q0: &[f64], q1: &[f64], wrt_q1: bool, out: &mut [f64]);
+    /// `∂(q ⊕ v)/∂q` (`wrt_v = false`) or `/∂v`, nv × nv (in the tangent space at q ⊕ v).
+    fn d_integrate(&self, q: &[f64], v: &[f64], wrt_v: bool, out: &mut [f64]);
+    /// Lifted contact dynamics `E` and its derivatives (see [`EqLinearization`]); `p_ref` indexed
+    /// by contact.
+    #[allow(clippy::too_many_arguments)]
+    fn lifted_linearization(
+        &self,
+        d: &mut Self::Data,
+        q: &[f64],
+        v: &[f64],
+        a: &[f64],
+        mask: ContactMask,
+        f: &[f64],
+        kp: f64,
+        kv: f64,
+        p_ref: &[[f64; 3]],
+        out: &mut EqLinearization,
+    );
+    /// Impulse dynamics `E` and its derivatives (see [`EqLinearization`]).
+    #[allow(clippy::too_many_arguments)]
+    fn impulse_linearization(
+        &self,
+        d: &mut Self::Data,
+        q: &[f64],
+        v: &[f64],
+        dv: &[f64],
+        mask: ContactMask,
+        lam: &[f64],
+        out: &mut EqLinearization,
+    );
+    /// Contact frames in `mask` at q: world linear Jacobians `∂p/∂q` and LOCAL angular Jacobians
+    /// (3 × nv each, stacked by mask), positions and rotations into `kin[c]`.
+    fn contact_jacobians(
+        &self,
+        d: &mut Self::Data,
+        q: &[f64],
+        mask: ContactMask,
+        lin_world: &mut [f64],
+        ang_local: &mut [f64],
+        kin: &mut [ContactKinematics],
+    );
+    /// World position of a frame and `∂p/∂q` (3 × nv).
+    fn frame_position_jacobian(
+        &self,
+        d: &mut Self::Data,
+        q: &[f64],
+        frame: usize,
+        out: &mut [f64],
+    ) -> [f64; 3];
+    /// Centre of mass and its Jacobian (3 × nv).
+    fn com_jacobian(&self, d: &mut Self::Data, q: &[f64], out: &mut [f64]) -> [f64; 3];
+}
+
+/// Linearization of the equality block `E = [inverse dynamics; contact condition]` of one
+/// stage, row-major with `nv` columns, contacts stacked by mask; forces and impulses are given in
+/// world-aligned axes. Lifted stage: `E = [ID(q, v, a, f); a_c + kv v_c + kp (p − p_ref)]`
+/// (classical acceleration and velocity LOCAL, position error in the world). Impulse stage:
+/// `E = [M δv − J_LWAᵀΛ; J (v + δv)]` (no gravity, velocity LOCAL).
+#[derive(Clone, Debug)]
+pub struct EqLinearization {
+    pub nv: usize,
+    /// Rows of the contact block (3 per contact).
+    pub nf: usize,
+    /// Values: inverse dynamics (without −u) and contact condition.
+    pub id: Vec<f64>,
+    pub c: Vec<f64>,
+    /// ∂ID/∂q, ∂ID/∂v (zero for impulses), ∂ID/∂a = M (nv × nv).
+    pub id_dq: Vec<f64>,
+    pub id_dv: Vec<f64>,
+    pub m: Vec<f64>,
+    /// LOCAL linear contact Jacobian (nf × nv): ∂c/∂a (∂c/∂δv).
+    pub jc: Vec<f64>,
+    /// World-aligned linear contact Jacobian (nf × nv): ∂ID/∂f = −jfᵀ.
+    pub jf: Vec<f64>,
+    /// ∂c/∂q, ∂c/∂v (nf × nv).
+    pub c_dq: Vec<f64>,
+    pub c_dv: Vec<f64>,
+}
+
+impl EqLinearization {
+    pub fn new(nv: usize, nf_max: usize) -> Self {
+        Self {
+            nv,
+            nf: 0,
+            id: vec![0.0; nv],
+            c: vec![0.0; nf_max],
+            id_dq: vec![0.0; nv * nv],
+            id_dv: vec![0.0; nv * nv],
+            m: vec![0.0; nv * nv],
+            jc: vec![0.0; nf_max * nv],
+            jf: vec![0.0; nf_max * nv],
+            c_dq: vec![0.0; nf_max * nv],
+            c_dv: vec![0.0; nf_max * nv],
+        }
+    }
 }

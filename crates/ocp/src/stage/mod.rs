@@ -14,6 +14,8 @@
 //! ([`fd_jacobian`]), perturbing q through ⊕, until the analytical derivatives
 //! of `kairos-rbd` are wired in. The Hessian is Gauss–Newton.
 
+pub mod fast;
+
 use crate::contact::{ContactMask, ContactSequence, MAX_CONTACTS};
 use crate::dense::{DMat, gemm, gemv, invert};
 use crate::grid::{GridInfo, StageKind};
@@ -283,6 +285,8 @@ pub struct StageData<D> {
     m3: DMat,
     v1: Vec<f64>,
     v2: Vec<f64>,
+    /// Scratch of the analytical path ([`fast`]).
+    pub fast: fast::FastData,
 }
 
 /// Numerical failure in a stage (singular condensing matrix).
@@ -393,6 +397,7 @@ impl<R: RobotModel> StageModel<R> {
             m3: DMat::with_capacity(nz, nz),
             v1: vec![0.0; nz.max(m)],
             v2: vec![0.0; nz.max(m)],
+            fast: fast::FastData::new(nq, nv, self.nu, self.nf_max, nz),
         }
     }
 
