@@ -629,7 +629,7 @@ fn schedule_gating_rejects_a_flight_glitch() {
                     s.tau[..3].copy_from_slice(&stand_tau[..3]);
                 }
             }
-            let may_land = takeoff.map_or(true, |to| s.stamp >= to + 0.06);
+            let may_land = takeoff.is_none_or(|to| s.stamp >= to + 0.06);
             let hint = ScheduleHint {
                 may_land: [may_land; 4],
             };
@@ -694,10 +694,8 @@ fn no_nan_under_dropouts_over_a_jump() {
             s.tau[7] = f64::INFINITY;
         } else if u < 0.13 {
             s.stamp = f64::NAN;
-        } else if u < 0.15 {
-            if let Some(prev) = last {
-                s = prev; // stale repeat
-            }
+        } else if let (true, Some(prev)) = (u < 0.15, last) {
+            s = prev; // stale repeat
         }
         last = Some(s);
         fed += 1;

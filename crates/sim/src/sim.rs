@@ -344,9 +344,9 @@ impl Sim {
             qpos[free_q + 5],
             qpos[free_q + 6],
         ]);
-        for i in 0..3 {
-            for j in 0..3 {
-                sim.imu_in_base[i][j] = (0..3).map(|k| rb[k][i] * xs[3 * k + j]).sum();
+        for (i, row) in sim.imu_in_base.iter_mut().enumerate() {
+            for (j, x) in row.iter_mut().enumerate() {
+                *x = (0..3).map(|k| rb[k][i] * xs[3 * k + j]).sum();
             }
         }
         Ok(sim)
