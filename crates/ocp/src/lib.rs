@@ -13,6 +13,7 @@
 #![allow(non_snake_case)]
 
 pub mod dense_kkt;
+pub mod interpolate;
 pub mod ipm;
 pub mod lq;
 pub mod riccati;
