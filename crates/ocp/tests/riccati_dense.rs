@@ -319,3 +319,45 @@ fn riccati_reports_the_grid_of_an_indefinite_control_hessian() {
     let (_, st) = riccati(&lq, 0.0, exact());
     assert_eq!(st, RiccatiStatus::HessianNotPd { grid: 4 });
 }
+
+#[test]
+fn riccati_initial_feedback_gain_is_the_derivative_of_du0() {
+    use faer::Mat;
+    for opt in [vec![false, false], vec![true, true], vec![true, false]] {
+        let spec = Spec {
+            nx: 8,
+            nu: 4,
+            kinds: kinds(&[3, 4, 3], &['L', 'I']),
+            sc: vec![(5, 2)],
+            opt: opt.clone(),
+            dwell: true,
+            sto_cost: true,
+            seed: 77,
+        };
+        let mut lq = random_problem(&spec);
+        let mut r = RiccatiSolver::new(&lq, exact()).unwrap();
+        let mut s0 = LqSolution::new(&lq.dims);
+        assert!(r.solve(&lq, 0.0, &mut s0).unwrap().is_solved());
+        let mut gain = Mat::<f64>::zeros(4, 8);
+        r.initial_feedback_gain(&lq, gain.as_mut());
+        // the step is affine in dx0: a unit change of dx0[j] moves du_0 by column j
+        let mut worst = 0.0f64;
+        for j in 0..8 {
+            lq.dx0[j] += 1.0;
+            let mut s1 = LqSolution::new(&lq.dims);
+            r.solve(&lq, 0.0, &mut s1).unwrap();
+            lq.dx0[j] -= 1.0;
+            for i in 0..4 {
+                worst = worst.max((s1.du[0][i] - s0.du[0][i] - gain[(i, j)]).abs());
+            }
+        }
+        assert!(worst < 1e-10, "{opt:?}: {worst:e}");
+        // with STO the switching-time feedback matters: K alone is not the gain
+        let k_only = (0..8)
+            .flat_map(|j| (0..4).map(move |i| (i, j)))
+            .fold(0.0f64, |m, (i, j)| {
+                m.max((r.factors()[0].K[(i, j)] - gain[(i, j)]).abs())
+            });
+        assert_eq!(k_only == 0.0, !opt[0], "{opt:?}");
+    }
+}

@@ -605,6 +605,43 @@ impl RiccatiSolver {
         }
     }
 
+    /// Feedback gain of grid 0 for the MPC: `du_0 = gain·dx_0 + const` after a successful
+    /// [`RiccatiSolver::backward`], `gain` being `nu × nx` in the tangent coordinates of `dx0`
+    /// (`dx_0 = [x_meas ⊖ x_plan]`, `dq` through the model's `difference`). It is the factor's
+    /// `K` plus, when the first switching time is optimized, the switching-time feedback
+    /// folded in: `K + (T + W)·dtsdxᵀ` (the step of `dt_0` moves with the state). Rows past the
+    /// grid's control dimension (an impulse grid 0 has none) are zero. Allocates nothing.
+    ///
+    /// # Panics
+    /// If `gain` is not `nu × nx`.
+    pub fn initial_feedback_gain(&self, lq: &LqProblem, gain: MatMut<'_, f64>) {
+        let mut gain = gain;
+        assert!(
+            gain.nrows() == self.nu && gain.ncols() == self.nx,
+            "gain must be nu × nx"
+        );
+        gain.fill(0.0);
+        let g = &lq.grids[0];
+        let nu = g.nu();
+        if nu == 0 {
+            return;
+        }
+        let f = &self.factors[0];
+        gain.rb_mut()
+            .subrows_mut(0, nu)
+            .copy_from(f.K.as_ref().subrows(0, nu));
+        if lq.num_events() > 0 && lq.events[0].optimized && lq.phase_sto(0) {
+            // phase 0 starts at the fixed horizon start: δ = β = dt_0 = dtsdxᵀ dx + …
+            let p = &self.policies[0];
+            for j in 0..self.nx {
+                let c = p.dtsdx[j];
+                for r in 0..nu {
+                    gain[(r, j)] += (f.T[r] + f.W[r]) * c;
+                }
+            }
+        }
+    }
+
     /// Backward and forward pass. Allocates nothing.
     pub fn solve(
         &mut self,
