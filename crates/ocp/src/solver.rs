@@ -544,3 +544,37 @@ impl<R: RobotModel> StageModel<R> {
         self.robot.total_mass() * 9.81
     }
 }
+
+// --- MPC API (kairos-mpc) ---
+// Small additive hooks for the receding-horizon controller; no allocation
+// while the sequence fits the capacities reserved at construction.
+impl<R: RobotModel> OcpSolver<R>
+where
+    R::Data: Send,
+{
+    /// The contact sequence, for in-place edits (`pop_front`, `push_back`,
+    /// `set_event_time`, `set_positions`); call [`Self::mpc_discretize`] after.
+    pub fn mpc_contact_sequence_mut(&mut self) -> &mut ContactSequence {
+        &mut self.cs
+    }
+
+    /// Re-discretizes the horizon from `t0` for the current contact sequence.
+    /// The per-grid solutions are left as they are (the caller re-maps them).
+    pub fn mpc_discretize(&mut self, t0: f64) -> Result<(), SetupError> {
+        self.td.discretize(&self.cs, t0)?;
+        self.set_structure()?;
+        Ok(())
+    }
+
+    /// Iteration budget of the next `solve` (capped at the budget given to `new`,
+    /// whose statistics capacity it sized).
+    pub fn mpc_set_max_iter(&mut self, n: usize) {
+        let cap = self.stats.kkt_history.capacity().saturating_sub(1).max(1);
+        self.settings.max_iter = n.clamp(1, cap);
+    }
+
+    /// Riccati factors of the last iteration (`K`, `k` per grid).
+    pub fn mpc_riccati_factors(&self) -> &[crate::riccati::RiccatiFactor] {
+        self.riccati.factors()
+    }
+}

@@ -1,0 +1,232 @@
+//! The contact plan of the MPC: the events still ahead (lift-offs and
+//! touch-downs of the requested jumps), event popping as they pass, and the
+//! minimum dwell times of the phases in the horizon (robotoc-notes §6.4,
+//! paper eq. 16).
+
+use crate::pattern::JumpPattern;
+
+/// Event times within this of a sample count as passed (robotoc: √ε).
+pub const EVENT_EPS: f64 = 1.5e-8;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EventType {
+    LiftOff,
+    TouchDown,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlannedEvent {
+    pub time: f64,
+    pub kind: EventType,
+    /// Jump this event belongs to (0-based).
+    pub jump: u32,
+}
+
+/// Events ahead, in time order, plus what is needed for the dwell-time bounds.
+#[derive(Clone, Debug)]
+pub struct JumpPlan {
+    events: Vec<PlannedEvent>,
+    /// Events popped since the plan started.
+    popped: usize,
+    pattern: JumpPattern,
+    /// Time at which each remaining event first lay inside the horizon (NaN: not yet).
+    entered: Vec<f64>,
+}
+
+impl JumpPlan {
+    /// Storage for `max_jumps` jumps; no allocation afterwards.
+    pub fn with_capacity(max_jumps: usize) -> Self {
+        Self {
+            events: Vec::with_capacity(2 * max_jumps),
+            popped: 0,
+            pattern: JumpPattern::default(),
+            entered: Vec::with_capacity(2 * max_jumps),
+        }
+    }
+
+    pub fn events(&self) -> &[PlannedEvent] {
+        &self.events
+    }
+    pub fn is_empty(&self) -> bool {
+        self.events.is_empty()
+    }
+    pub fn popped(&self) -> usize {
+        self.popped
+    }
+    pub fn pattern(&self) -> &JumpPattern {
+        &self.pattern
+    }
+
+    /// Schedules the jumps from `t` the way robotoc's `MPCJump::init` does: the
+    /// first lift-off at t + T − ground − flying, the touch-down at t + T − ground;
+    /// each later lift-off `ground_time` after the previous touch-down.
+    pub fn start(&mut self, t: f64, horizon: f64, p: &JumpPattern) {
+        self.events.clear();
+        self.entered.clear();
+        self.popped = 0;
+        self.pattern = p.clone();
+        let mut lift = t + horizon - p.ground_time - p.flying_time;
+        for j in 0..p.count {
+            let td = lift + p.flying_time;
+            self.events.push(PlannedEvent {
+                time: lift,
+                kind: EventType::LiftOff,
+                jump: j,
+            });
+            self.events.push(PlannedEvent {
+                time: td,
+                kind: EventType::TouchDown,
+                jump: j,
+            });
+            self.entered.push(f64::NAN);
+            self.entered.push(f64::NAN);
+            lift = td + p.ground_time;
+        }
+        self.mark_entered(t, horizon);
+    }
+
+    fn mark_entered(&mut self, t: f64, horizon: f64) {
+        for (e, ent) in self.events.iter().zip(self.entered.iter_mut()) {
+            if ent.is_nan() && e.time < t + horizon {
+                *ent = t;
+            }
+        }
+    }
+
+    /// Drops the events that fall before the next sample (`t + dt`); returns how many.
+    pub fn pop_passed(&mut self, t: f64, dt: f64) -> usize {
+        let mut n = 0;
+        while let Some(e) = self.events.first() {
+            if e.time + EVENT_EPS < t + dt {
+                self.events.remove(0);
+                self.entered.remove(0);
+                self.popped += 1;
+                n += 1;
+            } else {
+                break;
+            }
+        }
+        n
+    }
+
+    /// Events before the horizon end (those the OCP sees), after marking new entries.
+    pub fn n_in_horizon(&mut self, t: f64, horizon: f64) -> usize {
+        self.mark_entered(t, horizon);
+        self.events
+            .iter()
+            .take_while(|e| e.time < t + horizon)
+            .count()
+    }
+
+    pub fn set_time(&mut self, e: usize, time: f64) {
+        self.events[e].time = time;
+    }
+
+    /// Minimum dwell time of each phase in the horizon (`out[k]` for phase k,
+    /// k = 0..=n_in_horizon); returns the phase count. Phase 0 gets `dt` (the next
+    /// event stays after the next sample); a flight gets `min_flying_time`; a
+    /// ground phase `min_ground_time`, and the LAST phase's bound grows by the time
+    /// since its start event entered the horizon — one sampling period per update
+    /// (paper eq. 16), so the receding horizon cannot keep pushing it later.
+    pub fn min_dwell_times(&mut self, t: f64, dt: f64, horizon: f64, out: &mut [f64]) -> usize {
+        let n = self.n_in_horizon(t, horizon);
+        out[0] = dt;
+        for k in 1..=n {
+            let ev = &self.events[k - 1];
+            out[k] = match ev.kind {
+                EventType::LiftOff => self.pattern.min_flying_time,
+                EventType::TouchDown => {
+                    let mut m = self.pattern.min_ground_time;
+                    if k == n {
+                        m += t - self.entered[k - 1];
+                    }
+                    m
+                }
+            };
+        }
+        n + 1
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const T: f64 = 0.8;
+    const DT: f64 = 0.0025;
+
+    #[test]
+    fn schedule_matches_robotoc_init() {
+        let mut p = JumpPattern::default();
+        p.count = 2;
+        let mut plan = JumpPlan::with_capacity(4);
+        plan.start(1.0, T, &p);
+        let ts: Vec<f64> = plan.events().iter().map(|e| e.time).collect();
+        let want = [1.2, 1.5, 1.8, 2.1];
+        for (a, b) in ts.iter().zip(want) {
+            assert!((a - b).abs() < 1e-12, "{ts:?}");
+        }
+        assert_eq!(plan.events()[2].kind, EventType::LiftOff);
+        assert_eq!(plan.events()[3].jump, 1);
+    }
+
+    #[test]
+    fn events_pop_when_they_fall_before_the_next_sample() {
+        let mut plan = JumpPlan::with_capacity(1);
+        plan.start(0.0, T, &JumpPattern::default());
+        // Lift-off at 0.2: still ahead at t = 0.1975 + dt = 0.2 (not strictly before).
+        assert_eq!(plan.pop_passed(0.2 - DT, DT), 0);
+        assert_eq!(plan.pop_passed(0.2 - DT + 1e-6, DT), 1);
+        assert_eq!(plan.popped(), 1);
+        assert_eq!(plan.events()[0].kind, EventType::TouchDown);
+        // A late sample pops everything that passed at once.
+        assert_eq!(plan.pop_passed(0.9, DT), 1);
+        assert!(plan.is_empty());
+        assert_eq!(plan.pop_passed(1.0, DT), 0);
+    }
+
+    #[test]
+    fn last_phase_dwell_grows_one_sample_per_update() {
+        let p = JumpPattern::default();
+        let mut plan = JumpPlan::with_capacity(1);
+        plan.start(0.0, T, &p);
+        let mut out = [0.0; 8];
+        let mut prev: Option<f64> = None;
+        for k in 0..40 {
+            let t = k as f64 * DT;
+            let n = plan.min_dwell_times(t, DT, T, &mut out);
+            assert_eq!(n, 3);
+            assert_eq!(out[0], DT);
+            assert_eq!(out[1], p.min_flying_time);
+            if let Some(pr) = prev {
+                assert!((out[2] - pr - DT).abs() < 1e-12, "grows by dt");
+            } else {
+                assert_eq!(out[2], p.min_ground_time);
+            }
+            prev = Some(out[2]);
+            // The implied latest touch-down stays fixed in absolute time: t + T − min.
+            assert!((t + T - out[2] - (T - p.min_ground_time)).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn dwell_of_a_ground_phase_stops_growing_once_it_is_not_last() {
+        let mut p = JumpPattern::default();
+        p.count = 2;
+        let mut plan = JumpPlan::with_capacity(2);
+        plan.start(0.0, T, &p);
+        let mut out = [0.0; 8];
+        // Second lift-off (0.8) enters the horizon right after t = 0.
+        let n = plan.min_dwell_times(0.01, DT, T, &mut out);
+        assert_eq!(n, 4);
+        assert_eq!(out[2], p.min_ground_time, "between jumps: fixed bound");
+        assert_eq!(out[3], p.min_flying_time);
+        // Second touch-down (1.1) enters at t > 0.3: the new last phase starts growing then.
+        let n = plan.min_dwell_times(0.31, DT, T, &mut out);
+        assert_eq!(n, 5);
+        assert_eq!(out[4], p.min_ground_time);
+        let n = plan.min_dwell_times(0.41, DT, T, &mut out);
+        assert_eq!(n, 5);
+        assert!((out[4] - p.min_ground_time - 0.1).abs() < 1e-12);
+    }
+}

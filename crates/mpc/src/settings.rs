@@ -1,0 +1,212 @@
+//! MPC settings: serde with defaults from robotoc-notes §6 and `validate()`.
+
+use crate::NJ;
+use crate::policy::GainSource;
+use kairos_ocp::settings::{ConstraintSettings, CostSettings, SolverSettings};
+use serde::{Deserialize, Serialize};
+
+/// A setting that is out of range; names the field.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+#[error("mpc setting `{field}` = {value}: {reason}")]
+pub struct MpcSettingsError {
+    pub field: &'static str,
+    pub value: f64,
+    pub reason: &'static str,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MpcSettings {
+    /// Horizon T (default 0.8 s).
+    pub horizon: f64,
+    /// Nominal grids N (default 20).
+    pub n_grids: usize,
+    /// MPC sampling period (default 0.0025 s, 400 Hz).
+    pub sample_period: f64,
+    /// Newton iterations per update (default 2).
+    pub newton_iterations: usize,
+    /// Iterations of the initial solves at `init` and `request_jump` (default 50,
+    /// robotoc's iros2022 example), with the switching times frozen.
+    pub init_iterations: usize,
+    /// Threads of the stage-parallel evaluation, incl. the caller (default 1).
+    pub n_threads: usize,
+    /// Default switching-time optimization (a pattern's `sto` overrides it per jump).
+    pub sto: bool,
+    /// Interior-point barrier (default 1e-3).
+    pub barrier: f64,
+    /// Most jumps per request (sizes the contact-sequence storage; default 4).
+    pub max_jumps: u32,
+    /// Stand pose joints (FL, FR, RL, RR × hip, thigh, calf).
+    pub stand_joints: [f64; NJ],
+    /// Contact frames in the OCP's contact order.
+    pub contact_frames: Vec<String>,
+    pub friction: f64,
+    /// Cost while standing (before and after jumps); `q_ref` is set at run time.
+    pub standing_cost: CostSettings,
+    /// Cost during a jump (robotoc-notes §6.2); `q_ref` is set from the planner.
+    pub jump_cost: CostSettings,
+    pub constraints: ConstraintSettings,
+    /// Baumgarte time step of the contact constraints (default 0.05 s).
+    pub baumgarte_time_step: f64,
+    pub gains: GainSource,
+    /// Clamp of the Riccati-derived joint gains.
+    pub kp_max: f64,
+    pub kd_max: f64,
+    /// Gains of `GainSource::Fixed`.
+    pub fixed_kp: f64,
+    pub fixed_kd: f64,
+    /// Central-difference step of the OCP's temporary numerical Jacobians.
+    pub fd_step: f64,
+}
+
+fn standing_cost() -> CostSettings {
+    // The jump cost with the forward base translation weighted too: standing
+    // must hold x as well (robotoc's jump leaves it free).
+    let mut c = CostSettings::a1_jump(Vec::new());
+    c.q_weight[0] = 100.0;
+    c.q_weight_terminal[0] = 100.0;
+    c.q_weight_impact[0] = 1000.0;
+    c
+}
+
+impl Default for MpcSettings {
+    fn default() -> Self {
+        let mut constraints = ConstraintSettings::default();
+        // robotoc-notes §6.2: no friction cone on impulses.
+        constraints.impulse_friction_cone = false;
+        Self {
+            horizon: 0.8,
+            n_grids: 20,
+            sample_period: 0.0025,
+            newton_iterations: 2,
+            init_iterations: 50,
+            n_threads: 1,
+            sto: true,
+            barrier: 1e-3,
+            max_jumps: 4,
+            stand_joints: [
+                0.0, 0.67, -1.3, 0.0, 0.67, -1.3, 0.0, 0.67, -1.3, 0.0, 0.67, -1.3,
+            ],
+            contact_frames: ["FL_foot", "RL_foot", "FR_foot", "RR_foot"]
+                .map(String::from)
+                .to_vec(),
+            friction: 0.5,
+            standing_cost: standing_cost(),
+            jump_cost: CostSettings::a1_jump(Vec::new()),
+            constraints,
+            baumgarte_time_step: 0.05,
+            gains: GainSource::Riccati,
+            kp_max: 100.0,
+            kd_max: 5.0,
+            fixed_kp: 30.0,
+            fixed_kd: 1.0,
+            fd_step: 1e-6,
+        }
+    }
+}
+
+impl MpcSettings {
+    pub fn validate(&self) -> Result<(), MpcSettingsError> {
+        let bad = |field, value, reason| {
+            Err(MpcSettingsError {
+                field,
+                value,
+                reason,
+            })
+        };
+        for (f, v) in [
+            ("horizon", self.horizon),
+            ("sample_period", self.sample_period),
+            ("barrier", self.barrier),
+            ("friction", self.friction),
+            ("fd_step", self.fd_step),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                return bad(f, v, "must be > 0 and finite");
+            }
+        }
+        for (f, v) in [
+            ("baumgarte_time_step", self.baumgarte_time_step),
+            ("kp_max", self.kp_max),
+            ("kd_max", self.kd_max),
+            ("fixed_kp", self.fixed_kp),
+            ("fixed_kd", self.fixed_kd),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return bad(f, v, "must be >= 0 and finite");
+            }
+        }
+        for (f, v) in [
+            ("n_grids", self.n_grids),
+            ("newton_iterations", self.newton_iterations),
+            ("init_iterations", self.init_iterations),
+            ("n_threads", self.n_threads),
+            ("max_jumps", self.max_jumps as usize),
+        ] {
+            if v == 0 {
+                return bad(f, 0.0, "must be >= 1");
+            }
+        }
+        if self.sample_period >= self.horizon {
+            return bad(
+                "sample_period",
+                self.sample_period,
+                "must be below the horizon",
+            );
+        }
+        if self.contact_frames.len() != 4 {
+            return bad(
+                "contact_frames",
+                self.contact_frames.len() as f64,
+                "the jump MPC needs 4 feet",
+            );
+        }
+        if self.stand_joints.iter().any(|x| !x.is_finite()) {
+            return bad("stand_joints", f64::NAN, "must be finite");
+        }
+        Ok(())
+    }
+
+    /// The solver settings the MPC uses (MPC mode: no line search, fixed barrier).
+    pub fn solver_settings(&self) -> SolverSettings {
+        SolverSettings {
+            max_iter: self.init_iterations.max(self.newton_iterations),
+            barrier: self.barrier,
+            n_threads: self.n_threads,
+            fd_step: self.fd_step,
+            ..Default::default()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_validate_and_roundtrip() {
+        let s = MpcSettings::default();
+        s.validate().unwrap();
+        let j = serde_json::to_string(&s).unwrap();
+        let back: MpcSettings = serde_json::from_str(&j).unwrap();
+        assert_eq!(back, s);
+        assert_eq!(s.sample_period, 0.0025);
+        assert_eq!(s.newton_iterations, 2);
+    }
+
+    #[test]
+    fn bad_field_is_named() {
+        let s = MpcSettings {
+            sample_period: -1.0,
+            ..Default::default()
+        };
+        assert_eq!(s.validate().unwrap_err().field, "sample_period");
+        let s = MpcSettings {
+            newton_iterations: 0,
+            ..Default::default()
+        };
+        assert_eq!(s.validate().unwrap_err().field, "newton_iterations");
+        let r: Result<MpcSettings, _> = serde_json::from_str(r#"{"horizn": 1.0}"#);
+        assert!(r.is_err());
+    }
+}
