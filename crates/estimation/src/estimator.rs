@@ -498,11 +498,12 @@ impl<L: LegKinematics> Estimator<L> {
         }
         self.still_w = self.still_w * a + (self.gyro - self.ekf.bias_gyro) * (1.0 - a);
         self.still_f = self.still_f * a + (self.accel - self.ekf.bias_accel) * (1.0 - a);
-        let dq_max = self.still_dq.iter().fold(0f64, |m, x| m.max(x.abs()));
+        // RMS over the joints: robust to one noisy encoder, still large when any leg moves.
+        let dq_rms = (self.still_dq.iter().map(|x| x * x).sum::<f64>() / 12.0).sqrt();
         let rate = self.still_w.norm();
         let acc = (self.still_f.norm() - self.settings.gravity).abs();
         let four = self.detector.contact().iter().all(|&c| c) && leg_ok.iter().all(|&o| o);
-        let still = four && dq_max < sl.joint_speed_max && rate < sl.rate_max && acc < sl.accel_tol;
+        let still = four && dq_rms < sl.joint_speed_rms && rate < sl.rate_max && acc < sl.accel_tol;
         if !still {
             self.still_since = None;
             return;

@@ -93,8 +93,8 @@ impl Default for FlatGround {
 #[serde(default, deny_unknown_fields)]
 pub struct StandingLock {
     pub enabled: bool,
-    /// Largest |q̇| of any joint (rad/s), low-passed at `detect_lpf_hz`.
-    pub joint_speed_max: f64,
+    /// Largest RMS over the 12 joints of q̇ (rad/s), low-passed at `detect_lpf_hz`.
+    pub joint_speed_rms: f64,
     /// Largest |ω̃ − b̂_g| (rad/s), low-passed at `detect_lpf_hz`.
     pub rate_max: f64,
     /// Largest | |f̃ − b̂_a| − g | (m/s²), low-passed at `detect_lpf_hz`.
@@ -112,7 +112,7 @@ impl Default for StandingLock {
     fn default() -> Self {
         Self {
             enabled: true,
-            joint_speed_max: 0.1,
+            joint_speed_rms: 0.08,
             rate_max: 0.02,
             accel_tol: 0.5,
             hold_time: 0.25,
@@ -156,7 +156,8 @@ pub struct EstimatorSettings {
     pub gravity: f64,
     pub imu: ImuNoise,
     pub estimate_accel_bias: bool,
-    /// Stance-foot random walk (m/s/√Hz) ...
+    /// Stance-foot random walk (m/s/√Hz; the author used 0.1, which lets a horizontal velocity
+    /// error persist through stance at 3× sensor noise: 0.096 vs 0.033 m/s RMSE over jumps) ...
     pub foot_noise: f64,
     /// ... multiplied by this during the first `stance_ramp_time` of a stance.
     pub stance_ramp_scale: f64,
@@ -195,7 +196,7 @@ impl Default for EstimatorSettings {
             gravity: 9.81,
             imu: ImuNoise::default(),
             estimate_accel_bias: true,
-            foot_noise: 0.1,
+            foot_noise: 0.03,
             stance_ramp_scale: 5.0,
             stance_ramp_time: 0.02,
             kinematic_sigma: 0.005,
@@ -276,7 +277,7 @@ impl EstimatorSettings {
         nonneg(self.dq_lpf_hz, "dq_lpf_hz")?;
         nonneg(self.accel_lpf_hz, "accel_lpf_hz")?;
         let sl = &self.standing;
-        pos(sl.joint_speed_max, "standing.joint_speed_max")?;
+        pos(sl.joint_speed_rms, "standing.joint_speed_rms")?;
         pos(sl.rate_max, "standing.rate_max")?;
         pos(sl.accel_tol, "standing.accel_tol")?;
         nonneg(sl.hold_time, "standing.hold_time")?;

@@ -310,9 +310,40 @@ fn jump_profile() {
     }
 }
 
-#[test]
-fn scripted_jumps() {
-    let mut rig = Rig::new(23);
+/// Results of [`jump_run`].
+#[derive(Debug)]
+struct JumpStats {
+    flights: usize,
+    latencies: Vec<f64>,
+    false_td: usize,
+    vel_rmse: f64,
+    worst_height: f64,
+}
+
+/// Three scripted jumps; sensor noise ×`noise_scale`, reported torques ×`tau_scale`.
+fn jump_run(seed: u64, noise_scale: f64, tau_scale: f64) -> JumpStats {
+    let mut n = sim_noise(seed);
+    for x in [
+        &mut n.gyro,
+        &mut n.accel,
+        &mut n.joint_position,
+        &mut n.joint_velocity,
+        &mut n.joint_torque,
+        &mut n.gyro_bias,
+        &mut n.accel_bias,
+        &mut n.gyro_bias_walk,
+        &mut n.accel_bias_walk,
+    ] {
+        *x *= noise_scale;
+    }
+    let mut sim = Sim::a1(SimSettings {
+        noise: n,
+        ..Default::default()
+    })
+    .unwrap();
+    sim.reset_on_floor(&STAND_JOINTS, 0.001);
+    sim.set_command(&MotorCommand::hold(STAND_JOINTS, 60.0, 2.0));
+    let mut rig = Rig { sim };
     for _ in 0..500 {
         rig.step();
     }
@@ -337,7 +368,8 @@ fn scripted_jumps() {
             .copied()
             .unwrap_or(f64::INFINITY);
         rig.sim.set_command(&jump_command(t, t0, JUMP));
-        let s = rig.step();
+        let mut s = rig.step();
+        s.tau = s.tau.map(|x| x * tau_scale);
         let out = *est.step(&s, None);
         let f = rig.sim.foot_forces();
         let touching = f.map(|f| f[2] > 0.0);
@@ -407,33 +439,71 @@ fn scripted_jumps() {
         }
     }
     latencies.sort_by(f64::total_cmp);
-    let median = latencies
-        .get(latencies.len() / 2)
-        .copied()
-        .unwrap_or(f64::NAN);
-    let max = latencies.last().copied().unwrap_or(f64::NAN);
+    JumpStats {
+        flights,
+        latencies,
+        false_td,
+        vel_rmse: err.vel_rmse(),
+        worst_height,
+    }
+}
+
+impl JumpStats {
+    fn median_max(&self) -> (f64, f64) {
+        let l = &self.latencies;
+        let median = l.get(l.len() / 2).copied().unwrap_or(f64::NAN);
+        (median, l.last().copied().unwrap_or(f64::NAN))
+    }
+}
+
+#[test]
+fn scripted_jumps() {
+    let r = jump_run(23, 1.0, 1.0);
+    let (median, max) = r.median_max();
     println!(
-        "jumps: flights {flights}, touch-downs {} latency median {:.1} ms max {:.1} ms, false {false_td}, vel RMSE {:.4} m/s, max height error {:.4} m, tilt RMS {:.3} deg",
-        latencies.len(),
+        "jumps: flights {}, touch-downs {} latency median {:.1} ms max {:.1} ms, false {}, vel RMSE {:.4} m/s, max height error {:.4} m",
+        r.flights,
+        r.latencies.len(),
         median * 1e3,
         max * 1e3,
-        err.vel_rmse(),
-        worst_height,
-        err.tilt_rms_deg()
+        r.false_td,
+        r.vel_rmse,
+        r.worst_height,
     );
-    assert_eq!(flights, 3);
-    assert_eq!(latencies.len(), 12, "every leg of every landing detected");
-    assert_eq!(false_td, 0);
+    assert_eq!(r.flights, 3);
+    assert_eq!(r.latencies.len(), 12, "every leg of every landing detected");
+    assert_eq!(r.false_td, 0);
     assert!(
         median <= 0.010 && max <= 0.020,
         "latency median {median} max {max}"
     );
-    assert!(
-        err.vel_rmse() <= 0.05,
-        "{err:?} vel RMSE {}",
-        err.vel_rmse()
-    );
-    assert!(worst_height <= 0.02, "{worst_height}");
+    assert!(r.vel_rmse <= 0.05, "vel RMSE {}", r.vel_rmse);
+    assert!(r.worst_height <= 0.02, "{}", r.worst_height);
+}
+
+/// Robustness (estimator.md §6.2): 3× sensor noise and biases, torques reported 20 % high or low.
+/// The filter must stay bounded and still see every landing.
+#[test]
+fn jumps_at_three_times_noise_and_torque_scale_error() {
+    for tau_scale in [0.8, 1.2] {
+        let r = jump_run(29, 3.0, tau_scale);
+        let (median, max) = r.median_max();
+        println!(
+            "jumps, 3x noise, torque x{tau_scale}: touch-downs {} latency median {:.1} ms max {:.1} ms, false {}, vel RMSE {:.4} m/s, max height error {:.4} m",
+            r.latencies.len(),
+            median * 1e3,
+            max * 1e3,
+            r.false_td,
+            r.vel_rmse,
+            r.worst_height,
+        );
+        assert_eq!(r.flights, 3);
+        assert_eq!(r.latencies.len(), 12, "every landing detected");
+        assert_eq!(r.false_td, 0);
+        assert!(max <= 0.020, "latency max {max}");
+        assert!(r.vel_rmse <= 0.1, "vel RMSE {}", r.vel_rmse);
+        assert!(r.worst_height <= 0.03, "{}", r.worst_height);
+    }
 }
 
 #[test]
