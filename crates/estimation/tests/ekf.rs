@@ -229,3 +229,128 @@ fn chi2_gate_rejects_outliers_and_keeps_state() {
     assert_eq!(st, UpdateStatus::Numerical);
     assert!(f.is_healthy());
 }
+
+/// Dense Kalman update (3 rows, Joseph form) for checking the filter's structured ones.
+fn dense_update(
+    p: &[[f64; DIM]; DIM],
+    h: &[[f64; DIM]; 3],
+    z: [f64; 3],
+    var: f64,
+) -> ([[f64; DIM]; DIM], [f64; DIM]) {
+    let mut pht = [[0.0; 3]; DIM];
+    for i in 0..DIM {
+        for k in 0..3 {
+            pht[i][k] = (0..DIM).map(|c| p[i][c] * h[k][c]).sum();
+        }
+    }
+    let mut s = M3::ZERO;
+    for a in 0..3 {
+        for b in 0..3 {
+            s.0[a][b] =
+                (0..DIM).map(|c| h[a][c] * pht[c][b]).sum::<f64>() + if a == b { var } else { 0.0 };
+        }
+    }
+    let si = s.inverse(1e-15).unwrap();
+    let mut kg = [[0.0; 3]; DIM];
+    for i in 0..DIM {
+        for b in 0..3 {
+            kg[i][b] = (0..3).map(|a| pht[i][a] * si.0[a][b]).sum();
+        }
+    }
+    let delta: [f64; DIM] = std::array::from_fn(|i| (0..3).map(|b| kg[i][b] * z[b]).sum());
+    // (I − KH) P (I − KH)ᵀ + K N Kᵀ
+    let mut ikh = [[0.0; DIM]; DIM];
+    for i in 0..DIM {
+        for c in 0..DIM {
+            ikh[i][c] =
+                if i == c { 1.0 } else { 0.0 } - (0..3).map(|k| kg[i][k] * h[k][c]).sum::<f64>();
+        }
+    }
+    let mut tmp = [[0.0; DIM]; DIM];
+    for i in 0..DIM {
+        for c in 0..DIM {
+            tmp[i][c] = (0..DIM).map(|m| ikh[i][m] * p[m][c]).sum();
+        }
+    }
+    let mut out = [[0.0; DIM]; DIM];
+    for i in 0..DIM {
+        for c in 0..DIM {
+            out[i][c] = (0..DIM).map(|m| tmp[i][m] * ikh[c][m]).sum::<f64>()
+                + (0..3).map(|k| kg[i][k] * kg[c][k] * var).sum::<f64>();
+        }
+    }
+    (out, delta)
+}
+
+/// The standing lock's updates equal a dense Kalman update whose H is found by finite
+/// differences of the measured quantity (world velocity; gyro bias) over the error state.
+#[test]
+fn zero_velocity_and_zero_rate_updates_match_a_dense_update_with_fd_jacobians() {
+    // Correlated covariance: propagate a while.
+    let mut base = filter();
+    for _ in 0..200 {
+        base.propagate(
+            V3::new(0.3, -0.2, 0.4),
+            V3::new(0.4, -0.3, 9.9),
+            1e-3,
+            [1.0; 4],
+        );
+    }
+    let eps = 1e-6;
+    let mut hv = [[0.0; DIM]; 3];
+    let mut hb = [[0.0; DIM]; 3];
+    for i in 0..DIM {
+        if (9..21).contains(&i) && !base.active[(i - 9) / 3] {
+            continue;
+        }
+        let mut d = [0.0; DIM];
+        d[i] = eps;
+        let mut pert = base.clone();
+        pert.retract(&d);
+        for k in 0..3 {
+            hv[k][i] = (pert.vel[k] - base.vel[k]) / eps;
+            hb[k][i] = (pert.bias_gyro[k] - base.bias_gyro[k]) / eps;
+        }
+    }
+    let sigma = 0.02;
+    // Zero velocity: z = 0 − v̂.
+    let (p_ref, d_ref) = dense_update(&base.cov, &hv, (-base.vel).0, sigma * sigma);
+    let mut f = base.clone();
+    assert!(matches!(
+        f.correct_zero_velocity(sigma, f64::INFINITY),
+        UpdateStatus::Applied { .. }
+    ));
+    let mut expect = base.clone();
+    expect.retract(&d_ref);
+    for i in 0..DIM {
+        for c in 0..DIM {
+            assert!(
+                (f.cov[i][c] - p_ref[i][c]).abs() < 1e-7 * (1.0 + p_ref[i][i].abs()),
+                "P[{i}][{c}]"
+            );
+        }
+    }
+    assert!((f.vel - expect.vel).norm() < 1e-7 && (f.bias_accel - expect.bias_accel).norm() < 1e-7);
+    // Zero rate: the gyro reads b_g, z = ω̃ − b̂_g.
+    let gyro = base.bias_gyro + V3::new(0.004, -0.003, 0.002);
+    let (p_ref, d_ref) = dense_update(&base.cov, &hb, (gyro - base.bias_gyro).0, sigma * sigma);
+    let mut f = base.clone();
+    assert!(matches!(
+        f.correct_zero_rate(gyro, sigma, f64::INFINITY),
+        UpdateStatus::Applied { .. }
+    ));
+    let mut expect = base.clone();
+    expect.retract(&d_ref);
+    for i in 0..DIM {
+        for c in 0..DIM {
+            assert!(
+                (f.cov[i][c] - p_ref[i][c]).abs() < 1e-9 * (1.0 + p_ref[i][i].abs()),
+                "P[{i}][{c}]"
+            );
+        }
+    }
+    assert!(
+        (f.bias_gyro - expect.bias_gyro).norm() < 1e-12
+            && so3::log(f.rot.t() * expect.rot).norm() < 1e-12
+    );
+}
