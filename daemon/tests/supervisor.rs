@@ -1,0 +1,350 @@
+//! Supervisor logic without processes: requests, stand ramp, MPC hand-over, and every failsafe
+//! path (stale / NaN state, solver failure, deadline overruns), with a fake MPC and a fake clock.
+
+use std::cell::Cell;
+use std::rc::Rc;
+
+use kairos_daemon::config::Fallback;
+use kairos_daemon::{
+    Active, ControlError, ControlInfo, Controller, JumpRequest, Policy, StandController,
+    StandSettings, StateView, Supervisor, SupervisorSettings,
+};
+use kairos_ipc::{
+    ClientRequest, CommandMode, EstimatorStatus, Failsafe, MpcMode, ReplyCode, RequestKind,
+};
+
+const MS: u64 = 1_000_000;
+
+thread_local! {
+    static CLOCK: Cell<u64> = const { Cell::new(0) };
+}
+
+fn fake_clock() -> u64 {
+    CLOCK.with(|c| c.get())
+}
+
+fn advance_clock(ns: u64) {
+    CLOCK.with(|c| c.set(c.get() + ns));
+}
+
+fn settings(realtime: bool) -> SupervisorSettings {
+    SupervisorSettings {
+        realtime,
+        state_timeout_ns: 10 * MS,
+        hold_ns: 20 * MS,
+        budget_ns: 2_500_000,
+        overrun_is_failure: true,
+        after_solver_failure: Fallback::Stand,
+    }
+}
+
+fn state(t_ns: u64) -> StateView {
+    let mut s = StateView {
+        stamp_ns: t_ns,
+        seq: t_ns / MS,
+        t: t_ns as f64 * 1e-9,
+        q: [0.0; 19],
+        v: [0.0; 18],
+        status: Some(EstimatorStatus::Running),
+        contact_mask: 0xf,
+    };
+    s.q[2] = 0.3;
+    s.q[6] = 1.0;
+    for leg in 0..4 {
+        s.q[7 + 3 * leg..10 + 3 * leg].copy_from_slice(&[0.0, 1.2, -2.5]);
+    }
+    s
+}
+
+#[derive(Clone, Default)]
+struct Knobs {
+    fail: Rc<Cell<bool>>,
+    cost_ns: Rc<Cell<u64>>,
+    jumps: Rc<Cell<u32>>,
+    starts: Rc<Cell<u32>>,
+}
+
+/// An "MPC" that holds the stand pose with a feed-forward marker, fails or takes time on demand.
+struct FakeMpc(Knobs);
+
+const MARK: f64 = 7.0;
+
+impl Controller for FakeMpc {
+    fn name(&self) -> &'static str {
+        "fake-mpc"
+    }
+    fn needs_base_state(&self) -> bool {
+        true
+    }
+    fn start(&mut self, _s: &StateView) -> Result<(), ControlError> {
+        self.0.starts.set(self.0.starts.get() + 1);
+        Ok(())
+    }
+    fn update(&mut self, _s: &StateView, out: &mut Policy) -> Result<ControlInfo, ControlError> {
+        advance_clock(self.0.cost_ns.get());
+        if self.0.fail.get() {
+            return Err(ControlError::Solver {
+                controller: "fake-mpc",
+                reason: "test",
+            });
+        }
+        out.tau_ff = [MARK; 12];
+        out.kp = [30.0; 12];
+        Ok(ControlInfo {
+            mode: MpcMode::Standing,
+            iterations: 2,
+            kkt_error: 1e-4,
+            ..Default::default()
+        })
+    }
+    fn request_jump(&mut self, _s: &StateView, j: &JumpRequest) -> Result<(), ControlError> {
+        self.0.jumps.set(j.count);
+        Ok(())
+    }
+}
+
+fn supervisor(realtime: bool, mpc: Option<Knobs>) -> Supervisor {
+    let stand = StandController::new(StandSettings {
+        ramp_time_s: 0.1,
+        ..Default::default()
+    });
+    let mpc = mpc.map(|k| Box::new(FakeMpc(k)) as Box<dyn Controller>);
+    Supervisor::new(settings(realtime), stand, mpc).with_clock(fake_clock)
+}
+
+fn req(kind: RequestKind) -> ClientRequest {
+    ClientRequest::new(kind)
+}
+
+/// Runs 1 ms cycles from `t0` to `t1` (exclusive) with fresh states; returns the last output.
+fn run(sup: &mut Supervisor, t0: u64, t1: u64) -> kairos_daemon::Output {
+    let mut out = None;
+    let mut t = t0;
+    while t < t1 {
+        out = Some(sup.step(t, Some(&state(t))));
+        t += MS;
+    }
+    out.unwrap()
+}
+
+#[test]
+fn idle_damps_and_stand_needs_a_fresh_state() {
+    let mut sup = supervisor(true, None);
+    assert_eq!(sup.step(0, None).mode, CommandMode::Damping);
+    let r = sup.handle(0, &req(RequestKind::Stand));
+    assert_eq!(r.code(), Some(ReplyCode::Rejected), "{}", r.message());
+    // A state, but stale by the time of the request.
+    sup.step(MS, Some(&state(MS)));
+    let r = sup.handle(50 * MS, &req(RequestKind::Stand));
+    assert_eq!(r.code(), Some(ReplyCode::Rejected));
+    sup.step(60 * MS, Some(&state(60 * MS)));
+    let r = sup.handle(60 * MS, &req(RequestKind::Stand));
+    assert_eq!(r.code(), Some(ReplyCode::Ok), "{}", r.message());
+    assert_eq!(r.status.mode, MpcMode::StandRamp as u8);
+}
+
+#[test]
+fn stand_ramps_then_holds_and_damp_request_damps() {
+    let mut sup = supervisor(false, None);
+    sup.step(0, Some(&state(0)));
+    sup.handle(0, &req(RequestKind::Stand));
+    let out = run(&mut sup, 0, 50 * MS);
+    assert_eq!(out.mode, CommandMode::Position);
+    assert_eq!(sup.mode(), MpcMode::StandRamp);
+    let out = run(&mut sup, 50 * MS, 120 * MS);
+    assert_eq!(sup.mode(), MpcMode::Standing);
+    assert_eq!(out.policy.q_des, StandSettings::default().pose);
+    let st = sup.status(120 * MS);
+    assert!(st.cycles >= 119, "{}", st.cycles);
+    assert_eq!(st.deadline_misses, 0);
+    let r = sup.handle(120 * MS, &req(RequestKind::Damp));
+    assert_eq!(r.code(), Some(ReplyCode::Ok));
+    assert_eq!(
+        sup.step(121 * MS, Some(&state(121 * MS))).mode,
+        CommandMode::Damping
+    );
+    assert_eq!(sup.mode(), MpcMode::Damping);
+    assert_eq!(sup.failsafe(), Failsafe::None);
+}
+
+#[test]
+fn stale_state_holds_the_last_policy_then_damps() {
+    let mut sup = supervisor(true, None);
+    sup.step(0, Some(&state(0)));
+    sup.handle(0, &req(RequestKind::Stand));
+    let good = run(&mut sup, 0, 30 * MS);
+    let last = state(29 * MS);
+    // No new state: stale 10 ms after its stamp, then held for 20 ms, then damping.
+    let mut t = 30 * MS;
+    while t <= 39 * MS {
+        assert_eq!(sup.step(t, Some(&last)).mode, CommandMode::Position);
+        assert_eq!(sup.failsafe(), Failsafe::None, "fresh until 10 ms");
+        t += MS;
+    }
+    let mut held = 0;
+    loop {
+        let out = sup.step(t, Some(&last));
+        if out.mode == CommandMode::Damping {
+            break;
+        }
+        assert_eq!(out.policy, good.policy, "the last valid policy is held");
+        assert_eq!(sup.failsafe(), Failsafe::HoldingPolicy);
+        held += 1;
+        t += MS;
+        assert!(t < 200 * MS, "never fell back");
+    }
+    assert_eq!(held, 21, "held for hold_ns (20 ms) at 1 ms cycles");
+    assert_eq!(sup.failsafe(), Failsafe::Damping);
+    assert_eq!(sup.message(), "robot state stale");
+    // A fresh state does not silently resume: a new stand request is needed.
+    assert_eq!(
+        sup.step(t + MS, Some(&state(t + MS))).mode,
+        CommandMode::Damping
+    );
+    let r = sup.handle(t + MS, &req(RequestKind::Stand));
+    assert_eq!(r.code(), Some(ReplyCode::Ok));
+    assert_eq!(sup.failsafe(), Failsafe::None);
+}
+
+#[test]
+fn nan_state_holds_then_damps_in_lockstep_too() {
+    let mut sup = supervisor(false, None);
+    sup.step(0, Some(&state(0)));
+    sup.handle(0, &req(RequestKind::Stand));
+    run(&mut sup, 0, 10 * MS);
+    let mut bad = state(10 * MS);
+    bad.q[9] = f64::NAN;
+    let mut t = 10 * MS;
+    let mut n = 0;
+    while sup.step(t, Some(&bad)).mode == CommandMode::Position {
+        assert_eq!(sup.failsafe(), Failsafe::HoldingPolicy);
+        n += 1;
+        t += MS;
+        bad.stamp_ns = t;
+        assert!(n < 100);
+    }
+    assert_eq!(n, 21);
+    assert_eq!(sup.failsafe(), Failsafe::Damping);
+    assert_eq!(sup.message(), "robot state non-finite");
+}
+
+#[test]
+fn stand_hands_over_to_the_mpc_and_a_solver_failure_falls_back_to_stand() {
+    let k = Knobs::default();
+    let mut sup = supervisor(false, Some(k.clone()));
+    sup.step(0, Some(&state(0)));
+    sup.handle(0, &req(RequestKind::Stand));
+    // Jump before standing under the MPC is refused.
+    let r = sup.handle(0, &ClientRequest::jump(0.6, 0.0, 0.0, 0.0, 1, true));
+    assert_eq!(r.code(), Some(ReplyCode::Rejected), "{}", r.message());
+    let out = run(&mut sup, 0, 150 * MS);
+    assert_eq!(sup.active(), Active::Mpc);
+    assert_eq!(k.starts.get(), 1);
+    assert_eq!(out.policy.tau_ff, [MARK; 12], "the MPC's policy goes out");
+    let st = sup.status(150 * MS);
+    assert_eq!((st.iterations, st.kkt_error), (2, 1e-4));
+    let r = sup.handle(150 * MS, &ClientRequest::jump(0.6, 0.0, 0.0, 0.0, 3, true));
+    assert_eq!(r.code(), Some(ReplyCode::Ok), "{}", r.message());
+    assert_eq!(k.jumps.get(), 3);
+
+    k.fail.set(true);
+    let mut t = 150 * MS;
+    let mut held = 0;
+    loop {
+        let out = sup.step(t, Some(&state(t)));
+        if sup.failsafe() != Failsafe::HoldingPolicy {
+            break;
+        }
+        assert_eq!(out.policy.tau_ff, [MARK; 12], "held MPC policy");
+        held += 1;
+        t += MS;
+        assert!(held < 100);
+    }
+    assert_eq!(held, 21);
+    assert_eq!(sup.failsafe(), Failsafe::StandFallback);
+    assert_eq!(sup.active(), Active::Stand);
+    assert_eq!(sup.message(), "solver failed");
+    let out = sup.step(t + MS, Some(&state(t + MS)));
+    assert_eq!(out.mode, CommandMode::Position);
+    assert_eq!(out.policy.tau_ff, [0.0; 12], "stand controller output");
+    // The stand fallback does not hand back to the failed MPC by itself.
+    k.fail.set(false);
+    run(&mut sup, t + 2 * MS, t + 300 * MS);
+    assert_eq!(sup.active(), Active::Stand);
+    assert_eq!(sup.failsafe(), Failsafe::StandFallback);
+}
+
+#[test]
+fn lost_base_estimate_is_a_controller_fault_for_the_mpc() {
+    let k = Knobs::default();
+    let mut sup = supervisor(false, Some(k));
+    sup.step(0, Some(&state(0)));
+    sup.handle(0, &req(RequestKind::Stand));
+    run(&mut sup, 0, 150 * MS);
+    assert_eq!(sup.active(), Active::Mpc);
+    let mut t = 150 * MS;
+    for _ in 0..40 {
+        let mut s = state(t);
+        s.status = Some(EstimatorStatus::Diverged);
+        sup.step(t, Some(&s));
+        t += MS;
+    }
+    assert_eq!(sup.failsafe(), Failsafe::StandFallback);
+    assert_eq!(sup.message(), "base state lost");
+}
+
+#[test]
+fn overruns_fall_back_in_realtime_but_only_count_in_lockstep() {
+    for realtime in [true, false] {
+        let k = Knobs::default();
+        let mut sup = supervisor(realtime, Some(k.clone()));
+        sup.step(0, Some(&state(0)));
+        sup.handle(0, &req(RequestKind::Stand));
+        run(&mut sup, 0, 150 * MS);
+        assert_eq!(sup.active(), Active::Mpc);
+        k.cost_ns.set(3 * MS);
+        run(&mut sup, 150 * MS, 200 * MS);
+        let st = sup.status(200 * MS);
+        assert!(st.deadline_misses >= 22, "{}", st.deadline_misses);
+        if realtime {
+            assert_eq!(sup.failsafe(), Failsafe::StandFallback);
+            assert_eq!(sup.message(), "deadline overruns");
+        } else {
+            assert_eq!(
+                sup.active(),
+                Active::Mpc,
+                "no wall-clock decisions in lockstep"
+            );
+            assert_eq!(st.deadline_misses, 50);
+            assert_eq!(sup.failsafe(), Failsafe::None);
+        }
+    }
+}
+
+#[test]
+fn jump_arguments_are_checked_and_need_an_mpc() {
+    let mut sup = supervisor(false, None);
+    sup.step(0, Some(&state(0)));
+    sup.handle(0, &req(RequestKind::Stand));
+    run(&mut sup, 0, 150 * MS);
+    let r = sup.handle(150 * MS, &ClientRequest::jump(0.6, 0.0, 0.0, 0.0, 1, true));
+    assert_eq!(r.code(), Some(ReplyCode::Rejected));
+    assert!(r.message().contains("no MPC"), "{}", r.message());
+    for bad in [
+        ClientRequest::jump(0.6, 0.0, 0.3, 0.0, 1, true),
+        ClientRequest::jump(-0.1, 0.0, 0.0, 0.0, 1, true),
+        ClientRequest::jump(f64::NAN, 0.0, 0.0, 0.0, 1, true),
+        ClientRequest::jump(0.6, 0.0, 0.0, 0.0, 0, true),
+        ClientRequest::jump(0.0, 0.0, 0.0, 0.0, 1, true),
+        ClientRequest::jump(0.3, 0.0, 0.0, 120.0, 1, true),
+    ] {
+        let r = sup.handle(150 * MS, &bad);
+        assert_eq!(r.code(), Some(ReplyCode::InvalidArgument), "{bad:?}");
+    }
+    let mut unknown = req(RequestKind::Status);
+    unknown.kind = 99;
+    assert_eq!(
+        sup.handle(0, &unknown).code(),
+        Some(ReplyCode::InvalidArgument)
+    );
+}
