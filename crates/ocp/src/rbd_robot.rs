@@ -222,10 +222,11 @@ impl RobotModel for RbdRobot {
         kp: f64,
         kv: f64,
         p_ref: &[[f64; 3]],
+        world_forces: bool,
         out: &mut EqLinearization,
     ) {
         let nv = self.model.nv;
-        let n = self.stack_local(d, q, mask, f);
+        let n = self.stack_local(d, q, mask, f, world_forces);
         // The position error is in world axes, unlike rbd's Local residual: take kp = 0 there
         // and add kp·(p − p_ref) with ∂p/∂q = R·J_local below.
         let gains = Baumgarte { kp: 0.0, kv };
@@ -252,15 +253,18 @@ impl RobotModel for RbdRobot {
         copy_rm(c.contact_dq(), &mut out.c_dq);
         copy_rm(c.contact_dv(), &mut out.c_dv);
         copy_rm(c.contact_da(), &mut out.jc);
-        self.world_force_terms(d, out);
+        self.world_force_terms(d, out, world_forces);
         for (k, ci) in mask.iter().enumerate() {
             let fr = &self.model.frames[d.frames[k]];
             let omf = d.data.omi[fr.parent_joint].compose(&fr.placement);
             for x in 0..3 {
                 let row = 3 * k + x;
                 out.c[row] = d.cdd.contact_residual[row] + kp * (omf.trans.0[x] - p_ref[ci][x]);
+                let r = &omf.rot.0;
                 for j in 0..nv {
-                    out.c_dq[row * nv + j] += kp * out.jf[row * nv + j];
+                    let jl = &out.jc[3 * k * nv..];
+                    out.c_dq[row * nv + j] +=
+                        kp * (r[x][0] * jl[j] + r[x][1] * jl[nv + j] + r[x][2] * jl[2 * nv + j]);
                 }
             }
         }
@@ -273,9 +277,10 @@ impl RobotModel for RbdRobot {
         dv: &[f64],
         mask: ContactMask,
         lam: &[f64],
+        world_forces: bool,
         out: &mut EqLinearization,
     ) {
-        let n = self.stack_local(d, q, mask, lam);
+        let n = self.stack_local(d, q, mask, lam, world_forces);
         d.idd.compute(
             &self.model,
             &mut d.data,
@@ -296,7 +301,7 @@ impl RobotModel for RbdRobot {
         copy_rm(c.velocity_dq(), &mut out.c_dq);
         copy_rm(c.velocity_dv(), &mut out.c_dv);
         copy_rm(c.velocity_dv(), &mut out.jc);
-        self.world_force_terms(d, out);
+        self.world_force_terms(d, out, world_forces);
     }
     fn contact_jacobians(
         &self,
@@ -364,9 +369,25 @@ impl RobotModel for RbdRobot {
 }
 
 impl RbdRobot {
-    /// Frames and LOCAL forces `Rᵀ f` (f world-aligned) of the contacts in `mask` into the
-    /// scratch, with the rotations at q; returns their count.
-    fn stack_local(&self, d: &mut RbdData, q: &[f64], mask: ContactMask, f: &[f64]) -> usize {
+    /// Frames and LOCAL forces (`Rᵀ f` if f is world-aligned) of the contacts in `mask` into the
+    /// scratch (with the rotations at q if world-aligned); returns their count.
+    fn stack_local(
+        &self,
+        d: &mut RbdData,
+        q: &[f64],
+        mask: ContactMask,
+        f: &[f64],
+        world: bool,
+    ) -> usize {
+        if !world {
+            let mut n = 0;
+            for c in mask.iter() {
+                d.frames[n] = self.contact_frames[c];
+                d.forces[n] = Vec3([f[3 * n], f[3 * n + 1], f[3 * n + 2]]);
+                n += 1;
+            }
+            return n;
+        }
         forward_kinematics(&self.model, &mut d.data, q);
         let mut n = 0;
         for c in mask.iter() {
@@ -388,9 +409,13 @@ impl RbdRobot {
 
     /// With world-aligned forces, `f_local = Rᵀ f` depends on q: `∂f_l/∂q = [f_l]× J_ang`, so
     /// `∂ID/∂q −= J_lᵀ [f_l]× J_ang`; and `∂ID/∂f = −(R J_l)ᵀ`. Needs `data.omi` at q.
-    fn world_force_terms(&self, d: &mut RbdData, out: &mut EqLinearization) {
+    fn world_force_terms(&self, d: &mut RbdData, out: &mut EqLinearization, world: bool) {
         let nv = self.model.nv;
         let n = out.nf / 3;
+        if !world {
+            out.jf[..3 * n * nv].copy_from_slice(&out.jc[..3 * n * nv]);
+            return;
+        }
         update_joint_jacobians(&self.model, &mut d.data);
         for k in 0..n {
             frame_jacobian(

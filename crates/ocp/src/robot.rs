@@ -96,6 +96,7 @@ pub trait RobotModel: Sync {
         kp: f64,
         kv: f64,
         p_ref: &[[f64; 3]],
+        world_forces: bool,
         out: &mut EqLinearization,
     );
     /// Impulse dynamics `E` and its derivatives (see [`EqLinearization`]).
@@ -108,6 +109,7 @@ pub trait RobotModel: Sync {
         dv: &[f64],
         mask: ContactMask,
         lam: &[f64],
+        world_forces: bool,
         out: &mut EqLinearization,
     );
     /// Contact frames in `mask` at q: world linear Jacobians `∂p/∂q` and LOCAL angular Jacobians
@@ -135,9 +137,9 @@ pub trait RobotModel: Sync {
 
 /// Linearization of the equality block `E = [inverse dynamics; contact condition]` of one
 /// stage, row-major with `nv` columns, contacts stacked by mask; forces and impulses are given in
-/// world-aligned axes. Lifted stage: `E = [ID(q, v, a, f); a_c + kv v_c + kp (p − p_ref)]`
+/// the LOCAL contact frames or in world-aligned axes (`world_forces`). Lifted stage: `E = [ID(q, v, a, f); a_c + kv v_c + kp (p − p_ref)]`
 /// (classical acceleration and velocity LOCAL, position error in the world). Impulse stage:
-/// `E = [M δv − J_LWAᵀΛ; J (v + δv)]` (no gravity, velocity LOCAL).
+/// `E = [M δv − JᵀΛ; J (v + δv)]` (no gravity, velocity LOCAL).
 #[derive(Clone, Debug)]
 pub struct EqLinearization {
     pub nv: usize,
@@ -152,7 +154,7 @@ pub struct EqLinearization {
     pub m: Vec<f64>,
     /// LOCAL linear contact Jacobian (nf × nv): ∂c/∂a (∂c/∂δv).
     pub jc: Vec<f64>,
-    /// World-aligned linear contact Jacobian (nf × nv): ∂ID/∂f = −jfᵀ.
+    /// Linear contact Jacobian in the axes of the forces (nf × nv): ∂ID/∂f = −jfᵀ.
     pub jf: Vec<f64>,
     /// ∂c/∂q, ∂c/∂v (nf × nv).
     pub c_dq: Vec<f64>,

@@ -77,6 +77,17 @@ pub enum LineSearchMode {
     Filter,
 }
 
+/// How the stage linearization is computed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Evaluation {
+    /// Analytical derivatives and structured condensing (`stage::fast`).
+    #[default]
+    Fast,
+    /// Central finite differences of the residual stack (reference path).
+    FiniteDifference,
+}
+
 /// Interior-point solver settings. Defaults follow robotoc-notes §4, §5.5.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -105,6 +116,8 @@ pub struct SolverSettings {
     pub n_threads: usize,
     /// Central-difference step of the temporary numerical linearization (default 1e-6).
     pub fd_step: f64,
+    /// Stage linearization (default `fast`; `finite_difference` uses `fd_step`).
+    pub evaluation: Evaluation,
 }
 
 impl Default for SolverSettings {
@@ -123,6 +136,7 @@ impl Default for SolverSettings {
             filter_margin: 0.005,
             n_threads: 1,
             fd_step: 1e-6,
+            evaluation: Evaluation::Fast,
         }
     }
 }

@@ -14,7 +14,9 @@ use crate::grid::{GridError, StageKind, TimeDiscretization};
 use crate::lq::{GridKind, LqDims, LqError, LqProblem, LqSolution};
 use crate::riccati::{RiccatiSettings, RiccatiSolver};
 use crate::robot::RobotModel;
-use crate::settings::{BarrierMode, LineSearchMode, OcpSettings, SettingsError, SolverSettings};
+use crate::settings::{
+    BarrierMode, Evaluation, LineSearchMode, OcpSettings, SettingsError, SolverSettings,
+};
 use crate::stage::{StageData, StageDirection, StageEval, StageModel, StageSolution};
 use crate::status::{SolveStatus, SolverStats};
 use kairos_rt::pool::{PoolSettings, WorkerPool};
@@ -277,6 +279,7 @@ where
         let fail = std::sync::atomic::AtomicUsize::new(usize::MAX);
         {
             let (model, td, cs, sols) = (&self.model, &self.td, &self.cs, &self.sols);
+            let fast = self.settings.evaluation == Evaluation::Fast;
             let task = |i: usize| {
                 let g = td.grid(i);
                 let next = if g.kind == StageKind::Terminal {
@@ -286,15 +289,13 @@ where
                 };
                 // SAFETY: task i alone touches index i of each array.
                 let (d, lg, ev) = unsafe { (datas.get(i), lqg.get(i), evals.get(i)) };
-                match model.eval(
-                    d,
-                    g,
-                    cs,
-                    if i > 0 { sols.get(i - 1) } else { None },
-                    &sols[i],
-                    next,
-                    lg,
-                ) {
+                let prev = if i > 0 { sols.get(i - 1) } else { None };
+                let res = if fast {
+                    model.eval_fast(d, g, cs, prev, &sols[i], next, lg)
+                } else {
+                    model.eval(d, g, cs, prev, &sols[i], next, lg)
+                };
+                match res {
                     Ok(e) => *ev = e,
                     Err(_) => {
                         fail.fetch_min(i, std::sync::atomic::Ordering::Relaxed);

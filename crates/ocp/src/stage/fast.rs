@@ -13,6 +13,10 @@ use crate::grid::{GridInfo, StageKind};
 use crate::lq::LqGrid;
 use crate::robot::{ContactKinematics, EqLinearization, RobotModel};
 
+/// Axes of the contact forces and impulses in the stage variables, as in
+/// [`StageModel::residuals`]: LOCAL contact frames (`false`) or world-aligned.
+pub const WORLD_FORCES: bool = false;
+
 /// Scratch of the fast path (part of [`StageData`]).
 pub struct FastData {
     pub eq: EqLinearization,
@@ -112,7 +116,16 @@ impl<R: RobotModel> StageModel<R> {
             StageKind::Intermediate | StageKind::Lift | StageKind::Impact => {
                 let impact = g.kind == StageKind::Impact;
                 if impact {
-                    rob.impulse_linearization(&mut dd.robot, &s.q, &s.v, acc, l.mask, f, eq);
+                    rob.impulse_linearization(
+                        &mut dd.robot,
+                        &s.q,
+                        &s.v,
+                        acc,
+                        l.mask,
+                        f,
+                        WORLD_FORCES,
+                        eq,
+                    );
                 } else {
                     let ph = cs.phase(g.phase);
                     rob.lifted_linearization(
@@ -125,6 +138,7 @@ impl<R: RobotModel> StageModel<R> {
                         self.kp,
                         self.kv,
                         &ph.positions,
+                        WORLD_FORCES,
                         eq,
                     );
                 }
@@ -261,7 +275,16 @@ impl<R: RobotModel> StageModel<R> {
             }
         }
         if l.cone {
-            // Forces are world-aligned: the cone rows are linear in f and free of q.
+            if !WORLD_FORCES {
+                rob.contact_jacobians(
+                    &mut dd.robot,
+                    &s.q,
+                    l.mask,
+                    &mut fd.jl,
+                    &mut fd.ja,
+                    &mut fd.kin,
+                );
+            }
             for (k, c) in l.mask.iter().enumerate() {
                 let mu = if g.kind == StageKind::Impact {
                     cs.phase(g.phase.saturating_sub(1)).friction[c]
@@ -276,9 +299,43 @@ impl<R: RobotModel> StageModel<R> {
                     [0.0, 1.0, -mm],
                     [0.0, -1.0, -mm],
                 ];
+                let cf0 = cw + nv + 3 * k;
+                if WORLD_FORCES {
+                    // Linear in f and free of q.
+                    for (i, cf) in coef.iter().enumerate() {
+                        jac.row_mut(r + i)[cf0..cf0 + 3].copy_from_slice(cf);
+                    }
+                    r += 5;
+                    continue;
+                }
+                // Rows coef·(R f): ∂(R f)/∂f = R, ∂(R f)/∂q = −R [f]× J_ang (LOCAL angular).
+                let rot = fd.kin[c].rotation;
+                let fl = [f[3 * k], f[3 * k + 1], f[3 * k + 2]];
+                let ja = &fd.ja[3 * k * nv..(3 * k + 3) * nv];
+                for j in 0..nv {
+                    let w = [ja[j], ja[nv + j], ja[2 * nv + j]];
+                    if w == [0.0; 3] {
+                        continue;
+                    }
+                    let x = [
+                        fl[1] * w[2] - fl[2] * w[1],
+                        fl[2] * w[0] - fl[0] * w[2],
+                        fl[0] * w[1] - fl[1] * w[0],
+                    ];
+                    let mut dfw = [0.0; 3];
+                    for a in 0..3 {
+                        dfw[a] = -(rot[a][0] * x[0] + rot[a][1] * x[1] + rot[a][2] * x[2]);
+                    }
+                    for (i, cf) in coef.iter().enumerate() {
+                        *jac.at_mut(r + i, cq + j) =
+                            cf[0] * dfw[0] + cf[1] * dfw[1] + cf[2] * dfw[2];
+                    }
+                }
                 for (i, cf) in coef.iter().enumerate() {
-                    let row = jac.row_mut(r + i);
-                    row[cw + nv + 3 * k..cw + nv + 3 * k + 3].copy_from_slice(cf);
+                    for y in 0..3 {
+                        *jac.at_mut(r + i, cf0 + y) =
+                            cf[0] * rot[0][y] + cf[1] * rot[1][y] + cf[2] * rot[2][y];
+                    }
                 }
                 r += 5;
             }
