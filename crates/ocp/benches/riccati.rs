@@ -1,6 +1,7 @@
 //! Riccati backward + forward pass on A1-sized LQ data (nx = 36, nu = 12, 23 grids: 5-grid stance
 //! ending in a lift grid, 8-grid flight, impulse, 8-grid landing, terminal; a 12-row touch-down
-//! constraint two grids before the impulse), with fixed and with optimized switching times.
+//! constraint two grids before the impulse), with fixed switching times, the touch-down time
+//! optimized, and both optimized.
 //! Measured twice: wall time, and thread CPU time (robust when the machine is shared).
 
 #[path = "../tests/riccati_common/mod.rs"]
@@ -73,14 +74,18 @@ impl Measurement for CpuTime {
 
 fn run<M: Measurement>(c: &mut Criterion<M>, group: &str) {
     let mut g = c.benchmark_group(group);
-    for (name, opt) in [("fixed_times", false), ("sto_2_events", true)] {
+    for (name, opt) in [
+        ("fixed_times", [false, false]),
+        ("sto_1_event", [false, true]),
+        ("sto_2_events", [true, true]),
+    ] {
         let spec = Spec {
             nx: 36,
             nu: 12,
             kinds: kinds(&[5, 8, 8], &['L', 'I']),
             sc: vec![(11, 12)],
-            opt: vec![opt, opt],
-            dwell: opt,
+            opt: opt.to_vec(),
+            dwell: opt[0] || opt[1],
             sto_cost: false,
             seed: 21,
         };

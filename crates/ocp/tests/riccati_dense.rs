@@ -361,3 +361,23 @@ fn riccati_initial_feedback_gain_is_the_derivative_of_du0() {
         assert_eq!(k_only == 0.0, !opt[0], "{opt:?}");
     }
 }
+
+#[test]
+fn riccati_reports_dependent_switching_constraint_rows() {
+    let spec = Spec {
+        nx: 6,
+        nu: 3,
+        kinds: kinds(&[3, 4, 3], &['L', 'I']),
+        sc: vec![(5, 2)],
+        opt: vec![true, true],
+        dwell: false,
+        sto_cost: false,
+        seed: 13,
+    };
+    let mut lq = random_problem(&spec);
+    for c in 0..3 {
+        lq.grids[5].sc.phiu[(1, c)] = 0.0;
+    }
+    let (_, st) = riccati(&lq, 0.0, exact());
+    assert_eq!(st, RiccatiStatus::ConstraintRankDeficient { grid: 5 });
+}

@@ -27,11 +27,8 @@ use kernels::Init;
 pub use kernels::Isa;
 
 use crate::lq::{EventLq, GridKind, LqError, LqGrid, LqProblem, LqSolution, PhaseLq};
-use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
-use faer::linalg::cholesky::llt;
-use faer::linalg::matmul::matmul;
 use faer::prelude::{Reborrow, ReborrowMut};
-use faer::{Accum, Col, ColMut, ColRef, Conj, Mat, MatMut, MatRef, Par};
+use faer::{Col, ColMut, ColRef, Mat, MatMut, MatRef};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -179,9 +176,6 @@ struct Work {
     e: Mat<f64>,
     s: Mat<f64>,
     rx: Mat<f64>,
-    r0: Col<f64>,
-    rd: Col<f64>,
-    rb: Col<f64>,
     /// `[A B]ᵀ`, `(nx+nu) × nx`.
     abt: Mat<f64>,
     /// `[A B]ᵀP′`, `(nx+nu) × nx`.
@@ -199,8 +193,15 @@ struct Work {
     /// Right-hand sides of `[k T W]` as rows (`3 × nu`) and their solution.
     rhsut: Mat<f64>,
     kwt: Mat<f64>,
+    /// Switching-constraint scratch: `Eᵀ` (`nc × nu`), `rxᵀ` and `Mᵀ` (`nx × nc`),
+    /// `[r0 rd rb]` (`nc × 3`), its transpose, `[m mt mb]`.
+    et: Mat<f64>,
+    rxt: Mat<f64>,
+    mtr: Mat<f64>,
+    r3: Mat<f64>,
+    r3t: Mat<f64>,
+    m3: Mat<f64>,
     hk3: Mat<f64>,
-    mem: MemBuffer,
 }
 
 /// Riccati solver: factorization storage and scratch sized once.
@@ -215,54 +216,6 @@ pub struct RiccatiSolver {
     vm: ValueFn,
     vtmp: Col<f64>,
     isa: Isa,
-}
-
-fn mm(dst: MatMut<'_, f64>, acc: Accum, lhs: MatRef<'_, f64>, rhs: MatRef<'_, f64>, alpha: f64) {
-    matmul(dst, acc, lhs, rhs, alpha, Par::Seq);
-}
-
-/// dst (=|+=) alpha·lhs·v for a column. Hand loops over contiguous columns: faer's GEMM
-/// dispatch costs more than the work for 36-long vectors.
-fn mv(dst: ColMut<'_, f64>, acc: Accum, lhs: MatRef<'_, f64>, v: ColRef<'_, f64>, alpha: f64) {
-    let mut dst = dst;
-    if matches!(acc, Accum::Replace) {
-        dst.fill(0.0);
-    }
-    let (m, n) = (lhs.nrows(), lhs.ncols());
-    if m == 0 || n == 0 {
-        return;
-    }
-    let vs = v.try_as_col_major();
-    let ds = dst.rb_mut().try_as_col_major_mut();
-    match (vs, ds) {
-        (Some(vs), Some(ds)) if lhs.row_stride() == 1 => {
-            let (vs, ds) = (vs.as_slice(), ds.as_slice_mut());
-            for (j, &vj) in vs.iter().enumerate().take(n) {
-                let c = lhs.col(j).try_as_col_major().unwrap().as_slice();
-                let a = alpha * vj;
-                for (d, x) in ds.iter_mut().zip(c) {
-                    *d += a * x;
-                }
-            }
-        }
-        (Some(vs), Some(ds)) if lhs.col_stride() == 1 => {
-            // lhs = Xᵀ with X column-major: dst_i = Σ_k X[k, i] v_k
-            let (vs, ds) = (vs.as_slice(), ds.as_slice_mut());
-            let x = lhs.transpose();
-            for (i, d) in ds.iter_mut().enumerate() {
-                let c = x.col(i).try_as_col_major().unwrap().as_slice();
-                *d += alpha * dot_slice(c, vs);
-            }
-        }
-        _ => matmul(
-            dst.as_mat_mut(),
-            Accum::Add,
-            lhs,
-            v.as_mat(),
-            alpha,
-            Par::Seq,
-        ),
-    }
 }
 
 /// Dot product with 4 independent accumulators (a single chain is FMA-latency bound and does
@@ -310,19 +263,6 @@ fn symmetrize(m: MatMut<'_, f64>) {
     }
 }
 
-/// In-place Cholesky (lower); `false` if not positive definite.
-fn chol(a: MatMut<'_, f64>, stack: &mut MemStack) -> bool {
-    let mut params: faer::Spec<llt::factor::LltParams, f64> = Default::default();
-    params.recursion_threshold = 16;
-    params.block_size = 16;
-    llt::factor::cholesky_in_place(a, Default::default(), Par::Seq, stack, params).is_ok()
-}
-
-/// Solve `L Lᵀ X = B` in place.
-fn chol_solve(l: MatRef<'_, f64>, b: MatMut<'_, f64>, stack: &mut MemStack) {
-    llt::solve::solve_in_place_with_conj(l, Conj::No, b, Par::Seq, stack);
-}
-
 impl RiccatiSolver {
     /// Allocate for the dimensions of `lq`.
     pub fn new(lq: &LqProblem, settings: RiccatiSettings) -> Result<Self, RiccatiSettingsError> {
@@ -351,19 +291,11 @@ impl RiccatiSolver {
                 grid: 0,
             })
             .collect();
-        let p = Default::default();
-        let req = StackReq::any_of(&[
-            llt::factor::cholesky_in_place_scratch::<f64>(nu.max(nc).max(1), Par::Seq, p),
-            llt::solve::solve_in_place_scratch::<f64>(nu.max(nc).max(1), nx.max(1), Par::Seq),
-        ]);
         let w = Work {
             h: Mat::zeros(nx, nu),
             e: Mat::zeros(nu, nc),
             s: Mat::zeros(nc, nc),
             rx: Mat::zeros(nc, nx),
-            r0: Col::zeros(nc),
-            rd: Col::zeros(nc),
-            rb: Col::zeros(nc),
             abt: Mat::zeros(nx + nu, nx),
             yt: Mat::zeros(nx + nu, nx),
             vin: Mat::zeros(nx, 2),
@@ -374,8 +306,13 @@ impl RiccatiSolver {
             ktw: Mat::zeros(nu, 3),
             rhsut: Mat::zeros(3, nu),
             kwt: Mat::zeros(3, nu),
+            et: Mat::zeros(nc, nu),
+            rxt: Mat::zeros(nx, nc),
+            mtr: Mat::zeros(nx, nc),
+            r3: Mat::zeros(nc, 3),
+            r3t: Mat::zeros(3, nc),
+            m3: Mat::zeros(nc, 3),
             hk3: Mat::zeros(nx, 3),
-            mem: MemBuffer::new(req),
         };
         Ok(Self {
             settings,
@@ -973,80 +910,140 @@ fn step(
         }
     }
     let l = f.llt.as_ref().submatrix(0, 0, nu, nu);
-    let stack = MemStack::new(&mut w.mem);
     if nc > 0 {
         let d = g.phiu_act();
-        // E = G⁻¹Dᵀ, S = D E
+        // Eᵀ = D G⁻¹ (rows), E = G⁻¹Dᵀ, S = D E
+        let mut et = w.et.as_mut().submatrix_mut(0, 0, nc, nu);
+        et.copy_from(d);
+        kernels::chol_solve_right(isa, l, et.rb_mut());
         let mut e = w.e.as_mut().submatrix_mut(0, 0, nu, nc);
-        e.copy_from(d.transpose());
-        chol_solve(l, e.rb_mut(), stack);
-        let mut s = w.s.as_mut().submatrix_mut(0, 0, nc, nc);
-        mm(s.rb_mut(), Accum::Replace, d, e.rb(), 1.0);
-        symmetrize(s.rb_mut());
-        if !chol(s.rb_mut(), stack) {
+        kernels::transpose_into(isa, e.rb_mut(), et.rb());
+        let mut sm = w.s.as_mut().submatrix_mut(0, 0, nc, nc);
+        kernels::gemm(isa, sm.rb_mut(), Init::Zero, d, e.rb(), 1.0, true);
+        if !kernels::chol_lower(sm.rb_mut()) {
             return Some(RiccatiStatus::ConstraintRankDeficient { grid });
         }
         let ls = w.s.as_ref().submatrix(0, 0, nc, nc);
-        let kk = f.K.as_ref().subrows(0, nu);
-        let k = f.k.as_ref().subrows(0, nu);
-        // r = constraint at the unconstrained minimizer, affine in (x, δ, β)
+        // r = constraint at the unconstrained minimizer, affine in (x, δ, β):
+        // rx = Phix + D K, [r0 rd rb] = [res + D k, Phit + D T, D W]
         let mut rx = w.rx.as_mut().subrows_mut(0, nc);
-        rx.copy_from(g.phix_act());
-        mm(rx.rb_mut(), Accum::Add, d, kk, 1.0);
-        let mut r0 = w.r0.as_mut().subrows_mut(0, nc);
-        r0.copy_from(g.sc_res_act());
-        mv(r0.rb_mut(), Accum::Add, d, k, 1.0);
-        let mut rd = w.rd.as_mut().subrows_mut(0, nc);
-        rd.fill(0.0);
-        let mut rb = w.rb.as_mut().subrows_mut(0, nc);
-        rb.fill(0.0);
+        let phix = Init::From(g.phix_act());
+        kernels::gemm(
+            isa,
+            rx.rb_mut(),
+            phix,
+            d,
+            f.K.as_ref().subrows(0, nu),
+            1.0,
+            false,
+        );
+        {
+            let mut ktw = w.ktw.as_mut();
+            ktw.rb_mut()
+                .col_mut(0)
+                .subrows_mut(0, nu)
+                .copy_from(f.k.as_ref().subrows(0, nu));
+            ktw.rb_mut()
+                .col_mut(1)
+                .subrows_mut(0, nu)
+                .copy_from(f.T.as_ref().subrows(0, nu));
+            ktw.rb_mut()
+                .col_mut(2)
+                .subrows_mut(0, nu)
+                .copy_from(f.W.as_ref().subrows(0, nu));
+        }
+        let mut r3 = w.r3.as_mut().submatrix_mut(0, 0, nc, 3);
+        kernels::gemm(
+            isa,
+            r3.rb_mut(),
+            Init::Zero,
+            d,
+            w.ktw.as_ref().subrows(0, nu),
+            1.0,
+            false,
+        );
+        for i in 0..nc {
+            r3[(i, 0)] += g.sc.res[i];
+            r3[(i, 1)] = if sto { r3[(i, 1)] + g.sc.phit[i] } else { 0.0 };
+            if !stob {
+                r3[(i, 2)] = 0.0;
+            }
+        }
+        // ν = S⁻¹ r: Mᵀ = rxᵀS⁻¹, [m mt mb]ᵀ = [r0 rd rb]ᵀS⁻¹ (row solves)
+        let mut rxt = w.rxt.as_mut().subcols_mut(0, nc);
+        kernels::transpose_into(isa, rxt.rb_mut(), rx.rb());
+        let mut mtr = w.mtr.as_mut().subcols_mut(0, nc);
+        mtr.copy_from(rxt.rb());
+        kernels::chol_solve_right(isa, ls, mtr.rb_mut());
+        kernels::transpose_into(isa, f.M.as_mut().subrows_mut(0, nc), mtr.rb());
+        let mut r3t = w.r3t.as_mut().submatrix_mut(0, 0, 3, nc);
+        kernels::transpose_into(isa, r3t.rb_mut(), w.r3.as_ref().submatrix(0, 0, nc, 3));
+        kernels::chol_solve_right(isa, ls, r3t.rb_mut());
+        let mut m3 = w.m3.as_mut().submatrix_mut(0, 0, nc, 3);
+        kernels::transpose_into(isa, m3.rb_mut(), r3t.rb());
+        f.m.as_mut().subrows_mut(0, nc).copy_from(m3.rb().col(0));
+        f.mt.as_mut().subrows_mut(0, nc).copy_from(m3.rb().col(1));
+        f.mb.as_mut().subrows_mut(0, nc).copy_from(m3.rb().col(2));
+        // V += ½ rᵀS⁻¹r: P += rxᵀM (lower), [s Ψ Φ] += rxᵀ[m mt mb]
+        let rxt = w.rxt.as_ref().subcols(0, nc);
+        kernels::gemm(
+            isa,
+            f.v.P.as_mut(),
+            Init::Acc,
+            rxt,
+            f.M.as_ref().subrows(0, nc),
+            1.0,
+            true,
+        );
+        let m3 = w.m3.as_ref().submatrix(0, 0, nc, 3);
+        kernels::gemm(isa, w.hk3.as_mut(), Init::Zero, rxt, m3, 1.0, false);
+        add_to(f.v.s.as_mut(), w.hk3.col(0));
+        let r3 = w.r3.as_ref().submatrix(0, 0, nc, 3);
+        let cdot = |a: usize, b: usize| -> f64 { (0..nc).map(|i| r3[(i, a)] * m3[(i, b)]).sum() };
         if sto {
-            rd.copy_from(g.phit_act());
-            mv(rd.rb_mut(), Accum::Add, d, f.T.as_ref().subrows(0, nu), 1.0);
+            add_to(f.v.psi.as_mut(), w.hk3.col(1));
+            f.v.xi += cdot(1, 1);
+            f.v.eta += cdot(1, 0);
         }
         if stob {
-            mv(
-                rb.rb_mut(),
-                Accum::Replace,
-                d,
-                f.W.as_ref().subrows(0, nu),
-                1.0,
-            );
-        }
-        // ν = S⁻¹ r
-        let mut mmat = f.M.as_mut().subrows_mut(0, nc);
-        mmat.copy_from(rx.rb());
-        chol_solve(ls, mmat.rb_mut(), stack);
-        let mut m = f.m.as_mut().subrows_mut(0, nc);
-        m.copy_from(r0.rb());
-        chol_solve(ls, m.rb_mut().as_mat_mut(), stack);
-        let mut mt = f.mt.as_mut().subrows_mut(0, nc);
-        mt.copy_from(rd.rb());
-        chol_solve(ls, mt.rb_mut().as_mat_mut(), stack);
-        let mut mb = f.mb.as_mut().subrows_mut(0, nc);
-        mb.copy_from(rb.rb());
-        chol_solve(ls, mb.rb_mut().as_mat_mut(), stack);
-        // V += ½ rᵀS⁻¹r
-        let (mmat, m, mt, mb) = (mmat.rb(), m.rb(), mt.rb(), mb.rb());
-        mm(f.v.P.as_mut(), Accum::Add, rx.rb().transpose(), mmat, 1.0);
-        mv(f.v.s.as_mut(), Accum::Add, rx.rb().transpose(), m, 1.0);
-        if sto {
-            mv(f.v.psi.as_mut(), Accum::Add, rx.rb().transpose(), mt, 1.0);
-            f.v.xi += dot(rd.rb(), mt);
-            f.v.eta += dot(rd.rb(), m);
-        }
-        if stob {
-            mv(f.v.phi.as_mut(), Accum::Add, rx.rb().transpose(), mb, 1.0);
-            f.v.chi += dot(rd.rb(), mb);
-            f.v.rho += dot(rb.rb(), mb);
-            f.v.iota += dot(rb.rb(), m);
+            add_to(f.v.phi.as_mut(), w.hk3.col(2));
+            f.v.chi += cdot(1, 2);
+            f.v.rho += cdot(2, 2);
+            f.v.iota += cdot(2, 0);
         }
         // du −= E ν
         let e = w.e.as_ref().submatrix(0, 0, nu, nc);
-        mm(f.K.as_mut().subrows_mut(0, nu), Accum::Add, e, mmat, -1.0);
-        mv(f.k.as_mut().subrows_mut(0, nu), Accum::Add, e, m, -1.0);
-        mv(f.T.as_mut().subrows_mut(0, nu), Accum::Add, e, mt, -1.0);
-        mv(f.W.as_mut().subrows_mut(0, nu), Accum::Add, e, mb, -1.0);
+        kernels::gemm(
+            isa,
+            f.K.as_mut().subrows_mut(0, nu),
+            Init::Acc,
+            e,
+            f.M.as_ref().subrows(0, nc),
+            -1.0,
+            false,
+        );
+        kernels::gemm(
+            isa,
+            w.ktw.as_mut().subrows_mut(0, nu),
+            Init::Acc,
+            e,
+            m3,
+            -1.0,
+            false,
+        );
+        f.k.as_mut()
+            .subrows_mut(0, nu)
+            .copy_from(w.ktw.col(0).subrows(0, nu));
+        if sto {
+            f.T.as_mut()
+                .subrows_mut(0, nu)
+                .copy_from(w.ktw.col(1).subrows(0, nu));
+        }
+        if stob {
+            f.W.as_mut()
+                .subrows_mut(0, nu)
+                .copy_from(w.ktw.col(2).subrows(0, nu));
+        }
     }
     // P was built in its lower triangle (the constraint terms are symmetric)
     kernels::fill_upper(f.v.P.as_mut());
