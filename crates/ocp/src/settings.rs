@@ -88,6 +88,20 @@ pub enum Evaluation {
     FiniteDifference,
 }
 
+/// Hessian of the Newton step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HessianMode {
+    /// Costs and barrier terms only (robotoc, the paper; MPC).
+    #[default]
+    GaussNewton,
+    /// Adds the multiplier curvature of the dynamics, contact and inequality
+    /// rows (central second differences, slow: offline solves). Needed to
+    /// converge tightly: the multipliers of the A1 jump are large (|λ| ~ 300),
+    /// and Gauss–Newton then contracts too little or not at all.
+    Exact,
+}
+
 /// Interior-point solver settings. Defaults follow robotoc-notes §4, §5.5.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -118,6 +132,15 @@ pub struct SolverSettings {
     pub fd_step: f64,
     /// Stage linearization (default `fast`; `finite_difference` uses `fd_step`).
     pub evaluation: Evaluation,
+    /// Hessian of the Newton step (default Gauss–Newton).
+    pub hessian: HessianMode,
+    /// Smallest diagonal shift of the exact stage Hessian (default 1e-9). The
+    /// shift starts at max(1e-4, this), grows ×100 while the model is
+    /// indefinite (then a Gauss–Newton step) and shrinks ×0.1 per step.
+    pub hessian_regularization: f64,
+    /// Exact mode takes Gauss–Newton steps while the KKT error is at or above
+    /// this (default 1): far from a solution the exact model misleads.
+    pub exact_hessian_below: f64,
 }
 
 impl Default for SolverSettings {
@@ -137,6 +160,9 @@ impl Default for SolverSettings {
             n_threads: 1,
             fd_step: 1e-6,
             evaluation: Evaluation::Fast,
+            hessian: HessianMode::GaussNewton,
+            hessian_regularization: 1e-9,
+            exact_hessian_below: 1.0,
         }
     }
 }
@@ -177,6 +203,8 @@ impl SolverSettings {
             });
         }
         positive("fd_step", self.fd_step)?;
+        nonneg("hessian_regularization", self.hessian_regularization)?;
+        positive("exact_hessian_below", self.exact_hessian_below)?;
         Ok(())
     }
 }

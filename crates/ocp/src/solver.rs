@@ -15,7 +15,8 @@ use crate::lq::{GridKind, LqDims, LqError, LqProblem, LqSolution};
 use crate::riccati::{RiccatiSettings, RiccatiSolver};
 use crate::robot::RobotModel;
 use crate::settings::{
-    BarrierMode, Evaluation, LineSearchMode, OcpSettings, SettingsError, SolverSettings,
+    BarrierMode, Evaluation, HessianMode, LineSearchMode, OcpSettings, SettingsError,
+    SolverSettings,
 };
 use crate::stage::{StageData, StageDirection, StageEval, StageModel, StageSolution};
 use crate::status::{SolveStatus, SolverStats};
@@ -72,6 +73,8 @@ pub struct OcpSolver<R: RobotModel> {
     tmp_v: Vec<f64>,
     filter: Vec<(f64, f64)>,
     stats: SolverStats,
+    /// KKT error of the previous iteration (selects the Hessian in exact mode).
+    last_kkt: f64,
 }
 
 impl<R: RobotModel> OcpSolver<R>
@@ -100,7 +103,9 @@ where
         td.discretize(&cs, 0.0)?;
         let cap = TimeDiscretization::capacity_for(ocp.n_grids, max_events);
         let n_contacts = robot.n_contacts();
-        let model = StageModel::new(robot, ocp, settings.fd_step, settings.barrier, q_init);
+        let mut model = StageModel::new(robot, ocp, settings.fd_step, settings.barrier, q_init);
+        model.hessian = settings.hessian;
+        model.hessian_reg = 1e-4_f64.max(settings.hessian_regularization);
         let dims = LqDims {
             nx: 2 * nv,
             nu,
@@ -134,6 +139,7 @@ where
             tmp_v: vec![0.0; nv],
             filter: Vec::with_capacity(settings.max_iter + 1),
             stats: SolverStats::with_capacity(settings.max_iter + 1),
+            last_kkt: f64::INFINITY,
             model,
             settings,
             cs,
@@ -279,7 +285,9 @@ where
         let fail = std::sync::atomic::AtomicUsize::new(usize::MAX);
         {
             let (model, td, cs, sols) = (&self.model, &self.td, &self.cs, &self.sols);
-            let fast = self.settings.evaluation == Evaluation::Fast;
+            // The exact Hessian is built on the finite-difference path.
+            let fast = self.settings.evaluation == Evaluation::Fast
+                && model.hessian == HessianMode::GaussNewton;
             let task = |i: usize| {
                 let g = td.grid(i);
                 let next = if g.kind == StageKind::Terminal {
@@ -336,6 +344,20 @@ where
         let datas = Shared(self.datas.as_mut_ptr());
         let dirs = Shared(self.dirs.as_mut_ptr());
         let steps = Shared(self.steps.as_mut_ptr());
+        // Exact Hessian: the costate of the state equation carries the cross
+        // curvature Cᵀδq that the substitution moved into the grid's model.
+        let nv = self.model.nv;
+        for i in 0..n {
+            if self.datas[i].has_cross {
+                for r in 0..nv {
+                    let mut a = 0.0;
+                    for k in 0..nv {
+                        a += self.datas[i].cross.at(k, r) * self.lqsol.dx[i][k];
+                    }
+                    self.lqsol.dlmd[i + 1][r] += a;
+                }
+            }
+        }
         {
             let (model, sols, lqsol, lq) = (&self.model, &self.sols, &self.lqsol, &self.lq);
             let task = |i: usize| {
@@ -471,9 +493,41 @@ where
     /// One Newton iteration; returns the KKT error before the step.
     pub fn iterate(&mut self) -> Result<f64, SolveStatus> {
         let t0 = Instant::now();
-        let kkt = self.evaluate()?;
+        let exact = self.settings.hessian == HessianMode::Exact
+            && self.last_kkt < self.settings.exact_hessian_below;
+        self.model.hessian = if exact {
+            HessianMode::Exact
+        } else {
+            HessianMode::GaussNewton
+        };
+        let mut kkt = self.evaluate()?;
         let t1 = Instant::now();
-        self.riccati()?;
+        if exact {
+            // Levenberg–Marquardt-like shift: grows while the exact model is
+            // indefinite, shrinks after each accepted step.
+            let mut ok = self.riccati().is_ok();
+            let mut tries = 0;
+            while !ok && tries < 4 {
+                self.model.hessian_reg *= 100.0;
+                tries += 1;
+                kkt = self.evaluate()?;
+                ok = self.riccati().is_ok();
+            }
+            if !ok {
+                // Still indefinite: a Gauss–Newton step this iteration.
+                self.model.hessian = HessianMode::GaussNewton;
+                let r = self.evaluate().and_then(|k| {
+                    kkt = k;
+                    self.riccati()
+                });
+                self.model.hessian = HessianMode::Exact;
+                r?;
+            }
+            self.model.hessian_reg =
+                (self.model.hessian_reg * 0.1).max(self.settings.hessian_regularization);
+        } else {
+            self.riccati()?;
+        }
         let t2 = Instant::now();
         let (mut ap, ad) = self.expand();
         if self.settings.line_search == LineSearchMode::Filter {
@@ -487,6 +541,7 @@ where
         self.stats.times.riccati += (t2 - t1).as_secs_f64();
         self.stats.times.step += (t3 - t2).as_secs_f64();
         self.stats.record(kkt, ap, ad);
+        self.last_kkt = kkt;
         Ok(kkt)
     }
 
@@ -496,6 +551,7 @@ where
         self.q0.copy_from_slice(q);
         self.v0.copy_from_slice(v);
         self.stats.reset();
+        self.last_kkt = f64::INFINITY;
         let mut mu = self.model.barrier;
         for _ in 0..self.settings.max_iter {
             match self.iterate() {

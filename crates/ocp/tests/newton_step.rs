@@ -6,203 +6,15 @@
 
 mod common;
 
+use common::kkt::dense_check;
 use common::*;
-use faer::Mat;
-use faer::linalg::solvers::Solve;
 use kairos_ocp::contact::{ContactMask, ContactPhase, ContactSequence};
 use kairos_ocp::grid::StageKind;
-use kairos_ocp::rbd_robot::RbdRobot;
-use kairos_ocp::settings::{ConstraintSettings, CostSettings, OcpSettings, SolverSettings};
+use kairos_ocp::settings::{
+    ConstraintSettings, CostSettings, HessianMode, OcpSettings, SolverSettings,
+};
 use kairos_ocp::solver::OcpSolver;
 use kairos_rbd::RootJoint;
-
-struct Blocks {
-    z: usize,
-    nu_eq: usize,
-    xi: usize,
-    s: usize,
-    dual: usize,
-    lam: usize,
-}
-
-fn dense_check(mut solver: OcpSolver<RbdRobot>, seed: u64) {
-    let n = solver.n_grids();
-    let nv = solver.model.nv;
-    let nx = 2 * nv;
-    // Move the iterate away from the standing point so that every term is active.
-    let mut rng = Lcg(seed);
-    for i in 0..n {
-        let s = solver.solution_mut(i);
-        let mut dq = vec![0.0; nv];
-        for x in dq.iter_mut() {
-            *x = 0.05 * rng.uniform();
-        }
-        let q0 = s.q.clone();
-        let _ = q0;
-        for x in s.v.iter_mut() {
-            *x += 0.1 * rng.uniform();
-        }
-        for x in s.u.iter_mut() {
-            *x += 1.0 * rng.uniform();
-        }
-        for x in s.w.iter_mut() {
-            *x += 0.5 * rng.uniform();
-        }
-        for x in s.lam.iter_mut() {
-            *x = 0.3 * rng.uniform();
-        }
-        for x in s.nu_eq.iter_mut() {
-            *x = 0.3 * rng.uniform();
-        }
-        for x in s.xi.iter_mut() {
-            *x = 0.3 * rng.uniform();
-        }
-        for (sl, du) in s.slack.iter_mut().zip(s.dual.iter_mut()) {
-            *sl = 0.5 + 0.4 * rng.uniform();
-            *du = 0.5 + 0.4 * rng.uniform();
-        }
-    }
-    for i in 0..n {
-        let mut q = solver.solution(i).q.clone();
-        let mut dq = vec![0.0; nv];
-        for x in dq.iter_mut() {
-            *x = 0.03 * rng.uniform();
-        }
-        use kairos_ocp::robot::RobotModel;
-        let q0 = q.clone();
-        solver.model.robot.integrate(&q0, &dq, &mut q);
-        solver.solution_mut(i).q.copy_from_slice(&q);
-    }
-    let (_kkt, _, _) = solver.newton_direction().expect("newton direction");
-
-    // Assemble the uncondensed KKT system.
-    let mut blocks = Vec::new();
-    let mut off = 0;
-    for i in 0..n {
-        let l = solver.stage_data(i).layout;
-        let ng = l.n_ineq;
-        let b = Blocks {
-            z: off,
-            nu_eq: off + l.nz,
-            xi: off + l.nz + l.nw,
-            s: off + l.nz + l.nw + l.ns,
-            dual: off + l.nz + l.nw + l.ns + ng,
-            lam: off + l.nz + l.nw + l.ns + 2 * ng,
-        };
-        off = b.lam + nx;
-        blocks.push(b);
-    }
-    let dim = off;
-    let mut k = Mat::<f64>::zeros(dim, dim);
-    let mut rhs = Mat::<f64>::zeros(dim, 1);
-    let dx0 = solver.lq().dx0.clone();
-    for i in 0..n {
-        let d = solver.stage_data(i);
-        let l = d.layout;
-        let b = &blocks[i];
-        let s = solver.solution(i);
-        let jac = |r: usize, c: usize| d.jac.at(r, c);
-        // stationarity in z
-        for r in 0..l.nz {
-            for c in 0..l.nz {
-                k[(b.z + r, b.z + c)] = d.h_gn.at(r, c);
-            }
-            rhs[(b.z + r, 0)] = -d.g_kkt[r];
-            for e in 0..l.nw {
-                k[(b.z + r, b.nu_eq + e)] = jac(e, r);
-            }
-            for e in 0..l.ns {
-                k[(b.z + r, b.xi + e)] = jac(l.row_p() + e, r);
-            }
-            for e in 0..l.n_ineq {
-                k[(b.z + r, b.dual + e)] = jac(l.row_ineq() + e, r);
-            }
-            if l.has_dyn {
-                for e in 0..nx {
-                    k[(b.z + r, blocks[i + 1].lam + e)] = d.afull.at(e, r);
-                }
-            }
-        }
-        for e in 0..nx {
-            k[(b.z + e, b.lam + e)] -= 1.0;
-        }
-        // E, P rows
-        for e in 0..l.nw {
-            for c in 0..l.nz {
-                k[(b.nu_eq + e, b.z + c)] = jac(e, c);
-            }
-            rhs[(b.nu_eq + e, 0)] = -d.r[e];
-        }
-        for e in 0..l.ns {
-            for c in 0..l.nz {
-                k[(b.xi + e, b.z + c)] = jac(l.row_p() + e, c);
-            }
-            rhs[(b.xi + e, 0)] = -d.r[l.row_p() + e];
-        }
-        // slacks: J dz + ds = −(g + s); complementarity: z ds + s dz = −(s z − μ)
-        for e in 0..l.n_ineq {
-            for c in 0..l.nz {
-                k[(b.s + e, b.z + c)] = jac(l.row_ineq() + e, c);
-            }
-            k[(b.s + e, b.s + e)] = 1.0;
-            rhs[(b.s + e, 0)] = -d.ineq_res[e];
-            k[(b.dual + e, b.s + e)] = s.dual[e];
-            k[(b.dual + e, b.dual + e)] = s.slack[e];
-            rhs[(b.dual + e, 0)] = -d.cmpl[e];
-        }
-        // costate rows: the equation defining dx_i
-        if i == 0 {
-            for e in 0..nx {
-                k[(b.lam + e, b.z + e)] = 1.0;
-                rhs[(b.lam + e, 0)] = dx0[e];
-            }
-        }
-        if l.has_dyn {
-            let bn = &blocks[i + 1];
-            for e in 0..nx {
-                for c in 0..l.nz {
-                    k[(bn.lam + e, b.z + c)] = d.afull.at(e, c);
-                }
-                k[(bn.lam + e, bn.z + e)] = -1.0;
-                rhs[(bn.lam + e, 0)] = -d.defect[e];
-            }
-        }
-    }
-    let sol = k.partial_piv_lu().solve(&rhs);
-    // Compare.
-    let mut worst: f64 = 0.0;
-    let mut scale: f64 = 1.0;
-    for i in 0..n {
-        let l = solver.stage_data(i).layout;
-        let b = &blocks[i];
-        let dir = solver.direction(i);
-        let mut cmp = |a: f64, x: f64| {
-            worst = worst.max((a - x).abs());
-            scale = scale.max(x.abs());
-        };
-        for r in 0..l.nz {
-            cmp(dir.dz[r], sol[(b.z + r, 0)]);
-        }
-        for e in 0..l.nw {
-            cmp(dir.dnu_eq[e], sol[(b.nu_eq + e, 0)]);
-        }
-        for e in 0..l.ns {
-            cmp(dir.dxi[e], sol[(b.xi + e, 0)]);
-        }
-        for e in 0..l.n_ineq {
-            cmp(dir.dslack[e], sol[(b.s + e, 0)]);
-            cmp(dir.ddual[e], sol[(b.dual + e, 0)]);
-        }
-        for e in 0..nx {
-            cmp(dir.dlam[e], sol[(b.lam + e, 0)]);
-        }
-    }
-    assert!(
-        worst < 1e-7 * scale,
-        "Newton step differs from the dense KKT solve: {worst:e} (scale {scale:e})"
-    );
-    assert!(scale > 1e-3, "a trivial step proves nothing");
-}
 
 fn settings(n_grids: usize, horizon: f64, ineq: bool) -> OcpSettings {
     let on = ConstraintSettings::default();
@@ -265,6 +77,10 @@ fn fixed_base(ineq: bool, seed: u64) {
 
 /// Floating base, four feet, lift-off, flight, touch-down on all four.
 fn floating_base(ineq: bool, seed: u64) {
+    floating_base_with(ineq, seed, SolverSettings::default());
+}
+
+fn floating_base_with(ineq: bool, seed: u64, solver_settings: SolverSettings) {
     let robot = a1(RootJoint::FreeFlyer, &FEET);
     let q = standing_q(true);
     let ground = phase(&robot, &q, &[0, 1, 2, 3], 0.5);
@@ -274,7 +90,7 @@ fn floating_base(ineq: bool, seed: u64) {
     cs.push_back(ground, 0.21, false).unwrap();
     let mut ocp = settings(6, 0.3, ineq);
     ocp.cost = weights(18, 12, true);
-    let solver = OcpSolver::new(robot, ocp, SolverSettings::default(), cs, &q).unwrap();
+    let solver = OcpSolver::new(robot, ocp, solver_settings, cs, &q).unwrap();
     assert_eq!(
         solver
             .grids()
@@ -305,6 +121,16 @@ fn newton_step_matches_dense_kkt_floating_base() {
 #[test]
 fn newton_step_matches_dense_kkt_floating_base_with_inequalities() {
     floating_base(true, 4);
+}
+
+#[test]
+fn newton_step_matches_dense_kkt_exact_hessian() {
+    // Multiplier curvature, incl. the q_i–q_{i+1} cross terms of the state equation.
+    let settings = SolverSettings {
+        hessian: HessianMode::Exact,
+        ..Default::default()
+    };
+    floating_base_with(true, 6, settings);
 }
 
 #[test]

@@ -21,7 +21,7 @@ use crate::dense::{DMat, gemm, gemv, invert};
 use crate::grid::{GridInfo, StageKind};
 use crate::lq::{GridKind, LqGrid};
 use crate::robot::{ContactKinematics, RobotModel};
-use crate::settings::OcpSettings;
+use crate::settings::{HessianMode, OcpSettings};
 
 /// Sizes and row offsets of one grid's stage.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -236,6 +236,10 @@ pub struct StageModel<R: RobotModel> {
     pub u_ref: Vec<f64>,
     pub fd_step: f64,
     pub barrier: f64,
+    /// Hessian of the Newton step (see [`HessianMode`]).
+    pub hessian: HessianMode,
+    /// Diagonal shift of the exact stage Hessian.
+    pub hessian_reg: f64,
     kp: f64,
     kv: f64,
     zeros: Vec<f64>,
@@ -255,7 +259,7 @@ pub struct StageData<D> {
     pub fn_prev_inv: DMat,
     /// Gauss–Newton Hessian and Lagrangian gradient in z (barrier-condensed).
     pub h: DMat,
-    /// The cost part of `h` alone (for the uncondensed KKT oracle).
+    /// `h` before the barrier condensation (for the uncondensed KKT oracle).
     pub h_gn: DMat,
     pub g: Vec<f64>,
     /// Lagrangian gradient without barrier condensation (for the KKT error).
@@ -267,6 +271,13 @@ pub struct StageData<D> {
     pub w0: Vec<f64>,
     /// Transformed state-equation Jacobian in z and defect.
     pub afull: DMat,
+    /// Exact mode: cross curvature ∂²(λ'ᵀc)/∂q∂q' of the state equation into
+    /// the next grid (`has_cross`), substituted through the linearized dynamics.
+    pub cross: DMat,
+    pub has_cross: bool,
+    hz: Vec<f64>,
+    qa: Vec<f64>,
+    qb: Vec<f64>,
     pub defect: Vec<f64>,
     /// Inequality residual r = g + s and complementarity s∘z − μ.
     pub ineq_res: Vec<f64>,
@@ -343,6 +354,8 @@ impl<R: RobotModel> StageModel<R> {
             u_ref,
             fd_step,
             barrier,
+            hessian: HessianMode::GaussNewton,
+            hessian_reg: 1e-4,
             kp,
             kv,
             zeros: vec![0.0; nv],
@@ -381,6 +394,11 @@ impl<R: RobotModel> StageModel<R> {
             wy: DMat::with_capacity(nw, ny),
             w0: vec![0.0; nw],
             afull: DMat::with_capacity(2 * nv, nz),
+            cross: DMat::with_capacity(nv, nv),
+            has_cross: false,
+            hz: vec![0.0; nz],
+            qa: vec![0.0; nq],
+            qb: vec![0.0; nq],
             defect: vec![0.0; 2 * nv],
             ineq_res: vec![0.0; self.ng_max],
             cmpl: vec![0.0; self.ng_max],
@@ -815,6 +833,12 @@ impl<R: RobotModel> StageModel<R> {
             add_outer(&mut dd.h, dd.jac.row(rc + k), wk);
             axpy(&mut dd.g[..nz], wk * rk, dd.jac.row(rc + k));
         }
+        if self.hessian == HessianMode::Exact {
+            self.add_multiplier_curvature(dd, &l, g, cs, prev, s, next);
+            for j in 0..nz {
+                *dd.h.at_mut(j, j) += self.hessian_reg;
+            }
+        }
         dd.h_gn.copy_from(&dd.h);
         // Equality multipliers: E, P.
         for k in 0..nw {
@@ -1005,6 +1029,55 @@ impl<R: RobotModel> StageModel<R> {
                     b += dd.afull.at(i, ny + k) * dd.w0[k];
                 }
                 lq.defect[i] = b;
+            }
+        }
+        dd.has_cross = false;
+        if l.has_dyn && self.hessian == HessianMode::Exact {
+            self.cross_curvature(dd, s, next.expect("successor"));
+            dd.has_cross = true;
+            // δqᵀ C δq' with δq' = [A B]_q y + b_q: exact on the linearized dynamics;
+            // the costate step is corrected by Cᵀδq afterwards (solver).
+            // m1 is free once the Hessian has been condensed.
+            dd.m1.reshape(nv, ny);
+            for r in 0..nv {
+                for c in 0..ny {
+                    let mut a = 0.0;
+                    for k in 0..nv {
+                        let aq = if c < nx {
+                            lq.a[(k, c)]
+                        } else {
+                            lq.b[(k, c - nx)]
+                        };
+                        a += dd.cross.at(r, k) * aq;
+                    }
+                    *dd.m1.at_mut(r, c) = a;
+                }
+                let mut b = 0.0;
+                for k in 0..nv {
+                    b += dd.cross.at(r, k) * lq.defect[k];
+                }
+                lq.lx[r] += b;
+            }
+            for i in 0..ny {
+                for j in 0..ny {
+                    let mut v = 0.0;
+                    if i < nv {
+                        v += dd.m1.at(i, j);
+                    }
+                    if j < nv {
+                        v += dd.m1.at(j, i);
+                    }
+                    if v == 0.0 {
+                        continue;
+                    }
+                    if i < nx && j < nx {
+                        lq.qxx[(i, j)] += v;
+                    } else if i < nx {
+                        lq.qxu[(i, j - nx)] += v;
+                    } else if j >= nx {
+                        lq.quu[(i - nx, j - nx)] += v;
+                    }
+                }
             }
         }
         // Switching constraint rows.
@@ -1247,5 +1320,150 @@ impl<R: RobotModel> StageModel<R> {
     /// Sets the barrier parameter (decreasing-barrier mode).
     pub fn set_barrier(&mut self, mu: f64) {
         self.barrier = mu;
+    }
+}
+
+impl<R: RobotModel> StageModel<R> {
+    /// Exact mode: adds to `dd.h` the Hessian in z of the multiplier terms of
+    /// the stage Lagrangian, νᵀE + ξᵀP + zᵀg + λ'ᵀc + λᵀc_prev, by central
+    /// second differences (q through ⊕). Only pairs that can be nonzero are
+    /// evaluated: u enters linearly everywhere, forces only with q.
+    #[allow(clippy::too_many_arguments)]
+    fn add_multiplier_curvature(
+        &self,
+        dd: &mut StageData<R::Data>,
+        l: &StageLayout,
+        g: &GridInfo,
+        cs: &ContactSequence,
+        prev: Option<&StageSolution>,
+        s: &StageSolution,
+        next: Option<&StageSolution>,
+    ) {
+        let nv = self.nv;
+        let (nz, ny) = (l.nz, l.ny);
+        let na = ny + nv.min(l.nw);
+        let class = |k: usize| {
+            if k < nv {
+                0 // q
+            } else if k < 2 * nv || (k >= ny && k < na) {
+                1 // v, a (δv)
+            } else if k >= na {
+                2 // f (Λ)
+            } else {
+                3 // u
+            }
+        };
+        let h = 5e-4;
+        for j in 0..nz {
+            for k in j..nz {
+                let (cj, ck) = (class(j), class(k));
+                let pair = match (cj.min(ck), cj.max(ck)) {
+                    (0, 0) | (0, 1) | (1, 1) | (0, 2) => true,
+                    _ => false,
+                };
+                if !pair {
+                    continue;
+                }
+                let mut acc = 0.0;
+                for (sj, sk, w) in [
+                    (1.0, 1.0, 1.0),
+                    (1.0, -1.0, -1.0),
+                    (-1.0, 1.0, -1.0),
+                    (-1.0, -1.0, 1.0),
+                ] {
+                    dd.hz[..nz].fill(0.0);
+                    dd.hz[j] += sj * h;
+                    dd.hz[k] += sk * h;
+                    acc += w * self.multiplier_terms(dd, l, g, cs, prev, s, next);
+                }
+                let v = acc / (4.0 * h * h);
+                *dd.h.at_mut(j, k) += v;
+                if k != j {
+                    *dd.h.at_mut(k, j) += v;
+                }
+            }
+        }
+    }
+
+    /// νᵀE + ξᵀP + zᵀg + λ'ᵀc + λᵀc_prev at z ⊕ `dd.hz`.
+    #[allow(clippy::too_many_arguments)]
+    fn multiplier_terms(
+        &self,
+        dd: &mut StageData<R::Data>,
+        l: &StageLayout,
+        g: &GridInfo,
+        cs: &ContactSequence,
+        prev: Option<&StageSolution>,
+        s: &StageSolution,
+        next: Option<&StageSolution>,
+    ) -> f64 {
+        let nv = self.nv;
+        self.robot.integrate(&s.q, &dd.hz[..nv], &mut dd.pq);
+        for j in 0..nv {
+            dd.pv[j] = s.v[j] + dd.hz[nv + j];
+        }
+        for j in 0..l.nu {
+            dd.pu[j] = s.u[j] + dd.hz[2 * nv + j];
+        }
+        for j in 0..l.nw {
+            dd.pw[j] = s.w[j] + dd.hz[l.ny + j];
+        }
+        let nxt = next.map(|n| (&n.q[..], &n.v[..]));
+        self.eval_point(dd, l, g, cs, nxt, 1);
+        let r = &dd.rp;
+        let mut f = 0.0;
+        for k in 0..l.nw {
+            f += s.nu_eq[k] * r[k];
+        }
+        for k in 0..l.ns {
+            f += s.xi[k] * r[l.row_p() + k];
+        }
+        for k in 0..l.n_ineq {
+            f += s.dual[k] * r[l.row_ineq() + k];
+        }
+        if let Some(n) = next.filter(|_| l.has_dyn) {
+            for k in 0..nv {
+                f += n.lam[k] * r[l.row_dyn() + k];
+            }
+        }
+        if let Some(p) = prev {
+            self.robot.difference(&dd.pq, &p.q, &mut dd.tmp_v);
+            for k in 0..nv {
+                f += s.lam[k] * dd.tmp_v[k];
+            }
+        }
+        f
+    }
+
+    /// C = ∂²(λ'_qᵀ(q ⊖ q'))/∂q∂q' by central differences.
+    fn cross_curvature(&self, dd: &mut StageData<R::Data>, s: &StageSolution, n: &StageSolution) {
+        let nv = self.nv;
+        let h = 5e-4;
+        dd.cross.reshape(nv, nv);
+        for j in 0..nv {
+            for k in 0..nv {
+                let mut acc = 0.0;
+                for (sj, sk, w) in [
+                    (1.0, 1.0, 1.0),
+                    (1.0, -1.0, -1.0),
+                    (-1.0, 1.0, -1.0),
+                    (-1.0, -1.0, 1.0),
+                ] {
+                    dd.tmp_v.fill(0.0);
+                    dd.tmp_v[j] = sj * h;
+                    self.robot.integrate(&s.q, &dd.tmp_v, &mut dd.qa);
+                    dd.tmp_v.fill(0.0);
+                    dd.tmp_v[k] = sk * h;
+                    self.robot.integrate(&n.q, &dd.tmp_v, &mut dd.qb);
+                    self.robot.difference(&dd.qb, &dd.qa, &mut dd.tmp_v);
+                    let mut f = 0.0;
+                    for x in 0..nv {
+                        f += n.lam[x] * dd.tmp_v[x];
+                    }
+                    acc += w * f;
+                }
+                *dd.cross.at_mut(j, k) = acc / (4.0 * h * h);
+            }
+        }
     }
 }

@@ -1,6 +1,8 @@
 //! Shared fixtures: the A1 from the repository URDF.
 #![allow(dead_code)]
 
+pub mod kkt;
+
 use kairos_ocp::contact::{ContactMask, ContactPhase, ContactSequence};
 use kairos_ocp::rbd_robot::RbdRobot;
 use kairos_ocp::robot::RobotModel;
