@@ -178,6 +178,29 @@ pub fn transpose_into(isa: Isa, dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
     }
 }
 
+/// `dst = src` column by column (faer's `copy_from` costs more than the copy at these sizes).
+#[track_caller]
+pub fn copy_into(dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
+    let mut dst = dst;
+    let (m, n) = (src.nrows(), src.ncols());
+    assert!(dst.nrows() == m && dst.ncols() == n, "copy_into dims");
+    if m == 0 || n == 0 {
+        return;
+    }
+    let s = raw(src);
+    assert!(
+        dst.row_stride() == 1 || m <= 1,
+        "kernels need unit row stride"
+    );
+    let ldd = (dst.col_stride() as usize).max(m);
+    let d = dst.rb_mut().as_ptr_mut();
+    for j in 0..n {
+        // SAFETY: column j of both views, m entries each; `dst` is borrowed mutably, so the
+        // two do not overlap.
+        unsafe { core::ptr::copy_nonoverlapping(s.ptr.add(j * s.ld), d.add(j * ldd), m) };
+    }
+}
+
 /// Copy the lower triangle onto the upper one.
 pub fn fill_upper(m: MatMut<'_, f64>) {
     let mut m = m;
@@ -201,23 +224,35 @@ pub fn fill_upper(m: MatMut<'_, f64>) {
 pub fn chol_lower(a: MatMut<'_, f64>) -> bool {
     let mut a = a;
     let n = a.nrows();
+    assert!(
+        a.ncols() == n && (a.row_stride() == 1 || n <= 1),
+        "chol_lower needs a square, unit-row-stride matrix"
+    );
+    if n == 0 {
+        return true;
+    }
+    let ld = (a.col_stride() as usize).max(n);
+    let p = a.rb_mut().as_ptr_mut();
+    // SAFETY: all indices < n inside the n × n view.
+    let at = |i: usize, j: usize| unsafe { p.add(i + j * ld) };
     for j in 0..n {
-        let mut d = a[(j, j)];
-        for p in 0..j {
-            d -= a[(j, p)] * a[(j, p)];
+        let mut d = unsafe { *at(j, j) };
+        for k in 0..j {
+            let x = unsafe { *at(j, k) };
+            d -= x * x;
         }
         if !(d > 0.0 && d.is_finite()) {
             return false;
         }
         let d = d.sqrt();
-        a[(j, j)] = d;
+        unsafe { *at(j, j) = d };
         let inv = 1.0 / d;
         for i in (j + 1)..n {
-            let mut s = a[(i, j)];
-            for p in 0..j {
-                s -= a[(i, p)] * a[(j, p)];
+            let mut s = unsafe { *at(i, j) };
+            for k in 0..j {
+                s -= unsafe { *at(i, k) * *at(j, k) };
             }
-            a[(i, j)] = s * inv;
+            unsafe { *at(i, j) = s * inv };
         }
     }
     true
@@ -372,37 +407,47 @@ mod avx512 {
                     *a = _mm512_maskz_loadu_pd(mk(v), base.add(j * ldx + 8 * v));
                 }
             };
+            // two accumulators per vector halve the FMA dependency chains
             let mut acc = [_mm512_setzero_pd(); MV];
             let mut y = [_mm512_setzero_pd(); MV];
+            let mut y2 = [_mm512_setzero_pd(); MV];
+            let fin = |i: usize, acc: &[__m512d; MV], acc2: &[__m512d; MV]| {
+                let d = _mm512_set1_pd(1.0 / lv(i, i));
+                for v in 0..MV {
+                    let r = _mm512_mul_pd(_mm512_add_pd(acc[v], acc2[v]), d);
+                    _mm512_mask_storeu_pd(base.add(i * ldx + 8 * v), mk(v), r);
+                }
+            };
+            // columns `ps` (ascending or descending) eliminated from column i: acc −= c_p·x_p
+            macro_rules! eliminate {
+                ($i:expr, $lcoef:expr, $ps:expr) => {{
+                    load($i, &mut acc);
+                    let mut acc2 = [_mm512_setzero_pd(); MV];
+                    let mut it = $ps;
+                    loop {
+                        let Some(p) = it.next() else { break };
+                        load(p, &mut y);
+                        let c = _mm512_set1_pd($lcoef(p));
+                        for v in 0..MV {
+                            acc[v] = _mm512_fnmadd_pd(c, y[v], acc[v]);
+                        }
+                        let Some(p2) = it.next() else { break };
+                        load(p2, &mut y2);
+                        let c2 = _mm512_set1_pd($lcoef(p2));
+                        for v in 0..MV {
+                            acc2[v] = _mm512_fnmadd_pd(c2, y2[v], acc2[v]);
+                        }
+                    }
+                    fin($i, &acc, &acc2);
+                }};
+            }
             // Y Lᵀ = X
             for i in 0..n {
-                load(i, &mut acc);
-                for p in 0..i {
-                    load(p, &mut y);
-                    let c = _mm512_set1_pd(lv(i, p));
-                    for v in 0..MV {
-                        acc[v] = _mm512_fnmadd_pd(c, y[v], acc[v]);
-                    }
-                }
-                let d = _mm512_set1_pd(1.0 / lv(i, i));
-                for (v, a) in acc.iter().enumerate() {
-                    _mm512_mask_storeu_pd(base.add(i * ldx + 8 * v), mk(v), _mm512_mul_pd(*a, d));
-                }
+                eliminate!(i, |p| lv(i, p), 0..i);
             }
             // Z L = Y
             for i in (0..n).rev() {
-                load(i, &mut acc);
-                for p in (i + 1)..n {
-                    load(p, &mut y);
-                    let c = _mm512_set1_pd(lv(p, i));
-                    for v in 0..MV {
-                        acc[v] = _mm512_fnmadd_pd(c, y[v], acc[v]);
-                    }
-                }
-                let d = _mm512_set1_pd(1.0 / lv(i, i));
-                for (v, a) in acc.iter().enumerate() {
-                    _mm512_mask_storeu_pd(base.add(i * ldx + 8 * v), mk(v), _mm512_mul_pd(*a, d));
-                }
+                eliminate!(i, |p| lv(p, i), (i + 1)..n);
             }
         }
     }
@@ -702,8 +747,77 @@ mod tests {
                 assert!(t.as_ref().col(m).norm_max() == 0.0);
             }
         }
+        let src = rnd(7, 5, 8);
+        let mut dst = Mat::<f64>::zeros(9, 6);
+        copy_into(dst.as_mut().submatrix_mut(1, 1, 7, 5), src.as_ref());
+        assert!((dst.as_ref().submatrix(1, 1, 7, 5) - &src).norm_max() == 0.0);
+        assert_eq!(
+            dst.as_ref().row(0).norm_max() + dst.as_ref().col(0).norm_max(),
+            0.0
+        );
         let mut bad = g.clone();
         bad[(4, 4)] = -100.0;
         assert!(!chol_lower(bad.as_mut()));
+    }
+}
+
+#[cfg(test)]
+mod speed {
+    use super::*;
+    use faer::Mat;
+
+    fn cpu() -> f64 {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: valid pointer; the clock id exists on Linux.
+        unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+        ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+    }
+
+    /// Throughput of the kernel shapes of one Riccati step (ignored study).
+    #[test]
+    #[ignore]
+    fn kernel_shapes_throughput() {
+        let isa = Isa::detect();
+        for (m, n, k, lower) in [
+            (48, 36, 36, false),
+            (36, 36, 36, true),
+            (36, 12, 36, false),
+            (12, 12, 36, true),
+            (36, 36, 12, true),
+        ] {
+            let a = Mat::<f64>::from_fn(m, k, |i, j| (i * 3 + j) as f64 * 1e-3);
+            let b = Mat::<f64>::from_fn(k, n, |i, j| (i + 2 * j) as f64 * 1e-3);
+            let mut c = Mat::<f64>::zeros(m, n);
+            let reps = 20000;
+            let mut best = f64::INFINITY;
+            for _ in 0..5 {
+                let t = cpu();
+                for _ in 0..reps {
+                    gemm(
+                        isa,
+                        c.as_mut(),
+                        Init::Acc,
+                        a.as_ref(),
+                        b.as_ref(),
+                        1e-9,
+                        lower,
+                    );
+                }
+                best = best.min((cpu() - t) / reps as f64);
+            }
+            let fl = if lower {
+                (m * n + m) as f64 / 2.0 * k as f64
+            } else {
+                (m * n * k) as f64
+            };
+            eprintln!(
+                "{m}x{n}x{k} lower={lower}: {:.3} µs, {:.1} GFMA/s",
+                best * 1e6,
+                fl / best * 1e-9
+            );
+        }
     }
 }

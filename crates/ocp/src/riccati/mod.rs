@@ -153,8 +153,6 @@ pub struct RiccatiFactor {
     pub mt: Col<f64>,
     /// Multiplier sensitivity to β.
     pub mb: Col<f64>,
-    /// Cholesky factor (lower) of `G`.
-    llt: Mat<f64>,
 }
 
 /// Switching-time policy of one event: `dt_e = dtsdxᵀ dx + dtsdc·dt_{e−1} + dts0`, with `dx` the
@@ -172,7 +170,8 @@ pub struct StoPolicy {
 }
 
 struct Work {
-    h: Mat<f64>,
+    /// `[H; G]`, `(nx+nu) × nu`; G's Cholesky factor replaces G in place.
+    hg: Mat<f64>,
     e: Mat<f64>,
     s: Mat<f64>,
     rx: Mat<f64>,
@@ -186,13 +185,12 @@ struct Work {
     /// `[pbs pf Φ′]`, `nx × 3`, and `[A B]ᵀ` times it.
     rhs: Mat<f64>,
     t3: Mat<f64>,
-    /// `Kᵀ` during its solve, `nx × nu`.
+    /// `[H; rhs rows]·G⁻¹` (`Kᵀ` and the `k T W` rows, negated), `(nx+3) × nu`.
     kt: Mat<f64>,
     /// `[k T W]`, `nu × 3`, their right-hand sides, and `H[k T W]`, `nx × 3`.
     ktw: Mat<f64>,
     /// Right-hand sides of `[k T W]` as rows (`3 × nu`) and their solution.
     rhsut: Mat<f64>,
-    kwt: Mat<f64>,
     /// Switching-constraint scratch: `Eᵀ` (`nc × nu`), `rxᵀ` and `Mᵀ` (`nx × nc`),
     /// `[r0 rd rb]` (`nc × 3`), its transpose, `[m mt mb]`.
     et: Mat<f64>,
@@ -246,6 +244,13 @@ fn dot(a: ColRef<'_, f64>, b: ColRef<'_, f64>) -> f64 {
 
 fn axpy(y: ColMut<'_, f64>, alpha: f64, x: ColRef<'_, f64>) {
     let mut y = y;
+    assert_eq!(y.nrows(), x.nrows());
+    if let (Some(ys), Some(xs)) = (y.rb_mut().try_as_col_major_mut(), x.try_as_col_major()) {
+        for (a, b) in ys.as_slice_mut().iter_mut().zip(xs.as_slice()) {
+            *a += alpha * b;
+        }
+        return;
+    }
     for i in 0..x.nrows() {
         y[i] += alpha * x[i];
     }
@@ -280,7 +285,6 @@ impl RiccatiSolver {
                 m: Col::zeros(nc),
                 mt: Col::zeros(nc),
                 mb: Col::zeros(nc),
-                llt: Mat::zeros(nu, nu),
             })
             .collect();
         let policies = (0..d.max_events)
@@ -292,7 +296,7 @@ impl RiccatiSolver {
             })
             .collect();
         let w = Work {
-            h: Mat::zeros(nx, nu),
+            hg: Mat::zeros(nx + nu, nu),
             e: Mat::zeros(nu, nc),
             s: Mat::zeros(nc, nc),
             rx: Mat::zeros(nc, nx),
@@ -302,10 +306,9 @@ impl RiccatiSolver {
             vout: Mat::zeros(nx, 2),
             rhs: Mat::zeros(nx, 3),
             t3: Mat::zeros(nx + nu, 3),
-            kt: Mat::zeros(nx, nu),
+            kt: Mat::zeros(nx + 3, nu),
             ktw: Mat::zeros(nu, 3),
             rhsut: Mat::zeros(3, nu),
-            kwt: Mat::zeros(3, nu),
             et: Mat::zeros(nc, nu),
             rxt: Mat::zeros(nx, nc),
             mtr: Mat::zeros(nx, nc),
@@ -620,7 +623,7 @@ fn transition(
     v: &mut Col<f64>,
     pol: Option<&mut StoPolicy>,
 ) -> bool {
-    out.P.copy_from(&vn.P);
+    kernels::copy_into(out.P.as_mut(), vn.P.as_ref());
     out.s.copy_from(&vn.s);
     zero_sto(out);
     if !sto_k {
@@ -687,10 +690,7 @@ fn gv(
 
 /// `y += x` on columns.
 fn add_to(y: ColMut<'_, f64>, x: ColRef<'_, f64>) {
-    let mut y = y;
-    for i in 0..x.nrows() {
-        y[i] += x[i];
-    }
+    axpy(y, 1.0, x);
 }
 
 /// Backward step of one non-terminal grid; `Some(status)` on failure.
@@ -804,24 +804,16 @@ fn step(
     if nu > 0 {
         // H = Qxu + AᵀP′B, G = Quu + BᵀP′B (lower), G = LLᵀ (substitution, not an explicit
         // inverse: G is ill-conditioned when P′ ≫ Quu)
-        let qxu = Init::From(g.qxu_act());
-        kernels::gemm(
-            isa,
-            w.h.as_mut().subcols_mut(0, nu),
-            qxu,
-            yt.subrows(0, nx),
-            b,
-            1.0,
-            false,
-        );
-        let mut l = f.llt.as_mut().submatrix_mut(0, 0, nu, nu);
-        let quu = Init::From(g.quu_act());
-        kernels::gemm(isa, l.rb_mut(), quu, yt.subrows(nx, nu), b, 1.0, true);
-        if !kernels::chol_lower(l.rb_mut()) {
+        // one m = nx+nu product into the stacked [H; G]
+        let mut hg = w.hg.as_mut().subcols_mut(0, nu);
+        kernels::copy_into(hg.rb_mut().subrows_mut(0, nx), g.qxu_act());
+        kernels::copy_into(hg.rb_mut().subrows_mut(nx, nu), g.quu_act());
+        kernels::gemm(isa, hg.rb_mut(), Init::Acc, yt, b, 1.0, false);
+        if !kernels::chol_lower(hg.rb_mut().subrows_mut(nx, nu)) {
             return Some(RiccatiStatus::HessianNotPd { grid });
         }
-        let l = f.llt.as_ref().submatrix(0, 0, nu, nu);
-        let h = w.h.as_ref().subcols(0, nu);
+        let l = w.hg.as_ref().submatrix(nx, 0, nu, nu);
+        let h = w.hg.as_ref().submatrix(0, 0, nx, nu);
         // [k T W] = −G⁻¹[lu + Bᵀpbs, hu + Bᵀpf, BᵀΦ′], solved as rows of their transpose
         let tb = t3.subrows(nx, nu);
         {
@@ -839,14 +831,20 @@ fn step(
                     r[(2, i)] = tb[(i, 2)];
                 }
             }
-            w.kwt
-                .as_mut()
-                .submatrix_mut(0, 0, ncol, nu)
-                .copy_from(r.rb().submatrix(0, 0, ncol, nu));
         }
-        kernels::chol_solve_right(isa, l, w.kwt.as_mut().submatrix_mut(0, 0, ncol, nu));
+        // one right-side solve for [Kᵀ; k T W rows]: [H; rhs rows]·G⁻¹ (the 3 extra rows ride in
+        // the masked lanes of the 36-row pass)
         {
-            let (kwt, rhs) = (w.kwt.as_ref(), w.rhsut.as_ref());
+            let mut x = w.kt.as_mut().subcols_mut(0, nu);
+            kernels::copy_into(x.rb_mut().subrows_mut(0, nx), h);
+            kernels::copy_into(
+                x.rb_mut().subrows_mut(nx, ncol),
+                w.rhsut.as_ref().submatrix(0, 0, ncol, nu),
+            );
+            kernels::chol_solve_right(isa, l, x.subrows_mut(0, nx + ncol));
+        }
+        {
+            let (kwt, rhs) = (w.kt.as_ref().subrows(nx, 3), w.rhsut.as_ref());
             let mut ktw = w.ktw.as_mut();
             for c in 0..ncol {
                 for i in 0..nu {
@@ -866,12 +864,9 @@ fn step(
                 f.v.chi -= rowdot(1, 2);
             }
         }
-        // Kᵀ = −H G⁻¹ by column operations, then K
-        let mut kt = w.kt.as_mut().subcols_mut(0, nu);
-        kt.copy_from(h);
-        kernels::chol_solve_right(isa, l, kt.rb_mut());
+        // K = −(H G⁻¹)ᵀ
         let mut kk = f.K.as_mut().subrows_mut(0, nu);
-        kernels::transpose_into(isa, kk.rb_mut(), kt.rb());
+        kernels::transpose_into(isa, kk.rb_mut(), w.kt.as_ref().submatrix(0, 0, nx, nu));
         kk *= faer::Scale(-1.0);
         // P += H K (lower); [s Ψ Φ] += H [k T W]
         kernels::gemm(
@@ -909,7 +904,8 @@ fn step(
                 .copy_from(w.ktw.col(2).subrows(0, nu));
         }
     }
-    let l = f.llt.as_ref().submatrix(0, 0, nu, nu);
+    // Cholesky factor of G (lower), stacked under H
+    let l = w.hg.as_ref().submatrix(nx, 0, nu, nu);
     if nc > 0 {
         let d = g.phiu_act();
         // Eᵀ = D G⁻¹ (rows), E = G⁻¹Dᵀ, S = D E
