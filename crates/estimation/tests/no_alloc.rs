@@ -52,22 +52,39 @@ fn ticks_do_not_allocate() {
     }
     assert_eq!(ALLOCS.load(Ordering::Relaxed) - before, 0);
 
-    let mut est = Estimator::new(EstimatorSettings::default(), A1Legs::default()).unwrap();
-    let s = LowStateSample {
+    // Static stance (torques carrying 33.7 N per foot): calibration, then the standing lock;
+    // at the end a few saturated samples.
+    let legs = A1Legs::default();
+    let q_leg = [0.0, 0.9, -1.8];
+    let mut s = LowStateSample {
         accel: [0.0, 0.0, 9.81],
-        q: [
-            0.0, 0.9, -1.8, 0.0, 0.9, -1.8, 0.0, 0.9, -1.8, 0.0, 0.9, -1.8,
-        ],
         ..Default::default()
     };
+    for j in 0..4 {
+        use kairos_estimation::LegKinematics;
+        let (_, jac) = legs.foot(j, q_leg);
+        let tau = legs.gravity_torque(j, q_leg, V3::new(0.0, 0.0, -9.81))
+            - jac.t() * V3::new(0.0, 0.0, 33.7);
+        for i in 0..3 {
+            s.q[3 * j + i] = q_leg[i];
+            s.tau[3 * j + i] = tau[i];
+        }
+    }
+    let mut est = Estimator::new(EstimatorSettings::default(), legs).unwrap();
     est.step(&s, None);
     let before = ALLOCS.load(Ordering::Relaxed);
-    for k in 0..2000 {
-        let s = LowStateSample {
+    let mut standing = 0;
+    for k in 1..3000 {
+        let mut s = LowStateSample {
             stamp: k as f64 * 1e-3,
             ..s
         };
-        est.step(&s, None);
+        if k >= 2900 && k % 20 == 0 {
+            s.accel[2] = 200.0;
+        }
+        standing += est.step(&s, None).standing as usize;
     }
     assert_eq!(ALLOCS.load(Ordering::Relaxed) - before, 0);
+    assert!(standing > 1000, "standing lock ran on {standing} ticks");
+    assert!(est.output().accel_saturated > 0);
 }
