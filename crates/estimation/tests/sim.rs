@@ -315,6 +315,10 @@ fn jump_profile() {
 struct JumpStats {
     flights: usize,
     latencies: Vec<f64>,
+    /// Lift-off event time minus the true lift-off (first force-free sample), per leg and jump.
+    liftoff_latencies: Vec<f64>,
+    /// Lift-off events more than 50 ms from any true lift-off.
+    stance_liftoffs: usize,
     false_td: usize,
     vel_rmse: f64,
     worst_height: f64,
@@ -359,6 +363,9 @@ fn jump_run(seed: u64, noise_scale: f64, tau_scale: f64) -> JumpStats {
     let mut in_flight = false;
     let mut true_td: [Option<f64>; 4] = [None; 4];
     let mut pending = [false; 4];
+    let mut was_touching = [true; 4];
+    let mut true_lo: [Vec<f64>; 4] = Default::default();
+    let mut event_lo: [Vec<f64>; 4] = Default::default();
     for k in 0..9500 {
         let t = 0.5 + (k + 1) as f64 * 1e-3;
         let t0 = starts
@@ -387,6 +394,13 @@ fn jump_run(seed: u64, noise_scale: f64, tau_scale: f64) -> JumpStats {
             }
         }
         for j in 0..4 {
+            if was_touching[j] && !touching[j] {
+                true_lo[j].push(s.stamp);
+            }
+            was_touching[j] = touching[j];
+            if let LegEvent::LiftOff { .. } = out.leg_events[j] {
+                event_lo[j].push(s.stamp);
+            }
             if pending[j] && touching[j] && true_td[j].is_none() {
                 true_td[j] = Some(s.stamp);
             }
@@ -439,9 +453,27 @@ fn jump_run(seed: u64, noise_scale: f64, tau_scale: f64) -> JumpStats {
         }
     }
     latencies.sort_by(f64::total_cmp);
+    // Each reported lift-off against the nearest true one (negative = before the force is 0).
+    let mut liftoff_latencies: Vec<f64> = (0..4)
+        .flat_map(|j| {
+            let tl = &true_lo[j];
+            event_lo[j].iter().map(move |&e| {
+                tl.iter()
+                    .map(|&t| e - t)
+                    .min_by(|a, b| a.abs().total_cmp(&b.abs()))
+                    .unwrap_or(f64::INFINITY)
+            })
+        })
+        .collect();
+    liftoff_latencies.sort_by(f64::total_cmp);
+    // Lift-offs far from any true one: a lightly loaded stance foot (~12 N) dipping under f_off.
+    let stance_liftoffs = liftoff_latencies.iter().filter(|l| l.abs() > 0.05).count();
+    liftoff_latencies.retain(|l| l.abs() <= 0.05);
     JumpStats {
+        stance_liftoffs,
         flights,
         latencies,
+        liftoff_latencies,
         false_td,
         vel_rmse: err.vel_rmse(),
         worst_height,
@@ -460,8 +492,9 @@ impl JumpStats {
 fn scripted_jumps() {
     let r = jump_run(23, 1.0, 1.0);
     let (median, max) = r.median_max();
+    let lo = &r.liftoff_latencies;
     println!(
-        "jumps: flights {}, touch-downs {} latency median {:.1} ms max {:.1} ms, false {}, vel RMSE {:.4} m/s, max height error {:.4} m",
+        "jumps: flights {}, touch-downs {} latency median {:.1} ms max {:.1} ms, false {}, vel RMSE {:.4} m/s, max height error {:.4} m; lift-offs {} latency median {:.1} ms max |{:.1}| ms, {} more in stance",
         r.flights,
         r.latencies.len(),
         median * 1e3,
@@ -469,6 +502,15 @@ fn scripted_jumps() {
         r.false_td,
         r.vel_rmse,
         r.worst_height,
+        lo.len(),
+        lo.get(lo.len() / 2).copied().unwrap_or(f64::NAN) * 1e3,
+        lo.iter().fold(0f64, |m, l| m.max(l.abs())) * 1e3,
+        r.stance_liftoffs,
+    );
+    assert_eq!(lo.len(), 12, "every lift-off of every jump");
+    assert!(
+        lo.iter().all(|l| l.abs() <= 0.015),
+        "lift-off latencies {lo:?}"
     );
     assert_eq!(r.flights, 3);
     assert_eq!(r.latencies.len(), 12, "every leg of every landing detected");
