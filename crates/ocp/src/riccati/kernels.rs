@@ -180,7 +180,7 @@ pub fn transpose_into(isa: Isa, dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
 
 /// `dst = src` column by column (faer's `copy_from` costs more than the copy at these sizes).
 #[track_caller]
-pub fn copy_into(dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
+pub fn copy_into(isa: Isa, dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
     let mut dst = dst;
     let (m, n) = (src.nrows(), src.ncols());
     assert!(dst.nrows() == m && dst.ncols() == n, "copy_into dims");
@@ -194,6 +194,13 @@ pub fn copy_into(dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
     );
     let ldd = (dst.col_stride() as usize).max(m);
     let d = dst.rb_mut().as_ptr_mut();
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: AVX-512F detected; extents checked above.
+        unsafe { avx512::copy(m, n, s, d, ldd) };
+        return;
+    }
+    let _ = isa;
     for j in 0..n {
         // SAFETY: column j of both views, m entries each; `dst` is borrowed mutably, so the
         // two do not overlap.
@@ -448,6 +455,24 @@ mod avx512 {
             // Z L = Y
             for i in (0..n).rev() {
                 eliminate!(i, |p| lv(p, i), (i + 1)..n);
+            }
+        }
+    }
+
+    /// Column copy with masked vector moves (short columns: no memcpy call).
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn copy(m: usize, n: usize, s: Raw, d: *mut f64, ldd: usize) {
+        // SAFETY: rows < m (masked), columns < n of both extents.
+        unsafe {
+            for j in 0..n {
+                let (sj, dj) = (s.ptr.add(j * s.ld), d.add(j * ldd));
+                let mut i = 0;
+                while i < m {
+                    let r = (m - i).min(8);
+                    let mk: __mmask8 = if r == 8 { 0xff } else { (1u8 << r) - 1 };
+                    _mm512_mask_storeu_pd(dj.add(i), mk, _mm512_maskz_loadu_pd(mk, sj.add(i)));
+                    i += 8;
+                }
             }
         }
     }
@@ -749,7 +774,9 @@ mod tests {
         }
         let src = rnd(7, 5, 8);
         let mut dst = Mat::<f64>::zeros(9, 6);
-        copy_into(dst.as_mut().submatrix_mut(1, 1, 7, 5), src.as_ref());
+        for isa in [Isa::detect(), Isa::Portable] {
+            copy_into(isa, dst.as_mut().submatrix_mut(1, 1, 7, 5), src.as_ref());
+        }
         assert!((dst.as_ref().submatrix(1, 1, 7, 5) - &src).norm_max() == 0.0);
         assert_eq!(
             dst.as_ref().row(0).norm_max() + dst.as_ref().col(0).norm_max(),

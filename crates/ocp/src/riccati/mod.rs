@@ -424,6 +424,7 @@ impl RiccatiSolver {
                     &mut self.vm,
                     &mut self.vtmp,
                     pol,
+                    self.isa,
                 );
                 if end_opt {
                     self.policies[k1].grid = i + 1;
@@ -451,6 +452,7 @@ impl RiccatiSolver {
                 &mut self.vm,
                 &mut self.vtmp,
                 Some(&mut self.policies[0]),
+                self.isa,
             );
             self.policies[0].grid = 0;
             capped += c as usize;
@@ -622,8 +624,9 @@ fn transition(
     out: &mut ValueFn,
     v: &mut Col<f64>,
     pol: Option<&mut StoPolicy>,
+    isa: Isa,
 ) -> bool {
-    kernels::copy_into(out.P.as_mut(), vn.P.as_ref());
+    kernels::copy_into(isa, out.P.as_mut(), vn.P.as_ref());
     out.s.copy_from(&vn.s);
     zero_sto(out);
     if !sto_k {
@@ -806,8 +809,8 @@ fn step(
         // inverse: G is ill-conditioned when P′ ≫ Quu)
         // one m = nx+nu product into the stacked [H; G]
         let mut hg = w.hg.as_mut().subcols_mut(0, nu);
-        kernels::copy_into(hg.rb_mut().subrows_mut(0, nx), g.qxu_act());
-        kernels::copy_into(hg.rb_mut().subrows_mut(nx, nu), g.quu_act());
+        kernels::copy_into(isa, hg.rb_mut().subrows_mut(0, nx), g.qxu_act());
+        kernels::copy_into(isa, hg.rb_mut().subrows_mut(nx, nu), g.quu_act());
         kernels::gemm(isa, hg.rb_mut(), Init::Acc, yt, b, 1.0, false);
         if !kernels::chol_lower(hg.rb_mut().subrows_mut(nx, nu)) {
             return Some(RiccatiStatus::HessianNotPd { grid });
@@ -836,8 +839,9 @@ fn step(
         // the masked lanes of the 36-row pass)
         {
             let mut x = w.kt.as_mut().subcols_mut(0, nu);
-            kernels::copy_into(x.rb_mut().subrows_mut(0, nx), h);
+            kernels::copy_into(isa, x.rb_mut().subrows_mut(0, nx), h);
             kernels::copy_into(
+                isa,
                 x.rb_mut().subrows_mut(nx, ncol),
                 w.rhsut.as_ref().submatrix(0, 0, ncol, nu),
             );
