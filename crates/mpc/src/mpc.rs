@@ -331,8 +331,9 @@ impl JumpMpc {
             *cs = ContactSequence::new(4, ground, 2 * self.settings.max_jumps as usize)?;
         }
         cs.set_positions(0, &feet);
-        let mut stance = JumpTarget::from_stance(&q[..3], &q[3..7], &feet);
-        stance.base[2] = self.nominal_height();
+        // Height reference = the measured one (the feet frames sit a sphere radius
+        // above the floor in the simulator; the model's nominal stand does not know).
+        let stance = JumpTarget::from_stance(&q[..3], &q[3..7], &feet);
         self.stance = stance;
         self.set_reference(&stance, false);
         self.solver.mpc_discretize(t)?;
@@ -388,7 +389,7 @@ impl JumpMpc {
         let (q0, v0) = (self.last_q.clone(), self.last_v.clone());
         let feet = self.measured_feet(&q0);
         let mut start = JumpTarget::from_stance(&q0[..3], &q0[3..7], &feet);
-        start.base[2] = self.nominal_height();
+        start.base[2] = self.stance.base[2];
         plan_jumps(&start, pattern, &mut self.targets);
         self.plan.start(t, self.settings.horizon, pattern);
         self.save_previous();

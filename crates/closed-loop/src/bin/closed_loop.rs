@@ -1,0 +1,107 @@
+//! `kairos-closed-loop`: one closed-loop run of the jump MPC on the MuJoCo A1,
+//! writing `log.csv` and PNG plots to the output directory.
+
+use clap::{Parser, ValueEnum};
+use kairos_closed_loop::{RunSettings, judge, run_logged};
+use kairos_mpc::JumpPattern;
+use std::path::PathBuf;
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+enum Kind {
+    Stand,
+    Forward,
+    Lateral,
+    Back,
+    Yaw,
+}
+
+#[derive(Parser, Debug)]
+#[command(about = "Closed-loop jump MPC on the MuJoCo A1 (lockstep, 1 kHz physics, 400 Hz MPC)")]
+struct Args {
+    /// Jump type.
+    #[arg(long, value_enum, default_value = "forward")]
+    jump: Kind,
+    /// Jump length in metres (default per type: forward 0.6, lateral 0.4, back 0.3, yaw 0.1 forward).
+    #[arg(long)]
+    length: Option<f64>,
+    /// Yaw rotation in degrees (yaw jumps; default 30).
+    #[arg(long, default_value_t = 30.0)]
+    yaw: f64,
+    /// Successive jumps.
+    #[arg(long, default_value_t = 1)]
+    count: u32,
+    /// Switching-time optimization on/off.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    sto: bool,
+    /// Simulated time (s).
+    #[arg(long, default_value_t = 2.5)]
+    duration: f64,
+    /// Time of the jump request (s).
+    #[arg(long, default_value_t = 0.1)]
+    jump_at: f64,
+    /// Initial guess: lift-off and touch-down after the request (s), e.g. 0.35,0.65.
+    #[arg(long, value_delimiter = ',', num_args = 2)]
+    guess: Option<Vec<f64>>,
+    /// Threads of the stage-parallel evaluation.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Output directory.
+    #[arg(long, default_value = "out/closed-loop")]
+    out: PathBuf,
+}
+
+fn main() {
+    let a = Args::parse();
+    let mut rs = RunSettings {
+        duration: a.duration,
+        jump_at: a.jump_at,
+        ..Default::default()
+    };
+    rs.mpc.n_threads = a.threads;
+    let mut p = match a.jump {
+        Kind::Stand => None,
+        Kind::Forward => Some(JumpPattern::forward(a.length.unwrap_or(0.6))),
+        Kind::Lateral => Some(JumpPattern::lateral(a.length.unwrap_or(0.4))),
+        Kind::Back => Some(JumpPattern::back(a.length.unwrap_or(0.3))),
+        Kind::Yaw => Some(JumpPattern::rotation(
+            a.length.unwrap_or(0.1),
+            a.yaw.to_radians(),
+        )),
+    };
+    if let Some(p) = &mut p {
+        p.count = a.count;
+        p.sto = a.sto;
+    }
+    rs.jump = p;
+    rs.guess = a.guess.map(|g| (g[0], g[1]));
+    std::fs::create_dir_all(&a.out).expect("create the output directory");
+    let t0 = std::time::Instant::now();
+    let (log, err) = run_logged(&rs);
+    if let Some(e) = &err {
+        eprintln!("run failed: {e}");
+    }
+    log.write_csv(&a.out.join("log.csv"))
+        .expect("write log.csv");
+    if let Err(e) = log.plots(&a.out) {
+        eprintln!("plots: {e}");
+    }
+    let end = log.records.last().unwrap();
+    println!(
+        "simulated {:.2} s in {:.1} s wall; final base ({:.3}, {:.3}, {:.3}); update p50 {:.3} ms p99 {:.3} ms",
+        end.t,
+        t0.elapsed().as_secs_f64(),
+        end.q[0],
+        end.q[1],
+        end.q[2],
+        log.solve_time_percentile(0.5) * 1e3,
+        log.solve_time_percentile(0.99) * 1e3
+    );
+    if rs.jump.is_some() {
+        let o = judge(&log, 1.0, 0.1);
+        println!("{o:?}");
+    }
+    println!("wrote {}", a.out.display());
+    if err.is_some() {
+        std::process::exit(1);
+    }
+}

@@ -1,0 +1,213 @@
+//! In-process closed loop: the jump MPC on the MuJoCo A1 in lockstep (physics
+//! 1 kHz, MPC 400 Hz, state from the simulator's ground truth, one-sample
+//! feedback delay as in the paper and robotoc's simulation).
+
+pub mod log;
+
+use kairos_mpc::{JumpMpc, JumpPattern, MpcError, MpcPhase, MpcSettings, Policy};
+use kairos_sim::{MotorCommand, MotorMode, NJ, Sim, SimSettings, StepStatus};
+
+pub use log::{Record, RunLog};
+
+#[derive(Debug, thiserror::Error)]
+pub enum LoopError {
+    #[error("simulator: {0}")]
+    Sim(#[from] kairos_sim::SimError),
+    #[error("model: {0}")]
+    Model(#[from] kairos_rbd::UrdfError),
+    #[error("mpc at t = {t}: {source}")]
+    Mpc { t: f64, source: MpcError },
+    #[error("simulation diverged at t = {t}")]
+    Diverged { t: f64 },
+}
+
+/// One closed-loop run.
+#[derive(Clone, Debug)]
+pub struct RunSettings {
+    pub mpc: MpcSettings,
+    pub sim: SimSettings,
+    /// Simulated time (s).
+    pub duration: f64,
+    /// Jump request (None: stand only) and the time it is made.
+    pub jump: Option<JumpPattern>,
+    pub jump_at: f64,
+    /// Apply the policy of the previous sample (paper/robotoc: true).
+    pub feedback_delay: bool,
+    /// Overrides of the first lift-off / touch-down guesses relative to the
+    /// request time (the study's grid); None = the pattern's times.
+    pub guess: Option<(f64, f64)>,
+}
+
+impl Default for RunSettings {
+    fn default() -> Self {
+        Self {
+            mpc: MpcSettings::default(),
+            sim: SimSettings::default(),
+            duration: 2.0,
+            jump: None,
+            jump_at: 0.1,
+            feedback_delay: true,
+            guess: None,
+        }
+    }
+}
+
+/// Pattern whose first lift-off is `lift` and touch-down `td` after the request
+/// (robotoc places them at T − ground − flying and T − ground).
+pub fn pattern_with_guess(p: &JumpPattern, horizon: f64, lift: f64, td: f64) -> JumpPattern {
+    let mut q = p.clone();
+    q.flying_time = td - lift;
+    q.ground_time = horizon - td;
+    q.min_flying_time = q.min_flying_time.min(q.flying_time);
+    q.min_ground_time = q.min_ground_time.min(q.ground_time);
+    q
+}
+
+fn command(p: &Policy) -> MotorCommand {
+    MotorCommand {
+        mode: [MotorMode::Servo; NJ],
+        q: p.q_des,
+        dq: p.dq_des,
+        kp: p.kp,
+        kd: p.kd,
+        tau: p.tau_ff,
+    }
+}
+
+/// Runs the loop; the log has one record per MPC sample. A failure mid-run
+/// still returns the log so far, with the error.
+pub fn run(rs: &RunSettings) -> Result<RunLog, LoopError> {
+    let mut log = RunLog::new(rs);
+    match run_into(rs, &mut log) {
+        Ok(()) => Ok(log),
+        Err(e) => {
+            log.error = Some(e.to_string());
+            Err(e)
+        }
+    }
+}
+
+/// Like [`run`], keeping the partial log on failure.
+pub fn run_logged(rs: &RunSettings) -> (RunLog, Option<LoopError>) {
+    let mut log = RunLog::new(rs);
+    match run_into(rs, &mut log) {
+        Ok(()) => (log, None),
+        Err(e) => {
+            log.error = Some(e.to_string());
+            (log, Some(e))
+        }
+    }
+}
+
+fn run_into(rs: &RunSettings, log: &mut RunLog) -> Result<(), LoopError> {
+    let model =
+        kairos_rbd::Model::from_urdf_file(Sim::a1_urdf_path(), kairos_rbd::RootJoint::FreeFlyer)?;
+    let mut mpc =
+        JumpMpc::new(model, rs.mpc.clone()).map_err(|e| LoopError::Mpc { t: 0.0, source: e })?;
+    let mut sim = Sim::a1(rs.sim.clone())?;
+    sim.reset_on_floor(&rs.mpc.stand_joints, 0.0);
+    let dt = rs.mpc.sample_period;
+    let h = sim.timestep();
+    let st = sim.state();
+    mpc.init(st.t, &st.q, &st.v)
+        .map_err(|e| LoopError::Mpc { t: st.t, source: e })?;
+    let mut applied = *mpc.policy();
+    let n_samples = (rs.duration / dt).round() as usize;
+    let mut requested = rs.jump.is_none();
+    let mut phys_steps = 0usize;
+    for k in 0..n_samples {
+        let st = sim.state();
+        let t = st.t;
+        if !requested && t + 1e-9 >= rs.jump_at {
+            let mut p = rs.jump.clone().unwrap();
+            if let Some((lift, td)) = rs.guess {
+                p = pattern_with_guess(&p, rs.mpc.horizon, lift, td);
+            }
+            mpc.request_jump(t, &p)
+                .map_err(|e| LoopError::Mpc { t, source: e })?;
+            log.targets = mpc.targets().to_vec();
+            log.request_time = t;
+            requested = true;
+        }
+        let fresh = match mpc.update(t, &st.q, &st.v) {
+            Ok(p) => *p,
+            Err(e) => return Err(LoopError::Mpc { t, source: e }),
+        };
+        if !rs.feedback_delay {
+            applied = fresh;
+        }
+        sim.set_command(&command(&applied));
+        let forces = sim.foot_forces();
+        log.push(t, &st.q, &st.v, mpc.info(), &forces);
+        applied = fresh;
+        // Physics at 1 kHz up to the next MPC sample (2 or 3 steps: 2.5 ms).
+        let target = ((k + 1) as f64 * dt / h).round() as usize;
+        let n = target - phys_steps;
+        phys_steps = target;
+        if let StepStatus::Diverged { .. } = sim.step(n) {
+            return Err(LoopError::Diverged { t });
+        }
+    }
+    Ok(())
+}
+
+/// Outcome of a jump run by the criteria.
+#[derive(Clone, Debug, PartialEq)]
+pub struct JumpOutcome {
+    pub landed: bool,
+    pub touchdown_time: f64,
+    /// Base displacement from the request to the end, in the start yaw frame.
+    pub travel: [f64; 2],
+    pub yaw_change: f64,
+    /// Landing error: final base xy vs. the planned target base xy.
+    pub landing_error: f64,
+    pub min_height_after: f64,
+    pub max_tilt_after_deg: f64,
+    pub success: bool,
+}
+
+/// Success = touched down, base above 0.15 m and roll/pitch below 30° for the
+/// `hold` seconds after the touch-down, landing point within `tol` of the target.
+pub fn judge(log: &RunLog, hold: f64, tol: f64) -> JumpOutcome {
+    let r = &log.records;
+    let i0 = r.iter().position(|x| x.t >= log.request_time).unwrap_or(0);
+    // Touch-down: the first sample after the last flight phase in the MPC plan.
+    let td = r
+        .iter()
+        .rposition(|x| matches!(x.phase, MpcPhase::Jumping { phase: 1, .. }))
+        .map(|i| (i + 1).min(r.len() - 1));
+    let (landed, itd) = match td {
+        Some(i) => (true, i),
+        None => (false, r.len() - 1),
+    };
+    let t_td = r[itd].t;
+    let after: Vec<&Record> = r
+        .iter()
+        .filter(|x| x.t >= t_td && x.t <= t_td + hold)
+        .collect();
+    let min_h = after.iter().map(|x| x.q[2]).fold(f64::INFINITY, f64::min);
+    let tilt = after.iter().map(|x| x.tilt_deg()).fold(0.0, f64::max);
+    let end = r.last().unwrap();
+    let start = &r[i0];
+    let yaw0 = start.yaw();
+    let (dx, dy) = (end.q[0] - start.q[0], end.q[1] - start.q[1]);
+    let (s, c) = yaw0.sin_cos();
+    let travel = [c * dx + s * dy, -s * dx + c * dy];
+    let landing_error = log
+        .targets
+        .last()
+        .map(|tg| (end.q[0] - tg.base[0]).hypot(end.q[1] - tg.base[1]))
+        .unwrap_or(f64::NAN);
+    let long_enough = end.t >= t_td + hold - 1e-9;
+    let success = landed && long_enough && min_h > 0.15 && tilt < 30.0 && landing_error <= tol;
+    JumpOutcome {
+        landed,
+        touchdown_time: t_td,
+        travel,
+        yaw_change: end.yaw() - yaw0,
+        landing_error,
+        min_height_after: min_h,
+        max_tilt_after_deg: tilt,
+        success,
+    }
+}

@@ -1,0 +1,216 @@
+//! The jump MPC on the A1 model: standing solve, update, policy, errors, no allocation.
+
+use kairos_mpc::{JumpMpc, JumpPattern, MpcError, MpcPhase, MpcSettings};
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+struct Counting;
+static COUNT: AtomicUsize = AtomicUsize::new(0);
+static ON: AtomicBool = AtomicBool::new(false);
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        if ON.load(Ordering::Relaxed) {
+            COUNT.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        if ON.load(Ordering::Relaxed) {
+            COUNT.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+const URDF: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/a1/a1.urdf");
+
+fn model() -> kairos_rbd::Model {
+    kairos_rbd::Model::from_urdf_file(URDF, kairos_rbd::RootJoint::FreeFlyer).unwrap()
+}
+
+fn settings() -> MpcSettings {
+    MpcSettings {
+        init_iterations: 10,
+        ..Default::default()
+    }
+}
+
+/// Standing configuration with the feet frames on z = 0.02 (sphere radius).
+fn stand_q(mpc: &JumpMpc) -> Vec<f64> {
+    let mut q = mpc.q_ref().to_vec();
+    q[2] += 0.02;
+    q
+}
+
+#[test]
+fn standing_update_policy_and_gains() {
+    let mut mpc = JumpMpc::new(model(), settings()).unwrap();
+    let q = stand_q(&mpc);
+    let v = vec![0.0; 18];
+    mpc.init(0.0, &q, &v).unwrap();
+    assert_eq!(mpc.info().phase, MpcPhase::Standing);
+    let mut t = 0.0;
+    for _ in 0..3 {
+        t += 0.0025;
+        mpc.update(t, &q, &v).unwrap();
+    }
+    let info = *mpc.info();
+    assert_eq!(info.iterations, 2);
+    assert!(info.kkt_error.is_finite());
+    assert_eq!(info.n_switching_times, 0);
+    let p = *mpc.policy();
+    // Feed-forward torques hold the weight: thighs and calves carry load, |tau| within limits.
+    assert!(p.tau_ff.iter().all(|x| x.is_finite() && x.abs() < 33.5));
+    assert!(
+        p.tau_ff.iter().map(|x| x.abs()).sum::<f64>() > 1.0,
+        "{:?}",
+        p.tau_ff
+    );
+    // q_des is the solution's grid-0 joint configuration.
+    let s0 = mpc.solver().solution(0);
+    for j in 0..12 {
+        assert_eq!(p.q_des[j], s0.q[7 + j]);
+        assert_eq!(p.dq_des[j], s0.v[6 + j]);
+        assert_eq!(p.tau_ff[j], s0.u[j]);
+    }
+    // Gains are the (clamped) negative diagonal joint blocks of the grid-0 Riccati gain.
+    let k = &mpc.solver().mpc_riccati_factors()[0].K;
+    let s = mpc.settings();
+    for j in 0..12 {
+        assert_eq!(p.kp[j], (-k[(j, 6 + j)]).clamp(0.0, s.kp_max), "kp {j}");
+        assert_eq!(
+            p.kd[j],
+            (-k[(j, 18 + 6 + j)]).clamp(0.0, s.kd_max),
+            "kd {j}"
+        );
+    }
+    assert!(
+        p.kp.iter().any(|&g| g > 0.0),
+        "some position feedback: {:?}",
+        p.kp
+    );
+}
+
+#[test]
+fn nan_state_is_refused_with_the_element_named() {
+    let mut mpc = JumpMpc::new(model(), settings()).unwrap();
+    let q = stand_q(&mpc);
+    let v = vec![0.0; 18];
+    assert!(matches!(
+        mpc.update(0.0, &q, &v),
+        Err(MpcError::NotInitialized)
+    ));
+    mpc.init(0.0, &q, &v).unwrap();
+    let mut bad = v.clone();
+    bad[7] = f64::NAN;
+    match mpc.update(0.0025, &q, &bad) {
+        Err(MpcError::BadState {
+            what: "v",
+            index: 7,
+            ..
+        }) => {}
+        other => panic!("expected BadState, got {other:?}"),
+    }
+    let mut badq = q.clone();
+    badq[3] = f64::INFINITY;
+    assert!(matches!(
+        mpc.update(0.0025, &badq, &v),
+        Err(MpcError::BadState {
+            what: "q",
+            index: 3,
+            ..
+        })
+    ));
+    assert!(matches!(
+        mpc.update(0.0025, &q[..5], &v),
+        Err(MpcError::StateLength { .. })
+    ));
+    assert!(matches!(
+        mpc.update(-1.0, &q, &v),
+        Err(MpcError::BadTime { .. })
+    ));
+    // Still usable afterwards.
+    mpc.update(0.0025, &q, &v).unwrap();
+}
+
+#[test]
+fn jump_request_plans_events_and_pops_them() {
+    let mut mpc = JumpMpc::new(model(), settings()).unwrap();
+    let q = stand_q(&mpc);
+    let v = vec![0.0; 18];
+    mpc.init(0.0, &q, &v).unwrap();
+    assert!(
+        mpc.request_jump(
+            0.0,
+            &JumpPattern {
+                count: 0,
+                ..Default::default()
+            }
+        )
+        .is_err()
+    );
+    mpc.request_jump(0.0, &JumpPattern::forward(0.6)).unwrap();
+    let info = *mpc.info();
+    assert_eq!(info.n_switching_times, 2);
+    assert!((info.switching_times[0] - 0.2).abs() < 1e-12);
+    assert!((info.switching_times[1] - 0.5).abs() < 1e-12);
+    assert_eq!(
+        info.phase,
+        MpcPhase::Jumping {
+            jump_index: 0,
+            phase: 0
+        }
+    );
+    assert!(matches!(
+        mpc.request_jump(0.0, &JumpPattern::default()),
+        Err(MpcError::Busy(_))
+    ));
+    let tg = mpc.targets()[0];
+    assert!((tg.base[0] - q[0] - 0.6).abs() < 1e-9);
+    // The OCP has a lift and an impact in the horizon.
+    assert_eq!(mpc.solver().grids().n_events(), 2);
+    // Past the lift-off time (open loop: the measured state is kept) the event pops.
+    mpc.update(0.1999, &q, &v).unwrap();
+    assert_eq!(
+        mpc.info().phase,
+        MpcPhase::Jumping {
+            jump_index: 0,
+            phase: 1
+        }
+    );
+    assert_eq!(mpc.solver().contact_sequence().n_events(), 1);
+    // Dwell bounds: phase 0 one sample, then the landing phase grown by the elapsed time.
+    let d = mpc.min_dwell_times();
+    assert_eq!(d.len(), 2);
+    assert_eq!(d[0], 0.0025);
+    assert!((d[1] - (0.2 + 0.1999)).abs() < 1e-9, "{d:?}");
+}
+
+#[test]
+fn update_allocates_nothing_after_warm_up() {
+    let mut mpc = JumpMpc::new(model(), settings()).unwrap();
+    let q = stand_q(&mpc);
+    let v = vec![0.0; 18];
+    mpc.init(0.0, &q, &v).unwrap();
+    mpc.request_jump(0.0, &JumpPattern::forward(0.6)).unwrap();
+    let mut t = 0.0;
+    for _ in 0..3 {
+        t += 0.0025;
+        mpc.update(t, &q, &v).unwrap();
+    }
+    COUNT.store(0, Ordering::Relaxed);
+    ON.store(true, Ordering::Relaxed);
+    for _ in 0..5 {
+        t += 0.0025;
+        mpc.update(t, &q, &v).unwrap();
+    }
+    // Across an event pop too.
+    mpc.update(0.2, &q, &v).unwrap();
+    ON.store(false, Ordering::Relaxed);
+    assert_eq!(COUNT.load(Ordering::Relaxed), 0, "allocations in update");
+}
