@@ -13,21 +13,32 @@ use kairos_ocp::robot::RobotModel;
 use kairos_ocp::stage::StageSolution;
 use kairos_rbd::{Model, RootJoint};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::cell::Cell;
 
+/// Counts this thread's allocations (tests run in parallel threads).
 struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    static ALLOCS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn allocs() -> usize {
+    ALLOCS.with(|c| c.get())
+}
+
+fn count() {
+    let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.alloc(l) }
     }
     unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        count();
         unsafe { System.realloc(p, l, n) }
     }
 }
@@ -337,6 +348,17 @@ fn interp_mpc_shift_is_exact_for_linear_trajectories() {
         }
     }
     assert_eq!(impulses, 1);
+    // warm calls on the A1 (Lie-group q through kairos-rbd) allocate nothing
+    let mut it = Interpolator::new(19, c.nv, InterpSettings::default()).unwrap();
+    let mut again: Vec<StageSolution> = new.iter().map(|_| sol(&c.robot)).collect();
+    let mut fl = vec![false; new.len()];
+    it.interpolate(&c.robot, &old, &old_sol, &new, &mut again, 0, &mut fl)
+        .unwrap();
+    let before = allocs();
+    it.interpolate(&c.robot, &old, &old_sol, &new, &mut again, 0, &mut fl)
+        .unwrap();
+    assert_eq!(allocs(), before, "interpolate allocates");
+    assert_eq!(fl, flags);
     // slacks inside the old horizon are the linear values (same layout in each phase)
     let j = new.len() / 2;
     if new[j].kind == StageKind::Intermediate {
@@ -481,15 +503,15 @@ fn interp_vector_space_and_errors() {
     let mut flags = [false; 3];
     let mut it = Interpolator::new(2, 2, InterpSettings::default()).unwrap();
     let sp = VectorSpace(2);
-    let before = ALLOCS.load(Ordering::Relaxed);
+    // the counter sees this thread's allocations
+    let b0 = allocs();
+    let probe = std::hint::black_box(vec![1u8; 16]);
+    assert!(allocs() > b0 && probe.len() == 16);
+    let before = allocs();
     let rep = it
         .interpolate(&sp, &old, &old_sol, &new, &mut out, 0, &mut flags)
         .unwrap();
-    assert_eq!(
-        ALLOCS.load(Ordering::Relaxed),
-        before,
-        "interpolate allocates"
-    );
+    assert_eq!(allocs(), before, "interpolate allocates");
     assert_eq!(out[0].q, vec![0.25, 0.5]);
     assert!((out[1].u[0] - 2.25).abs() < 1e-15);
     // terminal at 1.25: state extrapolated, slacks held (never extrapolated below zero)

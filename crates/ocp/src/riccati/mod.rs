@@ -647,13 +647,9 @@ fn transition(
             capped = true;
         }
         let inv = 1.0 / sigma;
-        let n = v.nrows();
-        for j in 0..n {
-            let c = -inv * v[j];
-            let mut pj = out.P.as_mut().col_mut(j);
-            for i in 0..n {
-                pj[i] += c * v[i];
-            }
+        // P ← P − vvᵀ/σ
+        for j in 0..v.nrows() {
+            axpy(out.P.as_mut().col_mut(j), -inv * v[j], v.as_ref());
         }
         axpy(out.s.as_mut(), -num * inv, v.as_ref());
         if start_opt {
