@@ -138,9 +138,18 @@ pub struct SolverSettings {
     /// shift starts at max(1e-4, this), grows ×100 while the model is
     /// indefinite (then a Gauss–Newton step) and shrinks ×0.1 per step.
     pub hessian_regularization: f64,
-    /// Exact mode takes Gauss–Newton steps while the KKT error is at or above
-    /// this (default 1): far from a solution the exact model misleads.
+    /// Exact mode takes Gauss–Newton steps while the KKT error (without the
+    /// switching-time rows) is at or above this (default 1): far from a
+    /// solution the exact model misleads.
     pub exact_hessian_below: f64,
+    /// Cap on the nominal switching-time step in the Riccati safeguard (default 0.1 s).
+    pub max_dts: f64,
+    /// Minimum dwell time of every phase unless set per phase (default √ε ≈ 1.5e-8 s, robotoc).
+    pub min_dwell: f64,
+    /// The heuristic large penalty on switching-time steps (paper §III-C;
+    /// default off). Its KKT threshold is compared with the KKT error without
+    /// the switching-time rows.
+    pub sto_reg: crate::sto::StoRegSettings,
 }
 
 impl Default for SolverSettings {
@@ -163,6 +172,9 @@ impl Default for SolverSettings {
             hessian: HessianMode::GaussNewton,
             hessian_regularization: 1e-9,
             exact_hessian_below: 1.0,
+            max_dts: 0.1,
+            min_dwell: 1.5e-8,
+            sto_reg: crate::sto::StoRegSettings::default(),
         }
     }
 }
@@ -205,6 +217,15 @@ impl SolverSettings {
         positive("fd_step", self.fd_step)?;
         nonneg("hessian_regularization", self.hessian_regularization)?;
         positive("exact_hessian_below", self.exact_hessian_below)?;
+        positive("max_dts", self.max_dts)?;
+        nonneg("min_dwell", self.min_dwell)?;
+        if self.sto_reg.validate().is_err() {
+            return Err(SettingsError::BadValue {
+                field: "sto_reg",
+                value: self.sto_reg.value,
+                reason: "value and kkt_threshold must be >= 0",
+            });
+        }
         Ok(())
     }
 }

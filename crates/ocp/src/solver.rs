@@ -20,6 +20,7 @@ use crate::settings::{
 };
 use crate::stage::{StageData, StageDirection, StageEval, StageModel, StageSolution};
 use crate::status::{SolveStatus, SolverStats};
+use crate::sto::{DwellTimes, QuadraticStoCost, SwitchingTimes};
 use kairos_rt::pool::{PoolSettings, WorkerPool};
 use std::time::Instant;
 use thiserror::Error;
@@ -75,6 +76,18 @@ pub struct OcpSolver<R: RobotModel> {
     stats: SolverStats,
     /// KKT error of the previous iteration (selects the Hessian in exact mode).
     last_kkt: f64,
+    /// Switching times of the events in the horizon (STO).
+    times: SwitchingTimes,
+    /// Minimum dwell-time constraints, one per phase (STO).
+    dwell: DwellTimes,
+    /// Optional cost on the switching times.
+    sto_cost: Option<QuadraticStoCost>,
+    /// Iterations since the last (re)initialization (STO regularization rule).
+    inner_iter: usize,
+    /// KKT error without the switching-time rows, of the last evaluation and
+    /// of the previous iteration (they select the Hessian and the STO freeze).
+    kkt_trajectory: f64,
+    last_kkt_trajectory: f64,
 }
 
 impl<R: RobotModel> OcpSolver<R>
@@ -99,6 +112,7 @@ where
             });
         }
         let max_events = ocp.max_events;
+        let ocp_horizon = ocp.horizon;
         let mut td = TimeDiscretization::new(ocp.horizon, ocp.n_grids, max_events)?;
         td.discretize(&cs, 0.0)?;
         let cap = TimeDiscretization::capacity_for(ocp.n_grids, max_events);
@@ -115,8 +129,13 @@ where
         };
         let lq = LqProblem::new(dims)?;
         let lqsol = LqSolution::new(&dims);
-        let riccati = RiccatiSolver::new(&lq, RiccatiSettings::default())
-            .map_err(|e| SetupError::Pool(e.to_string()))?;
+        let riccati = RiccatiSolver::new(
+            &lq,
+            RiccatiSettings {
+                max_dts: settings.max_dts,
+            },
+        )
+        .map_err(|e| SetupError::Pool(e.to_string()))?;
         let pool = WorkerPool::new(&PoolSettings {
             n_threads: settings.n_threads,
             ..Default::default()
@@ -140,6 +159,16 @@ where
             filter: Vec::with_capacity(settings.max_iter + 1),
             stats: SolverStats::with_capacity(settings.max_iter + 1),
             last_kkt: f64::INFINITY,
+            times: SwitchingTimes {
+                t0: 0.0,
+                horizon: ocp_horizon,
+                ts: Vec::with_capacity(max_events),
+            },
+            dwell: DwellTimes::new(Vec::new()),
+            sto_cost: None,
+            inner_iter: 0,
+            kkt_trajectory: f64::INFINITY,
+            last_kkt_trajectory: f64::INFINITY,
             model,
             settings,
             cs,
@@ -164,9 +193,56 @@ where
         }
         self.lq.set_structure(&self.kinds)?;
         for e in 0..self.lq.num_events() {
-            self.lq.events[e].optimized = false;
+            self.lq.events[e].optimized = self.cs.event(e).sto;
         }
+        let np = self.td.n_phases();
+        if self.dwell.min_dwell.len() != np {
+            // Allocates only when the number of phases changes.
+            self.dwell = DwellTimes::new(vec![self.settings.min_dwell; np]);
+        }
+        self.sync_times();
         Ok(())
+    }
+
+    /// Whether any event in the horizon has an optimized switching time.
+    pub fn sto_enabled(&self) -> bool {
+        self.lq.events[..self.lq.num_events()]
+            .iter()
+            .any(|e| e.optimized)
+    }
+
+    fn sync_times(&mut self) {
+        self.times.t0 = self.td.t0();
+        self.times.horizon = self.td.horizon();
+        self.times.ts.clear();
+        for e in 0..self.td.n_events() {
+            self.times.ts.push(self.cs.event(e).time);
+        }
+    }
+
+    /// Minimum dwell time per phase (STO; default `SolverSettings::min_dwell`).
+    pub fn set_min_dwell_times(&mut self, min_dwell: &[f64]) -> Result<(), SetupError> {
+        if min_dwell.len() != self.td.n_phases() {
+            return Err(SetupError::Settings(SettingsError::BadLength {
+                field: "min_dwell",
+                len: min_dwell.len(),
+                expected: self.td.n_phases(),
+            }));
+        }
+        self.dwell.min_dwell.copy_from_slice(min_dwell);
+        let mu = self.model.barrier;
+        let _ = self.dwell.init(&self.times, mu);
+        Ok(())
+    }
+
+    /// Cost on the switching times (STO), `None` to remove it.
+    pub fn set_sto_cost(&mut self, cost: Option<QuadraticStoCost>) {
+        self.sto_cost = cost;
+    }
+
+    /// Event times of the horizon (STO moves them).
+    pub fn switching_times(&self) -> &[f64] {
+        &self.times.ts
     }
 
     pub fn grids(&self) -> &TimeDiscretization {
@@ -264,7 +340,10 @@ where
             self.model
                 .init_ipm(&mut self.datas[i], &g, &self.cs, &mut a[i], next);
         }
+        self.sync_times();
+        let _ = self.dwell.init(&self.times, self.model.barrier);
         self.filter.clear();
+        self.inner_iter = 0;
     }
 
     /// Stage-parallel evaluation and condensing of every grid; returns the KKT error.
@@ -283,11 +362,14 @@ where
         let lqg = Shared(self.lq.grids.as_mut_ptr());
         let evals = Shared(self.evals.as_mut_ptr());
         let fail = std::sync::atomic::AtomicUsize::new(usize::MAX);
+        // STO terms are built on the finite-difference path.
+        let sto = self.sto_enabled();
         {
             let (model, td, cs, sols) = (&self.model, &self.td, &self.cs, &self.sols);
             // The exact Hessian is built on the finite-difference path.
             let fast = self.settings.evaluation == Evaluation::Fast
-                && model.hessian == HessianMode::GaussNewton;
+                && model.hessian == HessianMode::GaussNewton
+                && !sto;
             let task = |i: usize| {
                 let g = td.grid(i);
                 let next = if g.kind == StageKind::Terminal {
@@ -321,6 +403,10 @@ where
         for e in &self.evals[..n] {
             kkt += e.kkt_sq;
         }
+        self.kkt_trajectory = kkt.sqrt();
+        if sto {
+            kkt += self.sto_terms();
+        }
         let kkt = kkt.sqrt();
         if !kkt.is_finite() {
             return Err(SolveStatus::NumericalError);
@@ -328,9 +414,64 @@ where
         Ok(kkt)
     }
 
+    /// Event and phase terms of the switching times (STO cost, dwell-time
+    /// barrier) into the LQ problem; returns their squared KKT residual:
+    /// per optimized event ∂L/∂t_e = Σ_phase e ∂L/∂D − Σ_phase e+1 ∂L/∂D + cost,
+    /// plus the dwell-time residuals and complementarity.
+    fn sto_terms(&mut self) -> f64 {
+        let mu = self.model.barrier;
+        let ne = self.lq.num_events();
+        self.sync_times();
+        for ev in &mut self.lq.events[..ne] {
+            ev.h = 0.0;
+            ev.qtt = 0.0;
+        }
+        if let Some(c) = &self.sto_cost {
+            crate::sto::sto_cost_into(c, &self.times, &mut self.lq);
+        }
+        for p in &mut self.lq.phases[..=ne] {
+            *p = Default::default();
+        }
+        if self.dwell.evaluate(&self.times).is_err() {
+            return f64::NAN;
+        }
+        self.dwell.condense_into(&mut self.lq, mu);
+        let n = self.td.len();
+        let mut sq = 0.0;
+        for e in 0..ne {
+            if !self.lq.events[e].optimized {
+                continue;
+            }
+            let mut r = self.lq.events[e].h;
+            for i in 0..n {
+                let (ph, d) = (self.lq.grids[i].phase, &self.datas[i]);
+                if !d.has_sto {
+                    continue;
+                }
+                if ph == e {
+                    r += d.sto_h;
+                } else if ph == e + 1 {
+                    r -= d.sto_h;
+                }
+            }
+            // Lagrangian part of the dwell rows D_k − Δ_k ≥ 0.
+            r += -self.dwell.ipm.w[e] + self.dwell.ipm.w[e + 1];
+            sq += r * r;
+        }
+        let (p, c) = self.dwell.kkt_terms(mu);
+        sq + p + c
+    }
+
     /// Riccati pass on the condensed LQ problem.
     fn riccati(&mut self) -> Result<(), SolveStatus> {
-        match self.riccati.solve(&self.lq, 0.0, &mut self.lqsol) {
+        let reg = if self.sto_enabled() {
+            self.settings
+                .sto_reg
+                .regularization(self.inner_iter, self.last_kkt_trajectory)
+        } else {
+            0.0
+        };
+        match self.riccati.solve(&self.lq, reg, &mut self.lqsol) {
             Ok(st) if st.is_solved() => Ok(()),
             _ => Err(SolveStatus::NumericalError),
         }
@@ -374,6 +515,7 @@ where
                 for j in 0..lq.grids[i].nc {
                     dir.dxi[j] = lqsol.dnu[i][j];
                 }
+                dir.ddur = lqsol.ddur[lq.grids[i].phase];
                 let dl_next = if l.has_dyn {
                     Some(
                         lqsol.dlmd[i + 1]
@@ -389,12 +531,21 @@ where
             };
             self.pool.run(n, &task);
         }
-        self.steps[..n]
+        let (mut ap, mut ad) = self.steps[..n]
             .iter()
-            .fold((1.0f64, 1.0f64), |(a, b), &(p, d)| (a.min(p), b.min(d)))
+            .fold((1.0f64, 1.0f64), |(a, b), &(p, d)| (a.min(p), b.min(d)));
+        if self.sto_enabled() {
+            // Dwell-time slacks and duals limit the steps too.
+            let np = self.lq.num_events() + 1;
+            self.dwell
+                .expand(&self.lqsol.ddur[..np], self.model.barrier);
+            ap = ap.min(self.dwell.ipm.max_primal_step(tau));
+            ad = ad.min(self.dwell.ipm.max_dual_step(tau));
+        }
+        (ap, ad)
     }
 
-    fn apply(&mut self, ap: f64, ad: f64) {
+    fn apply(&mut self, ap: f64, ad: f64) -> Result<(), SolveStatus> {
         let n = self.td.len();
         for i in 0..n {
             let l = self.datas[i].layout;
@@ -408,6 +559,23 @@ where
                 &mut self.tmp_v,
             );
         }
+        if self.sto_enabled() {
+            // Switching times move with the primal step; grids re-spread (dt_k = D_k/N_k).
+            for e in 0..self.lq.num_events() {
+                if self.lq.events[e].optimized {
+                    let t = self.cs.event(e).time + ap * self.lqsol.dts[e];
+                    self.cs
+                        .set_event_time(e, t)
+                        .map_err(|_| SolveStatus::NumericalError)?;
+                }
+            }
+            self.dwell.ipm.update(ap, ad);
+            self.td
+                .respread(&self.cs)
+                .map_err(|_| SolveStatus::NumericalError)?;
+            self.sync_times();
+        }
+        Ok(())
     }
 
     /// Total (cost + barrier, violation) of the current iterate.
@@ -494,7 +662,7 @@ where
     pub fn iterate(&mut self) -> Result<f64, SolveStatus> {
         let t0 = Instant::now();
         let exact = self.settings.hessian == HessianMode::Exact
-            && self.last_kkt < self.settings.exact_hessian_below;
+            && self.last_kkt_trajectory < self.settings.exact_hessian_below;
         self.model.hessian = if exact {
             HessianMode::Exact
         } else {
@@ -535,13 +703,15 @@ where
                 .line_search(ap, ad)
                 .ok_or(SolveStatus::LineSearchFailed)?;
         }
-        self.apply(ap, ad);
+        self.apply(ap, ad)?;
         let t3 = Instant::now();
         self.stats.times.evaluation += (t1 - t0).as_secs_f64();
         self.stats.times.riccati += (t2 - t1).as_secs_f64();
         self.stats.times.step += (t3 - t2).as_secs_f64();
         self.stats.record(kkt, ap, ad);
         self.last_kkt = kkt;
+        self.last_kkt_trajectory = self.kkt_trajectory;
+        self.inner_iter += 1;
         Ok(kkt)
     }
 
@@ -552,6 +722,8 @@ where
         self.v0.copy_from_slice(v);
         self.stats.reset();
         self.last_kkt = f64::INFINITY;
+        self.last_kkt_trajectory = f64::INFINITY;
+        self.inner_iter = 0;
         let mut mu = self.model.barrier;
         for _ in 0..self.settings.max_iter {
             match self.iterate() {

@@ -25,6 +25,17 @@ pub fn jump_solver_with(
     settings: SolverSettings,
     edit: impl FnOnce(&mut OcpSettings),
 ) -> (OcpSolver<RbdRobot>, Vec<f64>, Vec<[f64; 3]>) {
+    jump_solver_times(settings, edit, 0.2, 0.5, false)
+}
+
+/// The jump with lift-off at `t_lift`, touch-down at `t_td`, both optimized if `sto`.
+pub fn jump_solver_times(
+    settings: SolverSettings,
+    edit: impl FnOnce(&mut OcpSettings),
+    t_lift: f64,
+    t_td: f64,
+    sto: bool,
+) -> (OcpSolver<RbdRobot>, Vec<f64>, Vec<[f64; 3]>) {
     let robot = a1(RootJoint::FreeFlyer, &FEET);
     let q = standing_q(true);
     let ground = phase(&robot, &q, &[0, 1, 2, 3], 0.5);
@@ -36,8 +47,8 @@ pub fn jump_solver_with(
         targets.push(landing.positions[i]);
     }
     let mut cs = ContactSequence::new(4, ground, 4).unwrap();
-    cs.push_back(air, 0.2, false).unwrap();
-    cs.push_back(landing, 0.5, false).unwrap();
+    cs.push_back(air, t_lift, sto).unwrap();
+    cs.push_back(landing, t_td, sto).unwrap();
     let mut q_ref = q.clone();
     q_ref[0] += JUMP;
     let mut ocp = OcpSettings {

@@ -101,3 +101,43 @@ fn study_dense_late_iterate() {
     }
     common::kkt::dense_check_here(&mut solver);
 }
+
+/// The jump with optimized switching times from (`TL`, `TD`).
+#[test]
+#[ignore]
+fn study_sto_jump() {
+    let settings = SolverSettings {
+        kkt_tol: 1e-6,
+        max_iter: env("ITERS", 100usize),
+        hessian: HessianMode::Exact,
+        n_threads: 2,
+        exact_hessian_below: env("EXACT_BELOW", 1.0),
+        sto_reg: kairos_ocp::sto::StoRegSettings {
+            mode: kairos_ocp::sto::StoRegMode::KktThreshold,
+            kkt_threshold: env("FREEZE_ABOVE", 1e-4),
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let (mut solver, q0, _) = jump::jump_solver_times(
+        settings,
+        |_: &mut OcpSettings| {},
+        env("TL", 0.2),
+        env("TD", 0.5),
+        true,
+    );
+    // robotoc's MPCJump at init: [T/N, min flight 0.2, min ground 0.2].
+    let md: f64 = env("MIN_DWELL", 0.2);
+    solver.set_min_dwell_times(&[0.04, md, md]).unwrap();
+    let v0 = vec![0.0; 18];
+    let st = solver.solve(&q0, &v0);
+    let s = solver.stats();
+    eprintln!(
+        "{st:?} iterations {} kkt {:e} times {:?}\nhistory {:?}\nsteps {:?}",
+        s.iterations,
+        s.kkt_error,
+        solver.switching_times(),
+        s.kkt_history,
+        s.primal_steps
+    );
+}

@@ -81,16 +81,37 @@ fn floating_base(ineq: bool, seed: u64) {
 }
 
 fn floating_base_with(ineq: bool, seed: u64, solver_settings: SolverSettings) {
+    floating_base_sto(ineq, seed, solver_settings, [false, false], None);
+}
+
+/// As `floating_base`, with the lift-off and/or touch-down times optimized and
+/// optional minimum dwell times per phase.
+fn floating_base_sto(
+    ineq: bool,
+    seed: u64,
+    solver_settings: SolverSettings,
+    sto: [bool; 2],
+    min_dwell: Option<[f64; 3]>,
+) {
     let robot = a1(RootJoint::FreeFlyer, &FEET);
     let q = standing_q(true);
     let ground = phase(&robot, &q, &[0, 1, 2, 3], 0.5);
     let air = phase(&robot, &q, &[], 0.5);
     let mut cs = ContactSequence::new(4, ground, 4).unwrap();
-    cs.push_back(air, 0.1, false).unwrap();
-    cs.push_back(ground, 0.21, false).unwrap();
+    cs.push_back(air, 0.1, sto[0]).unwrap();
+    cs.push_back(ground, 0.21, sto[1]).unwrap();
     let mut ocp = settings(6, 0.3, ineq);
     ocp.cost = weights(18, 12, true);
-    let solver = OcpSolver::new(robot, ocp, solver_settings, cs, &q).unwrap();
+    // The 0.1 s step cap of the Riccati safeguard would change the step of this random iterate.
+    let solver_settings = SolverSettings {
+        max_dts: 1e9,
+        ..solver_settings
+    };
+    let mut solver = OcpSolver::new(robot, ocp, solver_settings, cs, &q).unwrap();
+    assert_eq!(solver.sto_enabled(), sto[0] || sto[1]);
+    if let Some(md) = min_dwell {
+        solver.set_min_dwell_times(&md).unwrap();
+    }
     assert_eq!(
         solver
             .grids()
@@ -131,6 +152,27 @@ fn newton_step_matches_dense_kkt_exact_hessian() {
         ..Default::default()
     };
     floating_base_with(true, 6, settings);
+}
+
+#[test]
+fn newton_step_matches_dense_kkt_sto_two_switches() {
+    floating_base_sto(true, 8, SolverSettings::default(), [true, true], None);
+}
+
+#[test]
+fn newton_step_matches_dense_kkt_sto_touchdown_dwell_active() {
+    // Flight lasts 0.11 s; a 0.1095 s minimum makes its dwell barrier stiff.
+    let md = Some([0.01, 0.1095, 0.01]);
+    floating_base_sto(true, 9, SolverSettings::default(), [false, true], md);
+}
+
+#[test]
+fn newton_step_matches_dense_kkt_sto_exact_hessian() {
+    let settings = SolverSettings {
+        hessian: HessianMode::Exact,
+        ..Default::default()
+    };
+    floating_base_sto(true, 10, settings, [true, true], Some([0.05, 0.05, 0.05]));
 }
 
 #[test]

@@ -192,6 +192,8 @@ pub struct StageDirection {
     pub dxi: Vec<f64>,
     pub dslack: Vec<f64>,
     pub ddual: Vec<f64>,
+    /// Step of this grid's phase duration (STO; 0 otherwise).
+    pub ddur: f64,
 }
 
 impl StageDirection {
@@ -204,6 +206,7 @@ impl StageDirection {
             dxi: vec![0.0; nf_max],
             dslack: vec![0.0; ng_max],
             ddual: vec![0.0; ng_max],
+            ddur: 0.0,
         }
     }
 }
@@ -275,6 +278,11 @@ pub struct StageData<D> {
     /// the next grid (`has_cross`), substituted through the linearized dynamics.
     pub cross: DMat,
     pub has_cross: bool,
+    /// STO: ∂²L/∂z∂D (uncondensed), whether this grid has STO terms, and
+    /// ∂L/∂D (before condensing); both 1/N-scaled.
+    pub gdt: Vec<f64>,
+    pub has_sto: bool,
+    pub sto_h: f64,
     hz: Vec<f64>,
     qa: Vec<f64>,
     qb: Vec<f64>,
@@ -396,6 +404,9 @@ impl<R: RobotModel> StageModel<R> {
             afull: DMat::with_capacity(2 * nv, nz),
             cross: DMat::with_capacity(nv, nv),
             has_cross: false,
+            gdt: vec![0.0; nz],
+            has_sto: false,
+            sto_h: 0.0,
             hz: vec![0.0; nz],
             qa: vec![0.0; nq],
             qb: vec![0.0; nq],
@@ -833,6 +844,13 @@ impl<R: RobotModel> StageModel<R> {
             add_outer(&mut dd.h, dd.jac.row(rc + k), wk);
             axpy(&mut dd.g[..nz], wk * rk, dd.jac.row(rc + k));
         }
+        // STO: the stage cost is dt·ℓ, so ∂/∂dt of it and of its gradient is 1/dt of them.
+        dd.has_sto = g.sto && matches!(g.kind, StageKind::Intermediate | StageKind::Lift);
+        if dd.has_sto {
+            for j in 0..nz {
+                dd.gdt[j] = dd.g[j] / g.dt;
+            }
+        }
         if self.hessian == HessianMode::Exact {
             self.add_multiplier_curvature(dd, &l, g, cs, prev, s, next);
             for j in 0..nz {
@@ -1101,8 +1119,137 @@ impl<R: RobotModel> StageModel<R> {
             }
             lq.sc.res[r] = b;
         }
+        if dd.has_sto {
+            self.sto_terms(dd, &l, g, cs, s, next.expect("successor"), ev.cost, lq);
+            if dd.has_cross {
+                // The cross term's δq' also moves with dD: δqᵀC·ft dD.
+                for r in 0..nv {
+                    let mut a = 0.0;
+                    for k in 0..nv {
+                        a += dd.cross.at(r, k) * lq.sto.ft[k];
+                    }
+                    lq.sto.hx[r] += a;
+                }
+            }
+        }
         let _ = nu;
         Ok(ev)
+    }
+
+    /// STO terms of an intermediate/lift grid in its phase duration D = N·dt
+    /// (robotoc-notes §2.6–2.7): h = ∂L/∂D, hx/hu = ∂²L/∂D∂y (condensed),
+    /// ft = ∂(transformed state equation)/∂D, Qtt, and the switching
+    /// constraint's Phit (dt1 = dt2 = dt on its grid).
+    #[allow(clippy::too_many_arguments)]
+    fn sto_terms(
+        &self,
+        dd: &mut StageData<R::Data>,
+        l: &StageLayout,
+        g: &GridInfo,
+        cs: &ContactSequence,
+        s: &StageSolution,
+        next: &StageSolution,
+        cost: f64,
+        lq: &mut LqGrid,
+    ) {
+        let nv = self.nv;
+        let (nz, ny, nw) = (l.nz, l.ny, l.nw);
+        let nk = g.n_grids_in_phase as f64;
+        let ln = &next.lam;
+        // ∂c/∂dt = [v; a] (untransformed), so λ'ᵀ[v; a] and its z-gradient.
+        let mut h = cost / g.dt;
+        for j in 0..nv {
+            h += ln[j] * s.v[j] + ln[nv + j] * s.w[j];
+            dd.gdt[nv + j] += ln[j];
+            dd.gdt[ny + j] += ln[nv + j];
+        }
+        let mut qtt = 0.0;
+        if l.ns > 0 {
+            let nxt = Some((&next.q[..], &next.v[..]));
+            let e = 1e-5;
+            let mut pt = [0.0; 3 * MAX_CONTACTS];
+            let p0 = self.p_rows(dd, l, g, cs, s, nxt, usize::MAX, 0.0, 0.0);
+            let pp = self.p_rows(dd, l, g, cs, s, nxt, usize::MAX, 0.0, e);
+            let pm = self.p_rows(dd, l, g, cs, s, nxt, usize::MAX, 0.0, -e);
+            let e2 = 1e-4;
+            let pp2 = self.p_rows(dd, l, g, cs, s, nxt, usize::MAX, 0.0, e2);
+            let pm2 = self.p_rows(dd, l, g, cs, s, nxt, usize::MAX, 0.0, -e2);
+            for r in 0..l.ns {
+                pt[r] = (pp[r] - pm[r]) / (2.0 * e);
+                h += s.xi[r] * pt[r];
+                qtt += s.xi[r] * (pp2[r] - 2.0 * p0[r] + pm2[r]) / (e2 * e2);
+                lq.sc.phit[r] = pt[r] / nk;
+            }
+            // z-gradient of ξᵀ∂P/∂dt.
+            let hz = self.fd_step.max(1e-6);
+            for k in 0..nz {
+                let mut acc = 0.0;
+                for (sz, sgn) in [(hz, 1.0), (-hz, -1.0)] {
+                    let a = self.p_rows(dd, l, g, cs, s, nxt, k, sz, e);
+                    let b = self.p_rows(dd, l, g, cs, s, nxt, k, sz, -e);
+                    for r in 0..l.ns {
+                        acc += sgn * s.xi[r] * (a[r] - b[r]) / (2.0 * e);
+                    }
+                }
+                dd.gdt[k] += acc / (2.0 * hz);
+            }
+        }
+        // ft = T·[v; a] / N.
+        for i in 0..nv {
+            let mut a = 0.0;
+            for k in 0..nv {
+                a += dd.tq.at(i, k) * s.v[k];
+            }
+            lq.sto.ft[i] = a / nk;
+            lq.sto.ft[nv + i] = s.w[i] / nk;
+        }
+        // Condense: hy = Tᵀ gdt, h += gdt_wᵀ w0.
+        let nx = 2 * nv;
+        for j in 0..ny {
+            let mut a = dd.gdt[j];
+            for k in 0..nw {
+                a += dd.wy.at(k, j) * dd.gdt[ny + k];
+            }
+            if j < nx {
+                lq.sto.hx[j] = a / nk;
+            } else {
+                lq.sto.hu[j - nx] = a / nk;
+            }
+        }
+        // ∂L/∂D itself (KKT); the LQ's h adds the condensing shift gdt_wᵀw0.
+        dd.sto_h = h / nk;
+        for k in 0..nw {
+            h += dd.gdt[ny + k] * dd.w0[k];
+        }
+        lq.sto.h = h / nk;
+        lq.sto.qtt = qtt / (nk * nk);
+        for x in &mut dd.gdt[..nz] {
+            *x /= nk;
+        }
+    }
+
+    /// Switching-constraint rows at z (+ `hz`·e_k) with dt and dt_next shifted by `edt`.
+    #[allow(clippy::too_many_arguments)]
+    fn p_rows(
+        &self,
+        dd: &mut StageData<R::Data>,
+        l: &StageLayout,
+        g: &GridInfo,
+        cs: &ContactSequence,
+        s: &StageSolution,
+        next: Option<(&[f64], &[f64])>,
+        k: usize,
+        hz: f64,
+        edt: f64,
+    ) -> [f64; 3 * MAX_CONTACTS] {
+        let mut gg = *g;
+        gg.dt += edt;
+        gg.dt_next += edt;
+        self.perturb(dd, l, s, k, hz);
+        self.eval_point(dd, l, &gg, cs, next, 1);
+        let mut out = [0.0; 3 * MAX_CONTACTS];
+        out[..l.ns].copy_from_slice(&dd.rp[l.row_p()..l.row_p() + l.ns]);
+        out
     }
 
     /// Expands the condensed direction of a grid: `dz` from (dx, du), the
@@ -1155,6 +1302,9 @@ impl<R: RobotModel> StageModel<R> {
                 }
                 for r in 0..l.ns {
                     a += dd.jac.at(l.row_p() + r, ny + k) * dir.dxi[r];
+                }
+                if dd.has_sto {
+                    a += dd.gdt[ny + k] * dir.ddur;
                 }
                 dd.v1[k] = a;
             }

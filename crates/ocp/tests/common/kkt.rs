@@ -93,7 +93,15 @@ pub fn dense_check_here(solver: &mut OcpSolver<RbdRobot>) {
         off = b.lam + nx;
         blocks.push(b);
     }
-    let dim = off;
+    // Switching-time directions, one per event, after the grid blocks.
+    let lq = solver.lq();
+    let ne = if solver.sto_enabled() {
+        lq.num_events()
+    } else {
+        0
+    };
+    let t_off = off;
+    let dim = off + ne;
     let mut k = Mat::<f64>::zeros(dim, dim);
     let mut rhs = Mat::<f64>::zeros(dim, 1);
     let dx0 = solver.lq().dx0.clone();
@@ -179,38 +187,117 @@ pub fn dense_check_here(solver: &mut OcpSolver<RbdRobot>) {
             }
         }
     }
+    if ne > 0 {
+        // dD_k = dt_k − dt_{k−1} (horizon ends fixed): ∂dD_k/∂dt_e = [k == e] − [k == e+1].
+        let dd_dt = |kph: usize, e: usize| -> f64 {
+            (kph == e) as i32 as f64 - (kph == e + 1) as i32 as f64
+        };
+        for i in 0..n {
+            let d = solver.stage_data(i);
+            if !d.has_sto {
+                continue;
+            }
+            let l = d.layout;
+            let b = &blocks[i];
+            let g = &lq.grids[i];
+            for e in 0..ne {
+                let c = dd_dt(g.phase, e);
+                if c == 0.0 {
+                    continue;
+                }
+                let te = t_off + e;
+                // z-stationarity ∂²L/∂z∂D and its transpose in the time row.
+                for r in 0..l.nz {
+                    k[(b.z + r, te)] += c * d.gdt[r];
+                    k[(te, b.z + r)] += c * d.gdt[r];
+                }
+                // State equation into grid i+1 and the switching constraint move with dD.
+                let bn = &blocks[i + 1];
+                for r in 0..nx {
+                    k[(bn.lam + r, te)] += c * g.sto.ft[r];
+                    k[(te, bn.lam + r)] += c * g.sto.ft[r];
+                }
+                for r in 0..l.ns {
+                    k[(b.xi + r, te)] += c * g.sc.phit[r];
+                    k[(te, b.xi + r)] += c * g.sc.phit[r];
+                }
+                rhs[(te, 0)] -= c * d.sto_h;
+                for e2 in 0..ne {
+                    let c2 = dd_dt(g.phase, e2);
+                    k[(te, t_off + e2)] += c * c2 * g.sto.qtt;
+                }
+            }
+        }
+        for e in 0..ne {
+            let te = t_off + e;
+            if !lq.events[e].optimized {
+                k[(te, te)] = 1.0;
+                for c in 0..dim {
+                    if c != te {
+                        k[(te, c)] = 0.0;
+                    }
+                }
+                rhs[(te, 0)] = 0.0;
+                continue;
+            }
+            k[(te, te)] += lq.events[e].qtt;
+            rhs[(te, 0)] -= lq.events[e].h;
+            for kph in 0..=lq.num_events() {
+                let c = dd_dt(kph, e);
+                if c == 0.0 || !lq.phase_sto(kph) {
+                    continue;
+                }
+                rhs[(te, 0)] -= c * lq.phases[kph].h;
+                for e2 in 0..ne {
+                    k[(te, t_off + e2)] += c * dd_dt(kph, e2) * lq.phases[kph].qtt;
+                }
+            }
+        }
+    }
     let sol = k.partial_piv_lu().solve(&rhs);
     // Compare.
     let mut worst: f64 = 0.0;
     let mut scale: f64 = 1.0;
+    let mut where_ = String::new();
     for i in 0..n {
         let l = solver.stage_data(i).layout;
         let b = &blocks[i];
         let dir = solver.direction(i);
-        let mut cmp = |a: f64, x: f64| {
+        let mut cmp = |a: f64, x: f64, what: &str, r: usize| {
+            if (a - x).abs() > worst {
+                where_ = format!("grid {i} {what}[{r}]: {a:e} vs {x:e}");
+            }
             worst = worst.max((a - x).abs());
             scale = scale.max(x.abs());
         };
         for r in 0..l.nz {
-            cmp(dir.dz[r], sol[(b.z + r, 0)]);
+            cmp(dir.dz[r], sol[(b.z + r, 0)], "dz", r);
         }
         for e in 0..l.nw {
-            cmp(dir.dnu_eq[e], sol[(b.nu_eq + e, 0)]);
+            cmp(dir.dnu_eq[e], sol[(b.nu_eq + e, 0)], "dnu", e);
         }
         for e in 0..l.ns {
-            cmp(dir.dxi[e], sol[(b.xi + e, 0)]);
+            cmp(dir.dxi[e], sol[(b.xi + e, 0)], "dxi", e);
         }
         for e in 0..l.n_ineq {
-            cmp(dir.dslack[e], sol[(b.s + e, 0)]);
-            cmp(dir.ddual[e], sol[(b.dual + e, 0)]);
+            cmp(dir.dslack[e], sol[(b.s + e, 0)], "dslack", e);
+            cmp(dir.ddual[e], sol[(b.dual + e, 0)], "ddual", e);
         }
         for e in 0..nx {
-            cmp(dir.dlam[e], sol[(b.lam + e, 0)]);
+            cmp(dir.dlam[e], sol[(b.lam + e, 0)], "dlam", e);
         }
+    }
+    for e in 0..ne {
+        worst = worst.max((solver.lq_solution().dts[e] - sol[(t_off + e, 0)]).abs());
+        eprintln!(
+            "switching time {e}: step {:e} (dense {:e})",
+            solver.lq_solution().dts[e],
+            sol[(t_off + e, 0)]
+        );
     }
     assert!(
         worst < 1e-7 * scale,
-        "Newton step differs from the dense KKT solve: {worst:e} (scale {scale:e})"
+        "Newton step differs from the dense KKT solve: {worst:e} (scale {scale:e}) at {where_}"
     );
     assert!(scale > 1e-3, "a trivial step proves nothing");
 }
