@@ -8,7 +8,7 @@
 
 use super::{StageData, StageEval, StageFailure, StageModel, StageSolution, axpy};
 use crate::contact::{ContactSequence, MAX_CONTACTS};
-use crate::dense::{DMat, invert};
+use crate::dense::{DMat, Singular, invert};
 use crate::grid::{GridInfo, StageKind};
 use crate::lq::LqGrid;
 use crate::robot::{ContactKinematics, EqLinearization, RobotModel};
@@ -31,6 +31,16 @@ pub struct FastData {
     kin: [ContactKinematics; MAX_CONTACTS],
     /// ny × ny accumulator of the condensed Hessian.
     hyy: DMat,
+    // KKT inverse by the Schur complement: Cholesky factor of M, M⁻¹, M⁻¹J_fᵀ, J_c M⁻¹, S.
+    chol: Vec<f64>,
+    minv: Vec<f64>,
+    pm: Vec<f64>,
+    qm: Vec<f64>,
+    bot: Vec<f64>,
+    sm: DMat,
+    sw: DMat,
+    blk: DMat,
+    blkw: DMat,
 }
 
 impl FastData {
@@ -48,12 +58,21 @@ impl FastData {
             idx: vec![0; nz_max],
             kin: [ContactKinematics::default(); MAX_CONTACTS],
             hyy: DMat::with_capacity(ny, ny),
+            chol: vec![0.0; nv * nv],
+            minv: vec![0.0; nv * nv],
+            pm: vec![0.0; nv * nf_max],
+            qm: vec![0.0; nv * nf_max],
+            bot: vec![0.0; nf_max * (nv + nf_max)],
+            sm: DMat::with_capacity(nf_max, nf_max),
+            sw: DMat::with_capacity(nf_max, nf_max),
+            blk: DMat::with_capacity(6, 6),
+            blkw: DMat::with_capacity(6, 6),
         }
     }
 }
 
-/// h += w·rowᵀ·row over the nonzeros of `row` only.
-fn add_outer_sparse(h: &mut DMat, row: &[f64], w: f64, idx: &mut [usize]) {
+/// Column indices of the nonzeros of `row` into `idx`; returns their count.
+fn nonzeros(row: &[f64], idx: &mut [usize]) -> usize {
     let mut n = 0;
     for (j, &x) in row.iter().enumerate() {
         if x != 0.0 {
@@ -61,13 +80,189 @@ fn add_outer_sparse(h: &mut DMat, row: &[f64], w: f64, idx: &mut [usize]) {
             n += 1;
         }
     }
-    for &i in &idx[..n] {
+    n
+}
+
+/// h += w·rowᵀ·row over the nonzeros `idx` of `row`.
+fn outer_idx(h: &mut DMat, row: &[f64], w: f64, idx: &[usize]) {
+    for &i in idx {
         let ri = w * row[i];
         let hr = h.row_mut(i);
-        for &j in &idx[..n] {
+        for &j in idx {
             hr[j] += ri * row[j];
         }
     }
+}
+
+/// y += a·row over the nonzeros `idx` of `row`.
+fn axpy_idx(y: &mut [f64], a: f64, row: &[f64], idx: &[usize]) {
+    for &j in idx {
+        y[j] += a * row[j];
+    }
+}
+
+/// In-place inverse of a matrix that is dense in its leading `nb × nb` block and
+/// diagonal elsewhere (the Lie-group Jacobians of a floating base); any other
+/// structure falls back to the dense inverse.
+fn invert_block_diag(
+    a: &mut DMat,
+    nb: usize,
+    blk: &mut DMat,
+    blkw: &mut DMat,
+    work: &mut DMat,
+) -> Result<(), Singular> {
+    let n = a.rows();
+    let nb = nb.min(n);
+    let structured = (0..n).all(|i| {
+        let r = a.row(i);
+        (0..n).all(|j| i == j || (i < nb && j < nb) || r[j] == 0.0)
+    });
+    if !structured {
+        return invert(a, work);
+    }
+    blk.reshape(nb, nb);
+    for i in 0..nb {
+        blk.row_mut(i).copy_from_slice(&a.row(i)[..nb]);
+    }
+    invert(blk, blkw)?;
+    for i in 0..nb {
+        a.row_mut(i)[..nb].copy_from_slice(blk.row(i));
+    }
+    let scale = (0..n).map(|i| a.at(i, i).abs()).fold(0.0, f64::max);
+    for i in nb..n {
+        let d = a.at(i, i);
+        if d.abs() <= 1e-14 * scale.max(1e-300) {
+            return Err(Singular { index: i });
+        }
+        *a.at_mut(i, i) = 1.0 / d;
+    }
+    Ok(())
+}
+
+/// `out = E_w⁻¹` for `E_w = [[M, −J_fᵀ], [J_c, 0]]` (rows 0..nv+nf, columns
+/// ny.. of `jac`) by the Schur complement `S = J_c M⁻¹ J_fᵀ`, with the Cholesky
+/// factor of the mass matrix:
+/// `E_w⁻¹ = [[M⁻¹ − P S⁻¹ Q, P S⁻¹], [−S⁻¹ Q, S⁻¹]]`, `P = M⁻¹J_fᵀ`, `Q = J_c M⁻¹`.
+fn kkt_inverse(
+    jac: &DMat,
+    ny: usize,
+    nv: usize,
+    nf: usize,
+    fd: &mut FastData,
+    out: &mut DMat,
+) -> Result<(), Singular> {
+    let l = &mut fd.chol;
+    // Cholesky M = L Lᵀ (L lower, row-major).
+    for i in 0..nv {
+        let mi = &jac.row(i)[ny..ny + nv];
+        for j in 0..=i {
+            let mut s = mi[j];
+            for k in 0..j {
+                s -= l[i * nv + k] * l[j * nv + k];
+            }
+            if i == j {
+                if s <= 0.0 {
+                    return Err(Singular { index: i });
+                }
+                l[i * nv + i] = s.sqrt();
+            } else {
+                l[i * nv + j] = s / l[j * nv + j];
+            }
+        }
+    }
+    // L⁻¹ in place (lower), then M⁻¹ = L⁻ᵀ L⁻¹.
+    for i in 0..nv {
+        l[i * nv + i] = 1.0 / l[i * nv + i];
+        for j in 0..i {
+            let mut s = 0.0;
+            for k in j..i {
+                s += l[i * nv + k] * l[k * nv + j];
+            }
+            l[i * nv + j] = -s * l[i * nv + i];
+        }
+    }
+    let mi = &mut fd.minv;
+    for i in 0..nv {
+        for j in 0..=i {
+            let mut s = 0.0;
+            for k in i..nv {
+                s += l[k * nv + i] * l[k * nv + j];
+            }
+            mi[i * nv + j] = s;
+            mi[j * nv + i] = s;
+        }
+    }
+    out.reshape(nv + nf, nv + nf);
+    if nf == 0 {
+        for i in 0..nv {
+            out.row_mut(i).copy_from_slice(&mi[i * nv..(i + 1) * nv]);
+        }
+        return Ok(());
+    }
+    // P = M⁻¹ J_fᵀ (nv × nf): J_fᵀ[k][c] = −jac(k, ny + nv + c).
+    let (pm, qm) = (&mut fd.pm, &mut fd.qm);
+    pm[..nv * nf].fill(0.0);
+    for k in 0..nv {
+        let jr = &jac.row(k)[ny + nv..ny + nv + nf];
+        for i in 0..nv {
+            let m = mi[i * nv + k];
+            let dst = &mut pm[i * nf..(i + 1) * nf];
+            for (d, x) in dst.iter_mut().zip(jr) {
+                *d -= m * x;
+            }
+        }
+    }
+    // Q = J_c M⁻¹ (nf × nv), S = J_c P (nf × nf).
+    qm[..nf * nv].fill(0.0);
+    fd.sm.reshape(nf, nf);
+    for c in 0..nf {
+        let jc = &jac.row(nv + c)[ny..ny + nv];
+        let dst = &mut qm[c * nv..(c + 1) * nv];
+        for k in 0..nv {
+            let x = jc[k];
+            if x != 0.0 {
+                for (d, m) in dst.iter_mut().zip(&mi[k * nv..(k + 1) * nv]) {
+                    *d += x * m;
+                }
+                let sr = fd.sm.row_mut(c);
+                for (d, p) in sr.iter_mut().zip(&pm[k * nf..(k + 1) * nf]) {
+                    *d += x * p;
+                }
+            }
+        }
+    }
+    invert(&mut fd.sm, &mut fd.sw)?;
+    // Lower blocks [−S⁻¹Q, S⁻¹] (kept in `bot` for the upper ones).
+    let nw = nv + nf;
+    let bot = &mut fd.bot;
+    bot[..nf * nw].fill(0.0);
+    for c in 0..nf {
+        let sr = fd.sm.row(c);
+        let dst = &mut bot[c * nw..(c + 1) * nw];
+        for (e, &x) in sr.iter().enumerate() {
+            dst[nv + e] = x;
+            if x != 0.0 {
+                for (d, q) in dst[..nv].iter_mut().zip(&qm[e * nv..(e + 1) * nv]) {
+                    *d -= x * q;
+                }
+            }
+        }
+        out.row_mut(nv + c).copy_from_slice(dst);
+    }
+    // Upper blocks [M⁻¹ + P·(−S⁻¹Q), P S⁻¹].
+    for i in 0..nv {
+        let dst = out.row_mut(i);
+        dst[..nv].copy_from_slice(&mi[i * nv..(i + 1) * nv]);
+        for c in 0..nf {
+            let p = pm[i * nf + c];
+            if p != 0.0 {
+                for (d, b) in dst.iter_mut().zip(&bot[c * nw..(c + 1) * nw]) {
+                    *d += p * b;
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 impl<R: RobotModel> StageModel<R> {
@@ -377,8 +572,11 @@ impl<R: RobotModel> StageModel<R> {
             }
             let rk = dd.r[rc + k];
             ev.cost += 0.5 * wk * rk * rk;
-            add_outer_sparse(&mut dd.h, dd.jac.row(rc + k), wk, &mut dd.fast.idx);
-            axpy(&mut dd.g[..nz], wk * rk, dd.jac.row(rc + k));
+            let row = dd.jac.row(rc + k);
+            let n = nonzeros(row, &mut dd.fast.idx);
+            let idx = &dd.fast.idx[..n];
+            outer_idx(&mut dd.h, row, wk, idx);
+            axpy_idx(&mut dd.g[..nz], wk * rk, row, idx);
         }
         dd.h_gn.copy_from(&dd.h);
         for k in 0..nw {
@@ -394,7 +592,9 @@ impl<R: RobotModel> StageModel<R> {
         }
         if l.has_dyn {
             let rd = l.row_dyn();
-            invert(&mut dd.tq, &mut dd.m3).map_err(|_| fail)?;
+            let f = &mut dd.fast;
+            invert_block_diag(&mut dd.tq, 6, &mut f.blk, &mut f.blkw, &mut dd.m3)
+                .map_err(|_| fail)?;
             for i in 0..nv {
                 for x in dd.tq.row_mut(i) {
                     *x = -*x;
@@ -452,7 +652,9 @@ impl<R: RobotModel> StageModel<R> {
                     dd.g[nv + j] -= s.lam[nv + j];
                 }
                 dd.fn_prev_inv.copy_from(&dd.fn_prev);
-                invert(&mut dd.fn_prev_inv, &mut dd.m3).map_err(|_| fail)?;
+                let f = &mut dd.fast;
+                invert_block_diag(&mut dd.fn_prev_inv, 6, &mut f.blk, &mut f.blkw, &mut dd.m3)
+                    .map_err(|_| fail)?;
             }
             None => {
                 for j in 0..nx {
@@ -462,6 +664,7 @@ impl<R: RobotModel> StageModel<R> {
         }
         // Inequalities: condensed barrier terms.
         let ri = l.row_ineq();
+        dd.v1[..nz].fill(0.0);
         for k in 0..l.n_ineq {
             let (sl, du) = (s.slack[k], s.dual[k]);
             let res = dd.r[ri + k] + sl;
@@ -471,17 +674,17 @@ impl<R: RobotModel> StageModel<R> {
             ev.barrier -= mu * sl.ln();
             ev.kkt_sq += res * res + cm * cm;
             ev.violation += res.abs();
-            axpy(&mut dd.g[..nz], du, dd.jac.row(ri + k));
+            // Lagrangian part into g; the barrier condensation into v1 (added after g_kkt).
+            let row = dd.jac.row(ri + k);
+            let n = nonzeros(row, &mut dd.fast.idx);
+            let idx = &dd.fast.idx[..n];
+            axpy_idx(&mut dd.g[..nz], du, row, idx);
+            outer_idx(&mut dd.h, row, du / sl, idx);
+            axpy_idx(&mut dd.v1[..nz], (du * res - cm) / sl, row, idx);
         }
         dd.g_kkt[..nz].copy_from_slice(&dd.g[..nz]);
-        for k in 0..l.n_ineq {
-            let (sl, du) = (s.slack[k], s.dual[k]);
-            add_outer_sparse(&mut dd.h, dd.jac.row(ri + k), du / sl, &mut dd.fast.idx);
-            axpy(
-                &mut dd.g[..nz],
-                (du * dd.ineq_res[k] - dd.cmpl[k]) / sl,
-                dd.jac.row(ri + k),
-            );
+        for j in 0..nz {
+            dd.g[j] += dd.v1[j];
         }
         ev.kkt_sq += dd.g_kkt[..nz].iter().map(|x| x * x).sum::<f64>();
 
@@ -489,19 +692,14 @@ impl<R: RobotModel> StageModel<R> {
         lq.clear();
         dd.wy.reshape(nw, ny);
         if nw > 0 {
-            dd.ewinv.reshape(nw, nw);
-            for i in 0..nw {
-                let (src, dst) = (dd.jac.row(i), dd.ewinv.row_mut(i));
-                dst.copy_from_slice(&src[ny..ny + nw]);
-            }
-            invert(&mut dd.ewinv, &mut dd.m3).map_err(|_| fail)?;
+            kkt_inverse(&dd.jac, ny, nv, nw - nv, &mut dd.fast, &mut dd.ewinv).map_err(|_| fail)?;
             for k in 0..nw {
                 // E_y row k: dense in (q, v), sparse in u.
                 let src = &dd.jac.row(k)[..ny];
                 let mut n = 0;
-                for (j, &x) in src.iter().enumerate() {
+                for (j, &x) in src[nx..].iter().enumerate() {
                     if x != 0.0 {
-                        dd.fast.idx[n] = j;
+                        dd.fast.idx[n] = nx + j;
                         n += 1;
                     }
                 }
@@ -509,6 +707,9 @@ impl<R: RobotModel> StageModel<R> {
                     let e = dd.ewinv.at(i, k);
                     if e != 0.0 {
                         let dst = dd.wy.row_mut(i);
+                        for (d, x) in dst[..nx].iter_mut().zip(&src[..nx]) {
+                            *d -= e * x;
+                        }
                         for &j in &dd.fast.idx[..n] {
                             dst[j] -= e * src[j];
                         }
@@ -563,17 +764,25 @@ impl<R: RobotModel> StageModel<R> {
             }
         }
         for i in 0..ny {
-            for j in i..ny {
+            for j in i + 1..ny {
                 let a = hyy.at(i, j);
-                if j < nx {
-                    lq.qxx[(i, j)] = a;
-                    lq.qxx[(j, i)] = a;
-                } else if i < nx {
-                    lq.qxu[(i, j - nx)] = a;
-                } else {
-                    lq.quu[(i - nx, j - nx)] = a;
-                    lq.quu[(j - nx, i - nx)] = a;
-                }
+                *hyy.at_mut(j, i) = a;
+            }
+        }
+        // Symmetric: column j of a block is row j of `hyy` (faer storage is column-major).
+        fn col(m: &mut faer::Mat<f64>, j: usize) -> &mut [f64] {
+            m.col_mut(j)
+                .try_as_col_major_mut()
+                .expect("contiguous column")
+                .as_slice_mut()
+        }
+        for j in 0..ny {
+            let hr = hyy.row(j);
+            if j < nx {
+                col(&mut lq.qxx, j).copy_from_slice(&hr[..nx]);
+            } else {
+                col(&mut lq.qxu, j - nx).copy_from_slice(&hr[..nx]);
+                col(&mut lq.quu, j - nx).copy_from_slice(&hr[nx..ny]);
             }
         }
         for i in 0..ny {
