@@ -41,7 +41,12 @@ pub struct RunSettings {
 impl Default for RunSettings {
     fn default() -> Self {
         Self {
-            mpc: MpcSettings::default(),
+            // Pure MPC torque, as robotoc's simulation (robotoc-notes §6.5): the
+            // Riccati joint gains on the one-sample-old q_des hurt the landing here.
+            mpc: MpcSettings {
+                gains: kairos_mpc::policy::GainSource::None,
+                ..Default::default()
+            },
             sim: SimSettings::default(),
             duration: 2.0,
             jump: None,

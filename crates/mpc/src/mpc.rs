@@ -484,6 +484,13 @@ impl JumpMpc {
         self.refresh_tags();
         self.remap();
         self.solver.init_ipm();
+        let np = self.solver.grids().n_phases();
+        for k in self.n_dwell..np.min(self.dwell.len()) {
+            self.dwell[k] = self.plan.pattern().min_ground_time;
+        }
+        self.n_dwell = np.min(self.dwell.len());
+        self.solver
+            .set_min_dwell_times(&self.dwell[..self.n_dwell])?;
         // 5. Newton iterations.
         self.solver.set_initial_state(q, v);
         let mut kkt = f64::NAN;

@@ -3,6 +3,7 @@
 use crate::NJ;
 use crate::policy::GainSource;
 use kairos_ocp::settings::{ConstraintSettings, CostSettings, SolverSettings};
+use kairos_ocp::sto::{StoRegMode, StoRegSettings};
 use serde::{Deserialize, Serialize};
 
 /// A setting that is out of range; names the field.
@@ -57,6 +58,9 @@ pub struct MpcSettings {
     pub fixed_kd: f64,
     /// Central-difference step of the OCP's temporary numerical Jacobians.
     pub fd_step: f64,
+    /// Everything else of the OCP solver (Hessian mode, STO regularization, ...);
+    /// `max_iter`, `barrier`, `n_threads`, `fd_step` are taken from the fields above.
+    pub solver: SolverSettings,
 }
 
 fn standing_cost() -> CostSettings {
@@ -101,6 +105,17 @@ impl Default for MpcSettings {
             fixed_kp: 30.0,
             fixed_kd: 1.0,
             fd_step: 1e-6,
+            solver: SolverSettings {
+                // Paper §III-C: freeze the switching times (large penalty) while the
+                // iterate is far from a solution. 2 iterations per sample rarely get
+                // below KKT 1; 10 let STO act in the closed-loop forward jump.
+                sto_reg: StoRegSettings {
+                    mode: StoRegMode::KktThreshold,
+                    kkt_threshold: 10.0,
+                    ..Default::default()
+                },
+                ..Default::default()
+            },
         }
     }
 }
@@ -174,7 +189,7 @@ impl MpcSettings {
             barrier: self.barrier,
             n_threads: self.n_threads,
             fd_step: self.fd_step,
-            ..Default::default()
+            ..self.solver.clone()
         }
     }
 }

@@ -4,6 +4,7 @@
 use clap::{Parser, ValueEnum};
 use kairos_closed_loop::{RunSettings, judge, run_logged};
 use kairos_mpc::JumpPattern;
+use kairos_mpc::policy::GainSource;
 use std::path::PathBuf;
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -45,6 +46,18 @@ struct Args {
     /// Threads of the stage-parallel evaluation.
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// Joint gains: riccati (paper §V-A), fixed, none (pure torque).
+    #[arg(long, default_value = "none")]
+    gains: String,
+    /// Newton iterations per update.
+    #[arg(long, default_value_t = 2)]
+    iterations: usize,
+    /// Apply the policy of the previous sample (paper: on).
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    delay: bool,
+    /// Overrides of the OCP solver settings as JSON, e.g. '{"hessian":"exact"}'.
+    #[arg(long)]
+    solver_json: Option<String>,
     /// Output directory.
     #[arg(long, default_value = "out/closed-loop")]
     out: PathBuf,
@@ -58,6 +71,23 @@ fn main() {
         ..Default::default()
     };
     rs.mpc.n_threads = a.threads;
+    rs.mpc.newton_iterations = a.iterations;
+    rs.feedback_delay = a.delay;
+    if let Some(j) = &a.solver_json {
+        rs.mpc.solver = serde_json::from_str(j).unwrap_or_else(|e| {
+            eprintln!("--solver-json: {e}");
+            std::process::exit(2);
+        });
+    }
+    rs.mpc.gains = match a.gains.as_str() {
+        "riccati" => GainSource::Riccati,
+        "fixed" => GainSource::Fixed,
+        "none" => GainSource::None,
+        g => {
+            eprintln!("unknown --gains {g}");
+            std::process::exit(2);
+        }
+    };
     let mut p = match a.jump {
         Kind::Stand => None,
         Kind::Forward => Some(JumpPattern::forward(a.length.unwrap_or(0.6))),
