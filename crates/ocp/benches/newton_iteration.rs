@@ -1,5 +1,5 @@
 //! One Newton iteration of the offline A1 forward jump (23 grids), 1 and 2
-//! threads: evaluation (with the TEMPORARY finite-difference linearization),
+//! threads: evaluation (the fast analytical path, `Evaluation::Fast`),
 //! Riccati, and the expansion/step, each timed on its own and together.
 
 #[path = "../tests/common/mod.rs"]
@@ -9,7 +9,7 @@ use common::*;
 use criterion::{Criterion, criterion_group, criterion_main};
 use kairos_ocp::contact::ContactSequence;
 use kairos_ocp::rbd_robot::RbdRobot;
-use kairos_ocp::settings::{CostSettings, OcpSettings, SolverSettings};
+use kairos_ocp::settings::{CostSettings, Evaluation, OcpSettings, SolverSettings};
 use kairos_ocp::solver::OcpSolver;
 use kairos_rbd::RootJoint;
 use std::hint::black_box;
@@ -37,6 +37,7 @@ fn jump(threads: usize) -> OcpSolver<RbdRobot> {
     let settings = SolverSettings {
         max_iter: 5,
         n_threads: threads,
+        evaluation: Evaluation::Fast,
         ..Default::default()
     };
     let mut s = OcpSolver::new(robot, ocp, settings, cs, &q).unwrap();
@@ -46,7 +47,45 @@ fn jump(threads: usize) -> OcpSolver<RbdRobot> {
     s
 }
 
+/// Thread CPU time in seconds (robust on a loaded machine; 1 thread only, the
+/// caller does all the work there).
+fn thread_cpu() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: valid pointer to a timespec; the clock id is supported on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + 1e-9 * ts.tv_nsec as f64
+}
+
+fn cpu_median(reps: usize, mut f: impl FnMut()) -> f64 {
+    let mut t: Vec<f64> = (0..reps)
+        .map(|_| {
+            let t0 = thread_cpu();
+            f();
+            thread_cpu() - t0
+        })
+        .collect();
+    t.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    t[reps / 2]
+}
+
 fn bench(c: &mut Criterion) {
+    {
+        let mut s = jump(1);
+        let it = cpu_median(200, || {
+            black_box(s.newton_direction().unwrap());
+        });
+        let ev = cpu_median(200, || {
+            black_box(s.evaluate().unwrap());
+        });
+        eprintln!(
+            "thread-CPU median, 1 thread: newton_iteration {:.3} ms, evaluation {:.3} ms",
+            1e3 * it,
+            1e3 * ev
+        );
+    }
     for threads in [1, 2] {
         let mut s = jump(threads);
         c.bench_function(&format!("ocp/newton_iteration/a1_jump/{threads}t"), |b| {
