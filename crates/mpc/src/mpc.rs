@@ -346,18 +346,6 @@ impl JumpMpc {
         Ok(())
     }
 
-    /// Base height of the nominal stand (feet on z = 0).
-    fn nominal_height(&self) -> f64 {
-        self.solver
-            .model
-            .settings
-            .cost
-            .q_ref
-            .get(2)
-            .copied()
-            .unwrap_or(0.3)
-    }
-
     fn initial_solve(&mut self, t: f64, q: &[f64], v: &[f64]) -> Result<(), MpcError> {
         self.solver.mpc_set_max_iter(self.settings.init_iterations);
         let st = self.solver.solve(q, v);

@@ -1,1 +1,224 @@
-fn main() {}
+//! `kairos-sto-study`: the paper's comparison (§IV, Fig. 6) — a grid of initial
+//! guesses of lift-off × touch-down time, MPC-STO vs. MPC with fixed switching
+//! times, per jump type; writes a markdown success table and heat maps.
+//!
+//! ```text
+//! cargo run -p kairos-closed-loop --bin kairos-sto-study -- --jumps forward --out docs/study
+//! ```
+
+use clap::Parser;
+use kairos_closed_loop::{RunSettings, judge, run_logged};
+use kairos_mpc::JumpPattern;
+use kairos_plot::{HeatMap, heat_map};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+#[derive(Parser, Debug)]
+#[command(about = "Grid of initial switching-time guesses: MPC-STO vs fixed-time MPC")]
+struct Args {
+    /// Jump types: forward, lateral, back, yaw (comma separated).
+    #[arg(long, value_delimiter = ',', default_value = "forward")]
+    jumps: Vec<String>,
+    /// Lift-off guesses after the request: first, last, count.
+    #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [0.10, 0.40, 7.0])]
+    lift: Vec<f64>,
+    /// Touch-down guesses after the request: first, last, count.
+    #[arg(long, value_delimiter = ',', num_args = 3, default_values_t = [0.40, 0.70, 7.0])]
+    touchdown: Vec<f64>,
+    /// Smallest flight of a cell (shorter cells are skipped).
+    #[arg(long, default_value_t = 0.1)]
+    min_flight: f64,
+    /// Parallel runs.
+    #[arg(long, default_value_t = 2)]
+    jobs: usize,
+    /// Seconds simulated after the guessed touch-down.
+    #[arg(long, default_value_t = 1.25)]
+    after: f64,
+    #[arg(long, default_value = "docs/study")]
+    out: PathBuf,
+}
+
+fn lin(v: &[f64]) -> Vec<f64> {
+    let n = v[2] as usize;
+    (0..n)
+        .map(|i| v[0] + (v[1] - v[0]) * i as f64 / (n.max(2) - 1) as f64)
+        .collect()
+}
+
+fn pattern(kind: &str) -> JumpPattern {
+    match kind {
+        "forward" => JumpPattern::forward(0.6),
+        "lateral" => JumpPattern::lateral(0.4),
+        "back" => JumpPattern::back(0.3),
+        "yaw" => JumpPattern::rotation(0.1, 30f64.to_radians()),
+        k => {
+            eprintln!("unknown jump type {k}");
+            std::process::exit(2);
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+struct Cell {
+    success: bool,
+    note: String,
+}
+
+fn main() {
+    let a = Args::parse();
+    let (lifts, tds) = (lin(&a.lift), lin(&a.touchdown));
+    std::fs::create_dir_all(&a.out).expect("output directory");
+    let mut md = String::new();
+    writeln!(
+        md,
+        "# MPC-STO vs fixed-time MPC: grid of initial switching-time guesses\n"
+    )
+    .unwrap();
+    writeln!(
+        md,
+        "Regenerate: `cargo run -p kairos-closed-loop --bin kairos-sto-study -- --jumps {} --out {}`\n",
+        a.jumps.join(","),
+        a.out.display()
+    )
+    .unwrap();
+    writeln!(md, "Success: touched down, base above 0.15 m and tilt below 30° for 1 s after touch-down, final base within 0.1 m of the target.\n").unwrap();
+    let t_start = std::time::Instant::now();
+    for kind in &a.jumps {
+        let base = pattern(kind);
+        for sto in [true, false] {
+            let cells: Vec<(usize, usize)> = (0..tds.len())
+                .flat_map(|r| (0..lifts.len()).map(move |c| (r, c)))
+                .collect();
+            let results: Mutex<Vec<Option<Cell>>> = Mutex::new(vec![None; cells.len()]);
+            let next = Mutex::new(0usize);
+            std::thread::scope(|s| {
+                for _ in 0..a.jobs.max(1) {
+                    s.spawn(|| {
+                        loop {
+                            let k = {
+                                let mut n = next.lock().unwrap();
+                                let k = *n;
+                                *n += 1;
+                                k
+                            };
+                            if k >= cells.len() {
+                                break;
+                            }
+                            let (r, c) = cells[k];
+                            let (lift, td) = (lifts[c], tds[r]);
+                            if td - lift < a.min_flight - 1e-9 {
+                                continue;
+                            }
+                            let mut p = base.clone();
+                            p.sto = sto;
+                            let rs = RunSettings {
+                                jump: Some(p),
+                                guess: Some((lift, td)),
+                                jump_at: 0.1,
+                                duration: 0.1 + td + a.after,
+                                ..Default::default()
+                            };
+                            let (log, err) = run_logged(&rs);
+                            let o = judge(&log, 1.0, 0.1);
+                            let note = match &err {
+                                Some(e) => format!("error: {e}"),
+                                None if !o.landed => "no touch-down".into(),
+                                None if o.landing_error > 0.1 => {
+                                    format!("landing error {:.3} m", o.landing_error)
+                                }
+                                None if o.min_height_after <= 0.15 => {
+                                    format!("base down to {:.3} m", o.min_height_after)
+                                }
+                                None if o.max_tilt_after_deg >= 30.0 => {
+                                    format!("tilt {:.0}°", o.max_tilt_after_deg)
+                                }
+                                None if !o.success => "landed too late to judge 1 s".into(),
+                                None => format!(
+                                    "td {:.3} s, travel {:.3} m",
+                                    o.touchdown_time - log.request_time,
+                                    o.travel[0].hypot(o.travel[1])
+                                ),
+                            };
+                            let success = err.is_none() && o.success;
+                            eprintln!(
+                                "{kind} sto={sto} lift {lift:.3} td {td:.3}: {} ({note})",
+                                if success { "ok" } else { "FAIL" }
+                            );
+                            results.lock().unwrap()[k] = Some(Cell { success, note });
+                        }
+                    });
+                }
+            });
+            let res = results.into_inner().unwrap();
+            let name = if sto { "MPC-STO" } else { "fixed-time MPC" };
+            let n_ok = res.iter().flatten().filter(|c| c.success).count();
+            let n_all = res.iter().flatten().count();
+            writeln!(md, "## {kind} jump, {name}: {n_ok}/{n_all} succeeded\n").unwrap();
+            write!(md, "| touch-down \\ lift-off |").unwrap();
+            for l in &lifts {
+                write!(md, " {l:.2} |").unwrap();
+            }
+            writeln!(md).unwrap();
+            writeln!(md, "|---|{}", "---|".repeat(lifts.len())).unwrap();
+            let mut values = Vec::with_capacity(cells.len());
+            for (r, td) in tds.iter().enumerate() {
+                write!(md, "| {td:.2} |").unwrap();
+                for c in 0..lifts.len() {
+                    let cell = &res[r * lifts.len() + c];
+                    match cell {
+                        Some(x) => {
+                            write!(md, " {} |", if x.success { "✓" } else { "✗" }).unwrap();
+                            values.push(if x.success { 1.0 } else { 0.0 });
+                        }
+                        None => {
+                            write!(md, " – |").unwrap();
+                            values.push(f64::NAN);
+                        }
+                    }
+                }
+                writeln!(md).unwrap();
+            }
+            writeln!(md, "\nFailures:\n").unwrap();
+            for (k, cell) in res.iter().enumerate() {
+                if let Some(x) = cell {
+                    if !x.success {
+                        let (r, c) = cells[k];
+                        writeln!(
+                            md,
+                            "- lift-off {:.2}, touch-down {:.2}: {}",
+                            lifts[c], tds[r], x.note
+                        )
+                        .unwrap();
+                    }
+                }
+            }
+            writeln!(md).unwrap();
+            let file = format!("{kind}_{}.png", if sto { "sto" } else { "fixed" });
+            let _ = heat_map(
+                a.out.join(&file),
+                &format!("{kind} jump, {name}: {n_ok}/{n_all} succeeded"),
+                "initial lift-off guess [s after request]",
+                "initial touch-down guess [s after request]",
+                &HeatMap {
+                    x: lifts.clone(),
+                    y: tds.clone(),
+                    values,
+                    range: Some((0.0, 1.0)),
+                    annotate: false,
+                },
+            );
+            writeln!(md, "![{kind} {name}]({file})\n").unwrap();
+            std::fs::write(a.out.join("README.md"), &md).expect("write the table");
+        }
+    }
+    writeln!(
+        md,
+        "Wall time: {:.0} s, {} parallel runs.",
+        t_start.elapsed().as_secs_f64(),
+        a.jobs
+    )
+    .unwrap();
+    std::fs::write(a.out.join("README.md"), &md).expect("write the table");
+    print!("{md}");
+}

@@ -1,0 +1,104 @@
+//! Issue 5 closed-loop tests (lockstep, deterministic). The jump runs take about
+//! a minute each on the shared 2-core machine and are #[ignore]d; run them with
+//! `cargo test -p kairos-closed-loop --test closed_loop -- --ignored`.
+
+use kairos_closed_loop::{JumpOutcome, RunSettings, judge, run};
+use kairos_mpc::JumpPattern;
+
+fn jump(p: JumpPattern, duration: f64, guess: Option<(f64, f64)>) -> JumpOutcome {
+    let rs = RunSettings {
+        jump: Some(p),
+        jump_at: 0.1,
+        duration,
+        guess,
+        ..Default::default()
+    };
+    let log = run(&rs).expect("closed loop runs");
+    let o = judge(&log, 1.0, 0.1);
+    eprintln!("{o:?}");
+    o
+}
+
+#[test]
+fn standing_two_seconds_holds_the_base_within_1cm() {
+    let rs = RunSettings {
+        duration: 2.0,
+        ..Default::default()
+    };
+    let log = run(&rs).unwrap();
+    let r0 = &log.records[0];
+    let mut worst: f64 = 0.0;
+    for r in &log.records {
+        let d =
+            ((r.q[0] - r0.q[0]).powi(2) + (r.q[1] - r0.q[1]).powi(2) + (r.q[2] - r0.q[2]).powi(2))
+                .sqrt();
+        worst = worst.max(d);
+        assert!(r.tilt_deg() < 2.0, "tilt {} at {}", r.tilt_deg(), r.t);
+    }
+    let end = log.records.last().unwrap();
+    eprintln!(
+        "max base deviation {worst:.4} m, p99 update {:.2} ms",
+        log.solve_time_percentile(0.99) * 1e3
+    );
+    assert!(end.t > 1.99);
+    assert!(worst < 0.01, "base moved {worst} m");
+}
+
+/// `cargo test -p kairos-closed-loop --test closed_loop forward -- --ignored`
+#[test]
+#[ignore]
+fn forward_sto_jump_lands_0_6m_ahead_upright() {
+    let o = jump(JumpPattern::forward(0.6), 2.3, None);
+    assert!(o.success, "{o:?}");
+    assert!((o.travel[0] - 0.6).abs() <= 0.05, "travel {:?}", o.travel);
+}
+
+/// `cargo test -p kairos-closed-loop --test closed_loop lateral -- --ignored`
+#[test]
+#[ignore]
+fn lateral_0_4m_jump_succeeds() {
+    let o = jump(JumpPattern::lateral(0.4), 2.3, None);
+    assert!(o.success, "{o:?}");
+}
+
+/// `cargo test -p kairos-closed-loop --test closed_loop back -- --ignored`
+#[test]
+#[ignore]
+fn back_0_3m_jump_succeeds() {
+    let o = jump(JumpPattern::back(0.3), 2.3, None);
+    assert!(o.success, "{o:?}");
+}
+
+/// `cargo test -p kairos-closed-loop --test closed_loop yaw -- --ignored`
+#[test]
+#[ignore]
+fn yaw_30deg_jump_succeeds() {
+    let o = jump(JumpPattern::rotation(0.1, 30f64.to_radians()), 2.3, None);
+    assert!(o.success, "{o:?}");
+    assert!(
+        (o.yaw_change - 30f64.to_radians()).abs() < 10f64.to_radians(),
+        "yaw {}",
+        o.yaw_change
+    );
+}
+
+/// `cargo test -p kairos-closed-loop --test closed_loop two_successive -- --ignored`
+#[test]
+#[ignore]
+fn two_successive_forward_jumps_succeed() {
+    let p = JumpPattern {
+        count: 2,
+        ..JumpPattern::forward(0.3)
+    };
+    let o = jump(p, 3.2, None);
+    assert!(o.success, "{o:?}");
+    assert!((o.travel[0] - 0.6).abs() <= 0.1, "travel {:?}", o.travel);
+}
+
+/// `cargo test -p kairos-closed-loop --test closed_loop far_off -- --ignored`
+#[test]
+#[ignore]
+fn far_off_guess_sto_succeeds() {
+    let o = jump(JumpPattern::forward(0.6), 2.3, Some((0.35, 0.65)));
+    assert!(o.success, "{o:?}");
+}
