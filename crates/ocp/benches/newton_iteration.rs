@@ -42,7 +42,7 @@ fn jump(threads: usize) -> OcpSolver<RbdRobot> {
     };
     let mut s = OcpSolver::new(robot, ocp, settings, cs, &q).unwrap();
     // A few iterations so that the iterate is not the trivial initial guess.
-    s.solve(&q, &vec![0.0; 18]);
+    s.solve(&q, &[0.0; 18]);
     assert_eq!(s.n_grids(), 23);
     s
 }
@@ -97,7 +97,7 @@ fn bench(c: &mut Criterion) {
         // Split of one iteration from the solver's own phase timers.
         let mut s = jump(threads);
         let q = standing_q(true);
-        s.solve(&q, &vec![0.0; 18]);
+        s.solve(&q, &[0.0; 18]);
         let st = s.stats();
         let n = st.iterations.max(1) as f64;
         eprintln!(

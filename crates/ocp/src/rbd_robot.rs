@@ -1,4 +1,5 @@
 #![allow(missing_docs)]
+#![allow(clippy::needless_range_loop)] // index arithmetic over blocks reads clearer
 //! [`RobotModel`] for a `kairos_rbd::Model` with a list of point-contact frames.
 
 use crate::contact::{ContactMask, MAX_CONTACTS};

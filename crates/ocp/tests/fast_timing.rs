@@ -52,7 +52,7 @@ pub fn jump() -> OcpSolver<RbdRobot> {
         ..Default::default()
     };
     let mut s = OcpSolver::new(robot, ocp, settings, cs, &q).unwrap();
-    s.solve(&q, &vec![0.0; 18]);
+    s.solve(&q, &[0.0; 18]);
     assert_eq!(s.n_grids(), 23);
     s
 }

@@ -67,7 +67,7 @@ fn jump(constraints: ConstraintSettings, extra_costs: bool) -> OcpSolver<RbdRobo
         ..Default::default()
     };
     let mut s = OcpSolver::new(robot, ocp, settings, cs, &q).unwrap();
-    s.solve(&q, &vec![0.0; 18]);
+    s.solve(&q, &[0.0; 18]);
     s
 }
 

@@ -6,6 +6,8 @@
 //! Fills the same [`StageData`] fields, so the step expansion, KKT error and
 //! line search are shared with the generic path.
 
+#![allow(clippy::needless_range_loop)] // index arithmetic over blocks reads clearer
+
 use super::{StageData, StageEval, StageFailure, StageModel, StageSolution, axpy};
 use crate::contact::{ContactSequence, MAX_CONTACTS};
 use crate::dense::{DMat, Singular, invert};
