@@ -125,7 +125,13 @@ pub fn run(
                 let now = latest.map_or(0, |s| s.stamp_ns);
                 server.poll(|req| sup.handle(now, req))?;
                 let Some(rs) = states.receive_newest()? else {
-                    states.wait(wait)?;
+                    // SIGTERM interrupts the wait: that is a stop, not an error.
+                    if let Err(e) = states.wait(wait) {
+                        if stop.load(Ordering::Relaxed) {
+                            break;
+                        }
+                        return Err(e.into());
+                    }
                     continue;
                 };
                 let s = StateView::from_sample(&rs);

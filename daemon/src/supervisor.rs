@@ -236,6 +236,13 @@ impl Supervisor {
                 } else {
                     self.overrun_since = None;
                 }
+                if self.mode == MpcMode::StandRamp && info.mode == MpcMode::Standing {
+                    self.message = if self.failsafe == Failsafe::StandFallback {
+                        "standing (stand controller fallback)"
+                    } else {
+                        "standing"
+                    };
+                }
                 self.info = info;
                 self.mode = info.mode;
                 self.last_valid = Some(self.policy);
