@@ -552,3 +552,42 @@ fn interp_vector_space_and_errors() {
         .is_err()
     );
 }
+
+#[test]
+fn interp_moved_event_maps_phases_by_their_events() {
+    // STO moved the touch-down from 0.5 to 0.52 after the old solve: phases still correspond,
+    // the impulse grid and the first post-impact grid keep the old values of that event
+    let c = Case::new();
+    let mut cs = jump(None);
+    let mut td = TimeDiscretization::new(0.8, 20, 4).unwrap();
+    td.discretize(&cs, 0.0).unwrap();
+    let old = points(&td, &cs);
+    let old_sol = c.solutions(&old, 0);
+    cs.set_event_time(1, 0.52).unwrap();
+    td.respread(&cs).unwrap();
+    let new = points(&td, &cs);
+    let (out, flags) = c.interpolate(&old, &old_sol, &new, 0);
+    let io = old
+        .iter()
+        .position(|g| g.kind == StageKind::Impact)
+        .unwrap();
+    let jn = new
+        .iter()
+        .position(|g| g.kind == StageKind::Impact)
+        .unwrap();
+    assert!((new[jn].t - 0.52).abs() < 1e-12);
+    assert_eq!(out[jn].v, old_sol[io].v);
+    assert_eq!(out[jn].w, old_sol[io].w);
+    assert_eq!(out[jn + 1].v, old_sol[io + 1].v, "post-impact grid");
+    assert_eq!(out[jn - 1].u.len(), old_sol[io - 1].u.len());
+    // the last flight grid maps onto the last old flight grid (affine map between the events)
+    let d = out[jn - 1]
+        .u
+        .iter()
+        .zip(&old_sol[io - 1].u)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(d < 1e-12, "{d:e}");
+    for (j, p) in new.iter().enumerate() {
+        assert!(!flags[j] && positive(&out[j], p.n_ineq));
+    }
+}
