@@ -88,6 +88,8 @@ pub struct OcpSolver<R: RobotModel> {
     /// of the previous iteration (they select the Hessian and the STO freeze).
     kkt_trajectory: f64,
     last_kkt_trajectory: f64,
+    /// The §III-C penalty has been switched off since the last (re)initialization.
+    sto_released: bool,
 }
 
 impl<R: RobotModel> OcpSolver<R>
@@ -169,6 +171,7 @@ where
             inner_iter: 0,
             kkt_trajectory: f64::INFINITY,
             last_kkt_trajectory: f64::INFINITY,
+            sto_released: false,
             model,
             settings,
             cs,
@@ -238,6 +241,16 @@ where
     /// Cost on the switching times (STO), `None` to remove it.
     pub fn set_sto_cost(&mut self, cost: Option<QuadraticStoCost>) {
         self.sto_cost = cost;
+    }
+
+    /// Total cost (stage, terminal and impact terms, without barrier) at the last evaluation.
+    pub fn cost(&self) -> f64 {
+        self.evals[..self.td.len()].iter().map(|e| e.cost).sum()
+    }
+
+    /// KKT error of the last evaluation without the switching-time rows.
+    pub fn kkt_trajectory(&self) -> f64 {
+        self.kkt_trajectory
     }
 
     /// Event times of the horizon (STO moves them).
@@ -344,6 +357,7 @@ where
         let _ = self.dwell.init(&self.times, self.model.barrier);
         self.filter.clear();
         self.inner_iter = 0;
+        self.sto_released = false;
     }
 
     /// Stage-parallel evaluation and condensing of every grid; returns the KKT error.
@@ -464,10 +478,15 @@ where
 
     /// Riccati pass on the condensed LQ problem.
     fn riccati(&mut self) -> Result<(), SolveStatus> {
-        let reg = if self.sto_enabled() {
-            self.settings
+        // Once released (the iterate came near a solution), the penalty stays
+        // off until the next (re)initialization.
+        let reg = if self.sto_enabled() && !self.sto_released {
+            let r = self
+                .settings
                 .sto_reg
-                .regularization(self.inner_iter, self.last_kkt_trajectory)
+                .regularization(self.inner_iter, self.last_kkt_trajectory);
+            self.sto_released = r == 0.0;
+            r
         } else {
             0.0
         };
@@ -724,6 +743,7 @@ where
         self.last_kkt = f64::INFINITY;
         self.last_kkt_trajectory = f64::INFINITY;
         self.inner_iter = 0;
+        self.sto_released = false;
         let mut mu = self.model.barrier;
         for _ in 0..self.settings.max_iter {
             match self.iterate() {

@@ -145,3 +145,84 @@ fn a1_forward_jump_converges() {
     );
     let _ = robot.nv();
 }
+
+/// Settings of the offline STO solve: switching times frozen (§III-C penalty)
+/// until the fixed-time problem is solved to 1e-4, exact Hessian below KKT 100.
+pub fn sto_settings() -> SolverSettings {
+    SolverSettings {
+        kkt_tol: 1e-6,
+        max_iter: 100,
+        hessian: HessianMode::Exact,
+        exact_hessian_below: 100.0,
+        n_threads: 2,
+        sto_reg: kairos_ocp::sto::StoRegSettings {
+            mode: kairos_ocp::sto::StoRegMode::KktThreshold,
+            kkt_threshold: 1e-4,
+            ..Default::default()
+        },
+        ..Default::default()
+    }
+}
+
+/// Offline jump with optimized lift-off and touch-down from three guesses;
+/// minimum dwell times of robotoc's MPCJump at init: [T/N, 0.2, 0.2].
+/// ~5 min with 2 threads: `cargo test -p kairos-ocp --test a1_jump sto -- --ignored`.
+#[test]
+#[ignore]
+fn a1_forward_jump_sto_converges_from_three_guesses() {
+    let v0 = vec![0.0; 18];
+    let mut optima = Vec::new();
+    for (tl, td) in [(0.2, 0.5), (0.15, 0.45), (0.25, 0.55)] {
+        let fixed_settings = SolverSettings {
+            exact_hessian_below: 1.0,
+            ..sto_settings()
+        };
+        let (mut fixed, q0, _) = jump_solver_times(fixed_settings, |_| {}, tl, td, false);
+        let fs = fixed.solve(&q0, &v0);
+        eprintln!(
+            "fixed ({tl}, {td}): {fs:?} in {} iterations, KKT {:e}",
+            fixed.stats().iterations,
+            fixed.stats().kkt_error
+        );
+        assert_eq!(fs, SolveStatus::Solved);
+        let fixed_cost = fixed.cost();
+        let (mut solver, q0, targets) = jump_solver_times(sto_settings(), |_| {}, tl, td, true);
+        solver.set_min_dwell_times(&[0.04, 0.2, 0.2]).unwrap();
+        let status = solver.solve(&q0, &v0);
+        let st = solver.stats();
+        let ts = solver.switching_times().to_vec();
+        eprintln!(
+            "guess ({tl}, {td}): {status:?} in {} iterations, KKT {:e}, times {ts:?}, cost {} (fixed {fixed_cost})",
+            st.iterations,
+            st.kkt_error,
+            solver.cost()
+        );
+        assert_eq!(status, SolveStatus::Solved);
+        assert!(st.kkt_error < 1e-6);
+        assert!(
+            solver.cost() <= fixed_cost,
+            "STO cost above the fixed-time cost"
+        );
+        let n = solver.n_grids();
+        let ig = (0..n)
+            .find(|&i| solver.grids().grid(i).kind == StageKind::Impact)
+            .unwrap();
+        for (f, t) in foot_positions(&solver.model.robot, &solver.solution(ig).q)
+            .iter()
+            .zip(&targets)
+        {
+            let e = ((f[0] - t[0]).powi(2) + (f[1] - t[1]).powi(2) + (f[2] - t[2]).powi(2)).sqrt();
+            assert!(e < 1e-3, "landing foot {e:e} m off");
+        }
+        optima.push(ts);
+    }
+    for o in &optima[1..] {
+        for (a, b) in o.iter().zip(&optima[0]) {
+            assert!(
+                (a - b).abs() < 5e-3,
+                "optimal switching times differ: {o:?} vs {:?}",
+                optima[0]
+            );
+        }
+    }
+}

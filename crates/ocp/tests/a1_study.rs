@@ -111,7 +111,13 @@ fn study_sto_jump() {
         max_iter: env("ITERS", 100usize),
         hessian: HessianMode::Exact,
         n_threads: 2,
-        exact_hessian_below: env("EXACT_BELOW", 1.0),
+        exact_hessian_below: env("EXACT_BELOW", 20.0),
+        line_search: if std::env::var("LS").is_ok() {
+            kairos_ocp::settings::LineSearchMode::Filter
+        } else {
+            kairos_ocp::settings::LineSearchMode::None
+        },
+        max_dts: env("MAX_DTS", 0.1),
         sto_reg: kairos_ocp::sto::StoRegSettings {
             mode: kairos_ocp::sto::StoRegMode::KktThreshold,
             kkt_threshold: env("FREEZE_ABOVE", 1e-4),
@@ -130,6 +136,20 @@ fn study_sto_jump() {
     let md: f64 = env("MIN_DWELL", 0.2);
     solver.set_min_dwell_times(&[0.04, md, md]).unwrap();
     let v0 = vec![0.0; 18];
+    if std::env::var("TRACE").is_ok() {
+        solver.set_initial_state(&q0, &v0);
+        for it in 0..env("ITERS", 100usize) {
+            let kkt = solver.iterate().unwrap();
+            eprintln!(
+                "it {it:3} kkt {kkt:9.3e} traj {:9.3e} times {:?} dts {:?} ap {:.3}",
+                solver.kkt_trajectory(),
+                solver.switching_times(),
+                &solver.lq_solution().dts[..2],
+                solver.stats().primal_steps.last().unwrap_or(&0.0)
+            );
+        }
+        return;
+    }
     let st = solver.solve(&q0, &v0);
     let s = solver.stats();
     eprintln!(
