@@ -143,7 +143,8 @@ fn run_into(rs: &RunSettings, log: &mut RunLog) -> Result<(), LoopError> {
         }
         sim.set_command(&command(&applied));
         let forces = sim.foot_forces();
-        log.push(t, &st.q, &st.v, mpc.info(), &forces);
+        let dwell_last = mpc.min_dwell_times().last().copied().unwrap_or(f64::NAN);
+        log.push(t, &st.q, &st.v, mpc.info(), &forces, dwell_last);
         applied = fresh;
         // Physics at 1 kHz up to the next MPC sample (2 or 3 steps: 2.5 ms).
         let target = ((k + 1) as f64 * dt / h).round() as usize;

@@ -20,6 +20,8 @@ pub struct Record {
     pub solve_time_s: f64,
     /// Normal force per foot (simulator order FL, FR, RL, RR).
     pub foot_fz: [f64; 4],
+    /// Minimum dwell time of the last phase in the horizon (eq. 16 bound).
+    pub dwell_last: f64,
 }
 
 impl Record {
@@ -62,7 +64,15 @@ impl RunLog {
         }
     }
 
-    pub fn push(&mut self, t: f64, q: &[f64], v: &[f64], info: &MpcInfo, forces: &[[f64; 3]; 4]) {
+    pub fn push(
+        &mut self,
+        t: f64,
+        q: &[f64],
+        v: &[f64],
+        info: &MpcInfo,
+        forces: &[[f64; 3]; 4],
+        dwell_last: f64,
+    ) {
         let mut r = Record {
             t,
             q: [0.0; 19],
@@ -74,6 +84,7 @@ impl RunLog {
             n_switching: info.n_switching_times,
             solve_time_s: info.solve_time_s,
             foot_fz: [0.0; 4],
+            dwell_last,
         };
         r.q.copy_from_slice(q);
         r.v.copy_from_slice(v);
@@ -102,7 +113,7 @@ impl RunLog {
         for k in 0..MAX_SWITCHES {
             write!(f, ",ts{k}")?;
         }
-        writeln!(f, ",fz_FL,fz_FR,fz_RL,fz_RR")?;
+        writeln!(f, ",fz_FL,fz_FR,fz_RL,fz_RR,dwell_last")?;
         for r in &self.records {
             write!(f, "{:.4}", r.t)?;
             for x in &r.q[..7] {
@@ -132,7 +143,7 @@ impl RunLog {
             for x in &r.foot_fz {
                 write!(f, ",{x:.2}")?;
             }
-            writeln!(f)?;
+            writeln!(f, ",{:.4}", r.dwell_last)?;
         }
         f.flush()
     }
