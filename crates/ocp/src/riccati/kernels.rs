@@ -145,6 +145,12 @@ pub fn gemm(
 /// `dst = srcᵀ`.
 #[track_caller]
 pub fn transpose_into(isa: Isa, dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
+    transpose_scaled(isa, dst, src, 1.0);
+}
+
+/// `dst = α·srcᵀ`.
+#[track_caller]
+pub fn transpose_scaled(isa: Isa, dst: MatMut<'_, f64>, src: MatRef<'_, f64>, alpha: f64) {
     let mut dst = dst;
     assert!(dst.nrows() == src.ncols() && dst.ncols() == src.nrows());
     let (m, n) = (src.nrows(), src.ncols());
@@ -161,7 +167,7 @@ pub fn transpose_into(isa: Isa, dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
     #[cfg(target_arch = "x86_64")]
     if isa == Isa::Avx512 {
         // SAFETY: AVX-512F detected; extents checked above.
-        unsafe { avx512::transpose(m, n, s, d, ldd) };
+        unsafe { avx512::transpose(m, n, s, d, ldd, alpha) };
         return;
     }
     let _ = isa;
@@ -171,7 +177,7 @@ pub fn transpose_into(isa: Isa, dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
             for j in j0..(j0 + 8).min(n) {
                 for i in i0..(i0 + 8).min(m) {
                     // SAFETY: i < m, j < n: inside src (m × n) and dst (n × m).
-                    unsafe { *d.add(j + i * ldd) = *s.ptr.add(i + j * s.ld) };
+                    unsafe { *d.add(j + i * ldd) = alpha * *s.ptr.add(i + j * s.ld) };
                 }
             }
         }
@@ -209,7 +215,7 @@ pub fn copy_into(isa: Isa, dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
 }
 
 /// Copy the lower triangle onto the upper one.
-pub fn fill_upper(m: MatMut<'_, f64>) {
+pub fn fill_upper(isa: Isa, m: MatMut<'_, f64>) {
     let mut m = m;
     let n = m.nrows();
     assert!(m.ncols() == n && (m.row_stride() == 1 || n <= 1));
@@ -218,6 +224,13 @@ pub fn fill_upper(m: MatMut<'_, f64>) {
     }
     let ld = (m.col_stride() as usize).max(n);
     let p = m.rb_mut().as_ptr_mut();
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx512 {
+        // SAFETY: AVX-512F detected; n × n extent checked above.
+        unsafe { avx512::fill_upper(n, p, ld) };
+        return;
+    }
+    let _ = isa;
     for j in 0..n {
         for i in (j + 1)..n {
             // SAFETY: i, j < n.
@@ -477,55 +490,112 @@ mod avx512 {
         }
     }
 
-    /// `dst = srcᵀ` by 8×8 register transposes (masked at the edges).
+    /// Transpose of 8 vectors (`out[i][j] = v[j][i]`): unpacks, then 128- and 256-bit lane
+    /// permutes.
     #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn transpose(m: usize, n: usize, s: Raw, d: *mut f64, ldd: usize) {
+    #[inline]
+    fn tile8(v: &[__m512d; 8]) -> [__m512d; 8] {
+        let ia = _mm512_setr_epi64(0, 1, 8, 9, 4, 5, 12, 13);
+        let ib = _mm512_setr_epi64(2, 3, 10, 11, 6, 7, 14, 15);
+        let ic = _mm512_setr_epi64(0, 1, 2, 3, 8, 9, 10, 11);
+        let id = _mm512_setr_epi64(4, 5, 6, 7, 12, 13, 14, 15);
+        let t0 = _mm512_unpacklo_pd(v[0], v[1]);
+        let t1 = _mm512_unpackhi_pd(v[0], v[1]);
+        let t2 = _mm512_unpacklo_pd(v[2], v[3]);
+        let t3 = _mm512_unpackhi_pd(v[2], v[3]);
+        let t4 = _mm512_unpacklo_pd(v[4], v[5]);
+        let t5 = _mm512_unpackhi_pd(v[4], v[5]);
+        let t6 = _mm512_unpacklo_pd(v[6], v[7]);
+        let t7 = _mm512_unpackhi_pd(v[6], v[7]);
+        let u0 = _mm512_permutex2var_pd(t0, ia, t2);
+        let u2 = _mm512_permutex2var_pd(t0, ib, t2);
+        let u1 = _mm512_permutex2var_pd(t1, ia, t3);
+        let u3 = _mm512_permutex2var_pd(t1, ib, t3);
+        let u4 = _mm512_permutex2var_pd(t4, ia, t6);
+        let u6 = _mm512_permutex2var_pd(t4, ib, t6);
+        let u5 = _mm512_permutex2var_pd(t5, ia, t7);
+        let u7 = _mm512_permutex2var_pd(t5, ib, t7);
+        [
+            _mm512_permutex2var_pd(u0, ic, u4),
+            _mm512_permutex2var_pd(u1, ic, u5),
+            _mm512_permutex2var_pd(u2, ic, u6),
+            _mm512_permutex2var_pd(u3, ic, u7),
+            _mm512_permutex2var_pd(u0, id, u4),
+            _mm512_permutex2var_pd(u1, id, u5),
+            _mm512_permutex2var_pd(u2, id, u6),
+            _mm512_permutex2var_pd(u3, id, u7),
+        ]
+    }
+
+    fn mask(r: usize) -> __mmask8 {
+        if r >= 8 { 0xff } else { (1u8 << r) - 1 }
+    }
+
+    /// `dst = α·srcᵀ` (α = ±1 in practice) by 8×8 register transposes (masked at the edges).
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn transpose(
+        m: usize,
+        n: usize,
+        s: Raw,
+        d: *mut f64,
+        ldd: usize,
+        alpha: f64,
+    ) {
         // SAFETY: tiles are masked to rows < m, cols < n of src (and the mirrored extent of dst).
         unsafe {
-            let ia = _mm512_setr_epi64(0, 1, 8, 9, 4, 5, 12, 13);
-            let ib = _mm512_setr_epi64(2, 3, 10, 11, 6, 7, 14, 15);
-            let ic = _mm512_setr_epi64(0, 1, 2, 3, 8, 9, 10, 11);
-            let id = _mm512_setr_epi64(4, 5, 6, 7, 12, 13, 14, 15);
+            let al = _mm512_set1_pd(alpha);
             let mut j0 = 0;
             while j0 < n {
                 let nc = (n - j0).min(8);
-                let cmask: __mmask8 = if nc == 8 { 0xff } else { (1u8 << nc) - 1 };
+                let cmask = mask(nc);
                 let mut i0 = 0;
                 while i0 < m {
                     let nr = (m - i0).min(8);
-                    let rmask: __mmask8 = if nr == 8 { 0xff } else { (1u8 << nr) - 1 };
+                    let rmask = mask(nr);
                     let mut v = [_mm512_setzero_pd(); 8];
                     for (j, vj) in v.iter_mut().enumerate().take(nc) {
                         *vj = _mm512_maskz_loadu_pd(rmask, s.ptr.add(i0 + (j0 + j) * s.ld));
                     }
-                    let t0 = _mm512_unpacklo_pd(v[0], v[1]);
-                    let t1 = _mm512_unpackhi_pd(v[0], v[1]);
-                    let t2 = _mm512_unpacklo_pd(v[2], v[3]);
-                    let t3 = _mm512_unpackhi_pd(v[2], v[3]);
-                    let t4 = _mm512_unpacklo_pd(v[4], v[5]);
-                    let t5 = _mm512_unpackhi_pd(v[4], v[5]);
-                    let t6 = _mm512_unpacklo_pd(v[6], v[7]);
-                    let t7 = _mm512_unpackhi_pd(v[6], v[7]);
-                    let u0 = _mm512_permutex2var_pd(t0, ia, t2);
-                    let u2 = _mm512_permutex2var_pd(t0, ib, t2);
-                    let u1 = _mm512_permutex2var_pd(t1, ia, t3);
-                    let u3 = _mm512_permutex2var_pd(t1, ib, t3);
-                    let u4 = _mm512_permutex2var_pd(t4, ia, t6);
-                    let u6 = _mm512_permutex2var_pd(t4, ib, t6);
-                    let u5 = _mm512_permutex2var_pd(t5, ia, t7);
-                    let u7 = _mm512_permutex2var_pd(t5, ib, t7);
-                    let o = [
-                        _mm512_permutex2var_pd(u0, ic, u4),
-                        _mm512_permutex2var_pd(u1, ic, u5),
-                        _mm512_permutex2var_pd(u2, ic, u6),
-                        _mm512_permutex2var_pd(u3, ic, u7),
-                        _mm512_permutex2var_pd(u0, id, u4),
-                        _mm512_permutex2var_pd(u1, id, u5),
-                        _mm512_permutex2var_pd(u2, id, u6),
-                        _mm512_permutex2var_pd(u3, id, u7),
-                    ];
+                    let o = tile8(&v);
                     for (i, oi) in o.iter().enumerate().take(nr) {
-                        _mm512_mask_storeu_pd(d.add(j0 + (i0 + i) * ldd), cmask, *oi);
+                        let x = _mm512_mul_pd(*oi, al);
+                        _mm512_mask_storeu_pd(d.add(j0 + (i0 + i) * ldd), cmask, x);
+                    }
+                    i0 += 8;
+                }
+                j0 += 8;
+            }
+        }
+    }
+
+    /// Mirror the lower triangle of the `n × n` matrix at `p` onto its upper triangle, tile by
+    /// tile.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn fill_upper(n: usize, p: *mut f64, ld: usize) {
+        // SAFETY: tiles are masked to rows/cols < n; a tile (bi ≥ bj) of the lower triangle is
+        // read and written to the mirrored tile (bj, bi); on diagonal tiles only the strictly
+        // upper entries are written.
+        unsafe {
+            let mut j0 = 0;
+            while j0 < n {
+                let nc = (n - j0).min(8);
+                let mut i0 = j0;
+                while i0 < n {
+                    let nr = (n - i0).min(8);
+                    let mut v = [_mm512_setzero_pd(); 8];
+                    for (j, vj) in v.iter_mut().enumerate().take(nc) {
+                        *vj = _mm512_maskz_loadu_pd(mask(nr), p.add(i0 + (j0 + j) * ld));
+                    }
+                    let o = tile8(&v);
+                    // o[i] = row i0+i, cols j0.. → column i0+i of the upper part, rows j0..
+                    for (i, oi) in o.iter().enumerate().take(nr) {
+                        // on a diagonal tile keep rows j0+r < i0+i only
+                        let mk = if i0 == j0 {
+                            mask(i) & mask(nc)
+                        } else {
+                            mask(nc)
+                        };
+                        _mm512_mask_storeu_pd(p.add(j0 + (i0 + i) * ld), mk, *oi);
                     }
                     i0 += 8;
                 }
@@ -770,6 +840,22 @@ mod tests {
                     t.as_ref().row(0).norm_max() == 0.0 && t.as_ref().row(n + 1).norm_max() == 0.0
                 );
                 assert!(t.as_ref().col(m).norm_max() == 0.0);
+            }
+        }
+        for isa in [Isa::detect(), Isa::Portable] {
+            for n in [1, 5, 8, 12, 36] {
+                let a = rnd(n, n, 11);
+                let mut b = a.clone();
+                fill_upper(isa, b.as_mut());
+                for j in 0..n {
+                    for i in 0..n {
+                        let want = if i >= j { a[(i, j)] } else { a[(j, i)] };
+                        assert_eq!(b[(i, j)], want, "{isa:?} n {n} ({i}, {j})");
+                    }
+                }
+                let mut t = Mat::<f64>::zeros(n, n);
+                transpose_scaled(isa, t.as_mut(), a.as_ref(), -1.0);
+                assert!((t.transpose() + &a).norm_max() == 0.0);
             }
         }
         let src = rnd(7, 5, 8);

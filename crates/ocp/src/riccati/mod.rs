@@ -865,9 +865,8 @@ fn step(
             }
         }
         // K = −(H G⁻¹)ᵀ
-        let mut kk = f.K.as_mut().subrows_mut(0, nu);
-        kernels::transpose_into(isa, kk.rb_mut(), w.kt.as_ref().submatrix(0, 0, nx, nu));
-        kk *= faer::Scale(-1.0);
+        let kt = w.kt.as_ref().submatrix(0, 0, nx, nu);
+        kernels::transpose_scaled(isa, f.K.as_mut().subrows_mut(0, nu), kt, -1.0);
         // P += H K (lower); [s Ψ Φ] += H [k T W]
         kernels::gemm(
             isa,
@@ -1042,6 +1041,6 @@ fn step(
         }
     }
     // P was built in its lower triangle (the constraint terms are symmetric)
-    kernels::fill_upper(f.v.P.as_mut());
+    kernels::fill_upper(isa, f.v.P.as_mut());
     None
 }
