@@ -11,6 +11,7 @@
 
 use crate::contact::ContactSequence;
 use crate::grid::{GridError, StageKind, TimeDiscretization};
+use crate::interpolate::{GridPoint, InterpSettings, Interpolator};
 use crate::lq::{GridKind, LqDims, LqError, LqProblem, LqSolution};
 use crate::riccati::{RiccatiSettings, RiccatiSolver};
 use crate::robot::RobotModel;
@@ -37,6 +38,8 @@ pub enum SetupError {
     Pool(String),
     #[error("initial configuration has length {len}, expected nq = {nq}")]
     InitialState { len: usize, nq: usize },
+    #[error("solution interpolation: {0}")]
+    Interpolation(String),
 }
 
 /// Raw pointer that may cross threads; each task touches only its own index.
@@ -90,6 +93,12 @@ pub struct OcpSolver<R: RobotModel> {
     last_kkt_trajectory: f64,
     /// The §III-C penalty has been switched off since the last (re)initialization.
     sto_released: bool,
+    /// Mesh refinement: grid points of the old mesh, interpolation scratch.
+    old_points: Vec<GridPoint>,
+    new_points: Vec<GridPoint>,
+    needs_init: Vec<bool>,
+    interp: Interpolator,
+    phase_counts: Vec<usize>,
 }
 
 impl<R: RobotModel> OcpSolver<R>
@@ -172,6 +181,12 @@ where
             kkt_trajectory: f64::INFINITY,
             last_kkt_trajectory: f64::INFINITY,
             sto_released: false,
+            old_points: Vec::with_capacity(cap),
+            new_points: Vec::with_capacity(cap),
+            needs_init: Vec::with_capacity(cap),
+            interp: Interpolator::new(nq, nv, InterpSettings::default())
+                .map_err(|e| SetupError::Interpolation(e.to_string()))?,
+            phase_counts: Vec::with_capacity(max_events + 1),
             model,
             settings,
             cs,
@@ -241,6 +256,70 @@ where
     /// Cost on the switching times (STO), `None` to remove it.
     pub fn set_sto_cost(&mut self, cost: Option<QuadraticStoCost>) {
         self.sto_cost = cost;
+    }
+
+    /// Mesh refinement (paper §III-A): every phase whose step exceeds
+    /// `max_dt_mesh` gets ⌈D_k / max_dt_mesh⌉ grids; the solution is
+    /// interpolated onto the new grids (`interpolate`), slacks and duals are
+    /// re-initialized. Returns whether the mesh changed. Allocates nothing
+    /// within the capacity reserved by `new` (N + 2·max_events + 1 grids).
+    pub fn refine_mesh(&mut self, max_dt_mesh: f64) -> Result<bool, SetupError> {
+        if !(max_dt_mesh > 0.0 && max_dt_mesh.is_finite()) {
+            return Err(SetupError::Settings(SettingsError::BadValue {
+                field: "max_dt_mesh",
+                value: max_dt_mesh,
+                reason: "must be > 0 and finite",
+            }));
+        }
+        let np = self.td.n_phases();
+        self.phase_counts.clear();
+        let mut changed = false;
+        for k in 0..np {
+            let nk = self.td.phase_n_grids(k);
+            let d = self.td.phase_duration(k);
+            let want = ((d / max_dt_mesh) - 1e-9).ceil().max(1.0) as usize;
+            changed |= want > nk;
+            self.phase_counts.push(want.max(nk));
+        }
+        if !changed {
+            return Ok(false);
+        }
+        let n_old = self.td.len();
+        self.old_points.clear();
+        for i in 0..n_old {
+            let g = self.td.grid(i);
+            self.old_points
+                .push(GridPoint::from_grid(g, &self.datas[i].layout));
+            self.trial[i].copy_from(&self.sols[i]);
+        }
+        let counts = std::mem::take(&mut self.phase_counts);
+        let r = self.td.set_phase_grids(&self.cs, &counts);
+        self.phase_counts = counts;
+        r?;
+        self.set_structure()?;
+        let n = self.td.len();
+        self.new_points.clear();
+        for i in 0..n {
+            let g = *self.td.grid(i);
+            let l = self.model.layout(&g, &self.cs);
+            self.datas[i].layout = l;
+            self.new_points.push(GridPoint::from_grid(&g, &l));
+        }
+        self.needs_init.clear();
+        self.needs_init.resize(n, false);
+        self.interp
+            .interpolate(
+                &self.model.robot,
+                &self.old_points,
+                &self.trial[..n_old],
+                &self.new_points,
+                &mut self.sols[..n],
+                0,
+                &mut self.needs_init,
+            )
+            .map_err(|e| SetupError::Interpolation(e.to_string()))?;
+        self.init_ipm();
+        Ok(true)
     }
 
     /// Total cost (stage, terminal and impact terms, without barrier) at the last evaluation.

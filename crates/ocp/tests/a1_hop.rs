@@ -12,8 +12,7 @@ use kairos_ocp::solver::OcpSolver;
 use kairos_ocp::status::SolveStatus;
 use kairos_rbd::RootJoint;
 
-#[test]
-fn a1_hop_in_place_converges() {
+fn hop_solver() -> (OcpSolver<kairos_ocp::rbd_robot::RbdRobot>, Vec<f64>) {
     let robot = a1(RootJoint::FreeFlyer, &FEET);
     let q = standing_q(true);
     let ground = phase(&robot, &q, &[0, 1, 2, 3], 0.5);
@@ -35,7 +34,12 @@ fn a1_hop_in_place_converges() {
         n_threads: 2,
         ..Default::default()
     };
-    let mut solver = OcpSolver::new(robot, ocp, settings, cs, &q).unwrap();
+    (OcpSolver::new(robot, ocp, settings, cs, &q).unwrap(), q)
+}
+
+#[test]
+fn a1_hop_in_place_converges() {
+    let (mut solver, q) = hop_solver();
     let v0 = vec![0.0; 18];
     let status = solver.solve(&q, &v0);
     let st = solver.stats();
@@ -62,4 +66,44 @@ fn a1_hop_in_place_converges() {
         let e = ((f[0] - t[0]).powi(2) + (f[1] - t[1]).powi(2) + (f[2] - t[2]).powi(2)).sqrt();
         assert!(e < 1e-3, "landing foot {e:e} m off");
     }
+}
+
+/// Mesh refinement after convergence: phases whose step exceeds 0.03 s get
+/// more grids, the interpolated solution re-converges in a few iterations.
+#[test]
+fn a1_hop_mesh_refinement() {
+    let (mut solver, q) = hop_solver();
+    let v0 = vec![0.0; 18];
+    assert_eq!(solver.solve(&q, &v0), SolveStatus::Solved);
+    let n0 = solver.n_grids();
+    let t_events: Vec<f64> = (0..solver.grids().n_events())
+        .map(|e| solver.grids().grid(solver.grids().event_grid(e)).t)
+        .collect();
+    assert!(solver.grids().max_dt() > 0.03);
+    assert!(solver.refine_mesh(0.03).unwrap());
+    let g = solver.grids();
+    assert!(g.len() > n0, "{} grids, before {n0}", g.len());
+    assert!(g.max_dt() <= 0.03 + 1e-12);
+    for (e, t) in t_events.iter().enumerate() {
+        assert!(
+            (g.grid(g.event_grid(e)).t - t).abs() < 1e-12,
+            "event {e} moved"
+        );
+    }
+    // The interpolated trajectory is close: few iterations to re-converge.
+    assert_eq!(solver.solve(&q, &v0), SolveStatus::Solved);
+    let st = solver.stats();
+    eprintln!(
+        "refined: {} grids, {} iterations, KKT {:e}",
+        solver.n_grids(),
+        st.iterations,
+        st.kkt_error
+    );
+    assert!(st.kkt_error < 1e-6);
+    assert!(
+        st.iterations <= 12,
+        "{} iterations after refinement",
+        st.iterations
+    );
+    assert!(!solver.refine_mesh(0.03).unwrap(), "a refined mesh stays");
 }
