@@ -15,13 +15,14 @@ use kairos_ocp::lq::LqGrid;
 use kairos_ocp::rbd_robot::RbdRobot;
 use kairos_ocp::robot::RobotModel;
 use kairos_ocp::settings::{
-    ConstraintSettings, CostSettings, FrameCost, OcpSettings, PointCost, SolverSettings,
+    ConstraintSettings, CostSettings, FrameCost, HessianMode, OcpSettings, PointCost,
+    SolverSettings,
 };
 use kairos_ocp::solver::OcpSolver;
 use kairos_ocp::stage::StageSolution;
 use kairos_rbd::RootJoint;
 
-fn jump(constraints: ConstraintSettings, extra_costs: bool) -> OcpSolver<RbdRobot> {
+fn jump(constraints: ConstraintSettings, extra_costs: bool, sto: bool) -> OcpSolver<RbdRobot> {
     let robot = a1(RootJoint::FreeFlyer, &FEET);
     let q = standing_q(true);
     let ground = phase(&robot, &q, &[0, 1, 2, 3], 0.5);
@@ -33,9 +34,9 @@ fn jump(constraints: ConstraintSettings, extra_costs: bool) -> OcpSolver<RbdRobo
     }
     // stance → rear feet only (lift) → flight (lift) → all feet (impact with switching constraint).
     let mut cs = ContactSequence::new(4, ground, 4).unwrap();
-    cs.push_back(rear, 0.1, false).unwrap();
-    cs.push_back(air, 0.2, false).unwrap();
-    cs.push_back(landing, 0.35, false).unwrap();
+    cs.push_back(rear, 0.1, sto).unwrap();
+    cs.push_back(air, 0.2, sto).unwrap();
+    cs.push_back(landing, 0.35, sto).unwrap();
     let mut q_ref = q.clone();
     q_ref[0] += 0.3;
     let mut cost = CostSettings::a1_jump(q_ref);
@@ -130,12 +131,23 @@ fn lq_vec(g: &LqGrid) -> Vec<(&'static str, Vec<f64>)> {
         ("phix", m(g.sc.phix.as_ref())),
         ("phiu", m(g.sc.phiu.as_ref())),
         ("sc.res", c(g.sc.res.as_ref())),
+        ("sc.phit", c(g.sc.phit.as_ref())),
+        ("sto.hx", c(g.sto.hx.as_ref())),
+        ("sto.hu", c(g.sto.hu.as_ref())),
+        ("sto.ft", c(g.sto.ft.as_ref())),
+        ("sto.h, qtt", vec![g.sto.h, g.sto.qtt]),
     ]
 }
 
 /// Compares both paths on every grid; returns the kinds seen and whether a switching grid was.
-fn compare(constraints: ConstraintSettings, extra_costs: bool, seed: u64) -> Vec<StageKind> {
-    let mut solver = jump(constraints, extra_costs);
+fn compare(
+    constraints: ConstraintSettings,
+    extra_costs: bool,
+    sto: bool,
+    hessian: HessianMode,
+    seed: u64,
+) -> Vec<StageKind> {
+    let mut solver = jump(constraints, extra_costs, sto);
     let n = solver.n_grids();
     let mut rng = Lcg(seed);
     let mut sols: Vec<StageSolution> = (0..n).map(|i| solver.solution(i).clone()).collect();
@@ -144,6 +156,8 @@ fn compare(constraints: ConstraintSettings, extra_costs: bool, seed: u64) -> Vec
     }
     // A larger step than the solver's 1e-6 has less round-off.
     solver.model.fd_step = 1e-5;
+    solver.model.hessian = hessian;
+    let mut seen_sto = false;
     let cs = solver.contact_sequence().clone();
     let grids: Vec<_> = (0..n).map(|i| *solver.grids().grid(i)).collect();
     let lqs: Vec<LqGrid> = solver.lq().grids[..n].to_vec();
@@ -224,8 +238,20 @@ fn compare(constraints: ConstraintSettings, extra_costs: bool, seed: u64) -> Vec
         assert!(rel(ea.barrier, eb.barrier) < 1e-12, "{ctx}: barrier");
         assert!(rel(ea.violation, eb.violation) < 1e-12, "{ctx}: violation");
         assert!(rel(ea.kkt_sq, eb.kkt_sq) < 1e-6, "{ctx}: kkt");
+        assert_eq!(da.has_sto, db.has_sto, "{ctx}: has_sto");
+        assert_eq!(da.has_cross, db.has_cross, "{ctx}: has_cross");
+        if da.has_sto {
+            seen_sto = true;
+            let e = rel_err(&da.gdt[..l.nz], &db.gdt[..l.nz]);
+            assert!(e < 1e-6, "{ctx}: gdt differs by {e:e}");
+            assert!(rel(da.sto_h, db.sto_h) < 1e-6, "{ctx}: sto_h");
+        }
     }
     assert!(seen_switch, "the problem has a switching-constraint grid");
+    assert_eq!(
+        seen_sto, sto,
+        "STO terms evaluated iff switching times are free"
+    );
     kinds
 }
 
@@ -238,7 +264,7 @@ fn fast_equals_fd_with_inequalities() {
         friction_cone: true,
         impulse_friction_cone: true,
     };
-    let kinds = compare(c, true, 7);
+    let kinds = compare(c, true, false, HessianMode::GaussNewton, 7);
     for k in [
         StageKind::Intermediate,
         StageKind::Lift,
@@ -258,5 +284,29 @@ fn fast_equals_fd_without_inequalities() {
         friction_cone: false,
         impulse_friction_cone: false,
     };
-    compare(c, false, 11);
+    compare(c, false, false, HessianMode::GaussNewton, 11);
+}
+
+#[test]
+fn fast_equals_fd_with_switching_times() {
+    let c = ConstraintSettings {
+        joint_position: true,
+        joint_velocity: true,
+        joint_torque: true,
+        friction_cone: true,
+        impulse_friction_cone: false,
+    };
+    compare(c, true, true, HessianMode::GaussNewton, 13);
+}
+
+#[test]
+fn fast_equals_fd_exact_hessian_with_switching_times() {
+    let c = ConstraintSettings {
+        joint_position: true,
+        joint_velocity: false,
+        joint_torque: true,
+        friction_cone: true,
+        impulse_friction_cone: true,
+    };
+    compare(c, false, true, HessianMode::Exact, 17);
 }

@@ -14,6 +14,7 @@ use crate::dense::{DMat, Singular, invert};
 use crate::grid::{GridInfo, StageKind};
 use crate::lq::LqGrid;
 use crate::robot::{ContactKinematics, EqLinearization, RobotModel};
+use crate::settings::HessianMode;
 
 /// Axes of the contact forces and impulses in the stage variables, as in
 /// [`StageModel::residuals`]: LOCAL contact frames (`false`) or world-aligned.
@@ -580,6 +581,20 @@ impl<R: RobotModel> StageModel<R> {
             outer_idx(&mut dd.h, row, wk, idx);
             axpy_idx(&mut dd.g[..nz], wk * rk, row, idx);
         }
+        // STO: the stage cost is dt·ℓ, so ∂/∂dt of it and of its gradient is 1/dt of them.
+        dd.has_sto = g.sto && matches!(g.kind, StageKind::Intermediate | StageKind::Lift);
+        if dd.has_sto {
+            for j in 0..nz {
+                dd.gdt[j] = dd.g[j] / g.dt;
+            }
+        }
+        if self.hessian == HessianMode::Exact {
+            // The multiplier curvature is the generic path's (second differences).
+            self.add_multiplier_curvature(dd, &l, g, cs, prev, s, next);
+            for j in 0..nz {
+                *dd.h.at_mut(j, j) += self.hessian_reg;
+            }
+        }
         dd.h_gn.copy_from(&dd.h);
         for k in 0..nw {
             axpy(&mut dd.g[..nz], s.nu_eq[k], dd.jac.row(k));
@@ -825,6 +840,12 @@ impl<R: RobotModel> StageModel<R> {
                 lq.defect[i] = b;
             }
         }
+        dd.has_cross = false;
+        if l.has_dyn && self.hessian == HessianMode::Exact {
+            self.cross_curvature(dd, s, next.expect("successor"));
+            dd.has_cross = true;
+            self.add_cross_term(dd, ny, lq);
+        }
         // Switching-constraint rows.
         lq.nc = l.ns;
         for r in 0..l.ns {
@@ -850,6 +871,66 @@ impl<R: RobotModel> StageModel<R> {
             }
             lq.sc.res[r] = b;
         }
+        if dd.has_sto {
+            // Time derivatives as in the generic path (they read tq, wy, w0, gdt).
+            self.sto_terms(dd, &l, g, cs, s, next.expect("successor"), ev.cost, lq);
+            if dd.has_cross {
+                for r in 0..nv {
+                    let mut a = 0.0;
+                    for k in 0..nv {
+                        a += dd.cross.at(r, k) * lq.sto.ft[k];
+                    }
+                    lq.sto.hx[r] += a;
+                }
+            }
+        }
         Ok(ev)
+    }
+
+    /// Exact-Hessian mode: δqᵀ C δq' with δq' = [A B]_q y + b_q (as in [`StageModel::eval`]).
+    fn add_cross_term(&self, dd: &mut StageData<R::Data>, ny: usize, lq: &mut LqGrid) {
+        let nv = self.nv;
+        let nx = 2 * nv;
+        dd.m1.reshape(nv, ny);
+        for r in 0..nv {
+            for c in 0..ny {
+                let mut a = 0.0;
+                for k in 0..nv {
+                    let aq = if c < nx {
+                        lq.a[(k, c)]
+                    } else {
+                        lq.b[(k, c - nx)]
+                    };
+                    a += dd.cross.at(r, k) * aq;
+                }
+                *dd.m1.at_mut(r, c) = a;
+            }
+            let mut b = 0.0;
+            for k in 0..nv {
+                b += dd.cross.at(r, k) * lq.defect[k];
+            }
+            lq.lx[r] += b;
+        }
+        for i in 0..ny {
+            for j in 0..ny {
+                let mut v = 0.0;
+                if i < nv {
+                    v += dd.m1.at(i, j);
+                }
+                if j < nv {
+                    v += dd.m1.at(j, i);
+                }
+                if v == 0.0 {
+                    continue;
+                }
+                if i < nx && j < nx {
+                    lq.qxx[(i, j)] += v;
+                } else if i < nx {
+                    lq.qxu[(i, j - nx)] += v;
+                } else if j >= nx {
+                    lq.quu[(i - nx, j - nx)] += v;
+                }
+            }
+        }
     }
 }
