@@ -103,6 +103,10 @@ pub struct GridPoint {
     pub mask: ContactMask,
     /// Active inequality rows (slacks/duals).
     pub n_ineq: usize,
+    /// Which inequality row groups the grid has (a bitmask; [`GridPoint::from_grid`] sets joint
+    /// position 1, velocity 2, torque 4, friction cone 8): slacks are only carried over between
+    /// grids with the same groups, mask and count.
+    pub ineq_groups: u8,
     /// Whether the grid carries a switching constraint.
     pub switching: bool,
 }
@@ -116,6 +120,10 @@ impl GridPoint {
             phase: g.phase,
             mask: l.mask,
             n_ineq: l.n_ineq,
+            ineq_groups: l.joint_pos as u8
+                | (l.joint_vel as u8) << 1
+                | (l.joint_torque as u8) << 2
+                | (l.cone as u8) << 3,
             switching: g.switching.is_some(),
         }
     }
@@ -344,6 +352,11 @@ fn bracket(
     Some(Bracket { a, b, alpha })
 }
 
+/// Same inequality layout (rows mean the same).
+fn same_ineq(a: &GridPoint, b: &GridPoint) -> bool {
+    a.n_ineq == b.n_ineq && a.mask == b.mask && a.ineq_groups == b.ineq_groups
+}
+
 /// Slacks and duals of a flagged grid: 1 (positive) until the caller initializes them.
 fn placeholder(s: &mut StageSolution) {
     s.slack.iter_mut().for_each(|x| *x = 1.0);
@@ -531,7 +544,7 @@ impl Interpolator {
                         .find(|&i| old[i].phase == ko && old[i].kind == StageKind::Impact)
                 {
                     self.copy_grid(&old[io], &old_sol[io], &g, &mut new_sol[j], &mut rep);
-                    needs_ineq_init[j] = !(old[io].n_ineq == g.n_ineq && old[io].mask == g.mask);
+                    needs_ineq_init[j] = !same_ineq(&old[io], &g);
                     rep.ineq_init += needs_ineq_init[j] as usize;
                     rep.impulses_copied += 1;
                     continue;
@@ -628,7 +641,7 @@ impl Interpolator {
                 nv,
             );
         }
-        if og.n_ineq == ng.n_ineq && og.mask == ng.mask {
+        if same_ineq(og, ng) {
             ns.slack.copy_from_slice(&os.slack);
             ns.dual.copy_from_slice(&os.dual);
         } else {
@@ -718,7 +731,7 @@ impl Interpolator {
             nv,
         );
         // slacks and duals: same layout only; convex combinations inside, nearest outside
-        let same = |p: &GridPoint| p.n_ineq == g.n_ineq && p.mask == g.mask;
+        let same = |p: &GridPoint| same_ineq(p, &g);
         let bi = if g.kind == StageKind::Terminal {
             bs
         } else {

@@ -99,6 +99,7 @@ fn points(td: &TimeDiscretization, cs: &ContactSequence) -> Vec<GridPoint> {
                 phase: g.phase,
                 mask,
                 n_ineq,
+                ineq_groups: if g.kind == StageKind::Impact { 8 } else { 15 },
                 switching: g.switching.is_some(),
             }
         })
@@ -477,6 +478,7 @@ fn interp_vector_space_and_errors() {
         phase: 0,
         mask: ContactMask::EMPTY,
         n_ineq: 2,
+        ineq_groups: 1,
         switching: false,
     };
     let old = [
@@ -590,4 +592,56 @@ fn interp_moved_event_maps_phases_by_their_events() {
     for (j, p) in new.iter().enumerate() {
         assert!(!flags[j] && positive(&out[j], p.n_ineq));
     }
+}
+
+#[test]
+fn interp_slacks_only_carry_over_between_equal_inequality_layouts() {
+    // same row count, different row groups (e.g. joint-position vs joint-velocity limits on the
+    // first grids of a horizon): not the same rows, so flagged, not copied
+    let mk = |t: f64, kind, groups| GridPoint {
+        t,
+        kind,
+        phase: 0,
+        mask: ContactMask::EMPTY,
+        n_ineq: 2,
+        ineq_groups: groups,
+        switching: false,
+    };
+    let old = [
+        mk(0.0, StageKind::Intermediate, 1),
+        mk(0.5, StageKind::Intermediate, 1),
+        mk(1.0, StageKind::Terminal, 1),
+    ];
+    let new = [
+        mk(0.1, StageKind::Intermediate, 2),
+        mk(0.6, StageKind::Intermediate, 1),
+        mk(1.0, StageKind::Terminal, 1),
+    ];
+    let s = |t: f64| {
+        let mut x = StageSolution::new(1, 1, 1, 0, 2);
+        x.q = vec![t];
+        x.slack = vec![3.0 + t, 4.0];
+        x.dual = vec![0.5, 0.25 + t];
+        x
+    };
+    let old_sol: Vec<_> = old.iter().map(|g| s(g.t)).collect();
+    let mut out: Vec<_> = new.iter().map(|_| s(0.0)).collect();
+    let mut flags = [false; 3];
+    let mut it = Interpolator::new(1, 1, InterpSettings::default()).unwrap();
+    let rep = it
+        .interpolate(
+            &VectorSpace(1),
+            &old,
+            &old_sol,
+            &new,
+            &mut out,
+            0,
+            &mut flags,
+        )
+        .unwrap();
+    assert_eq!(flags, [true, false, false]);
+    assert_eq!(rep.ineq_init, 1);
+    assert_eq!(out[0].slack, vec![1.0, 1.0], "placeholder");
+    // t = 0.6 lies past the last grid with a control: slacks are held, not extrapolated
+    assert_eq!(out[1].slack, old_sol[1].slack);
 }
