@@ -455,14 +455,11 @@ where
         let lqg = Shared(self.lq.grids.as_mut_ptr());
         let evals = Shared(self.evals.as_mut_ptr());
         let fail = std::sync::atomic::AtomicUsize::new(usize::MAX);
-        // STO terms are built on the finite-difference path.
         let sto = self.sto_enabled();
         {
             let (model, td, cs, sols) = (&self.model, &self.td, &self.cs, &self.sols);
-            // The exact Hessian is built on the finite-difference path.
-            let fast = self.settings.evaluation == Evaluation::Fast
-                && model.hessian == HessianMode::GaussNewton
-                && !sto;
+            // The fast path covers STO and the exact Hessian too (tests/stage_fast.rs).
+            let fast = self.settings.evaluation == Evaluation::Fast;
             let task = |i: usize| {
                 let g = td.grid(i);
                 let next = if g.kind == StageKind::Terminal {
