@@ -84,13 +84,21 @@ fn daemon_killed_mid_stand_bridge_damps_and_a_restarted_daemon_stands_again() {
         std::thread::sleep(Duration::from_millis(20));
     };
     let delay_ms = (onset - t_last_cmd) as f64 * 1e-6;
-    // Watchdog 10 ms, plus one period until the damped torque shows in the next state.
+    // Damping starts at the first state whose command age exceeds 10 ms (t + 12 ms at 500 Hz)
+    // and shows in the torques of the state after it (t + 14 ms): deterministic in lockstep.
     assert!(
         delay_ms <= 10.0 + 2.0 * 2.0 + 1e-9,
         "damping {delay_ms:.1} ms after the last command"
     );
+    eprintln!(
+        "loopback fault: bridge damping {delay_ms:.1} ms (robot time) after the last command"
+    );
     // Let the damped robot sag.
     let s = stack.wait_sim_time(onset as f64 * 1e-9 + 0.3, WALL);
+    eprintln!(
+        "loopback fault: height {h_stand:.3} m standing, {:.3} m after 0.3 s of damping",
+        s.q[2]
+    );
     assert!(
         s.q[2] < h_stand - 0.02,
         "damped robot should sag: {:.3} vs {h_stand:.3}",
@@ -111,6 +119,7 @@ fn daemon_killed_mid_stand_bridge_damps_and_a_restarted_daemon_stands_again() {
         "stands again at {mean:.3} m (before: {h_stand:.3} m)"
     );
     assert!(max - min < 0.01);
+    eprintln!("loopback fault: stands again at {mean:.3} m");
     drop(watch);
     let bridge = stack.stop();
     assert!(
