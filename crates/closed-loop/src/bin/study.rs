@@ -84,141 +84,167 @@ fn main() {
     .unwrap();
     writeln!(md, "Success: touched down, base above 0.15 m and tilt below 30° for 1 s after touch-down, final base within 0.1 m of the target.\n").unwrap();
     let t_start = std::time::Instant::now();
-    for kind in &a.jumps {
-        let base = pattern(kind);
-        for sto in [true, false] {
-            let cells: Vec<(usize, usize)> = (0..tds.len())
-                .flat_map(|r| (0..lifts.len()).map(move |c| (r, c)))
-                .collect();
-            let results: Mutex<Vec<Option<Cell>>> = Mutex::new(vec![None; cells.len()]);
-            let next = Mutex::new(0usize);
-            std::thread::scope(|s| {
-                for _ in 0..a.jobs.max(1) {
-                    s.spawn(|| {
-                        loop {
-                            let k = {
-                                let mut n = next.lock().unwrap();
-                                let k = *n;
-                                *n += 1;
-                                k
-                            };
-                            if k >= cells.len() {
-                                break;
-                            }
-                            let (r, c) = cells[k];
-                            let (lift, td) = (lifts[c], tds[r]);
-                            if td - lift < a.min_flight - 1e-9 {
-                                continue;
-                            }
-                            let mut p = base.clone();
-                            p.sto = sto;
-                            let rs = RunSettings {
-                                jump: Some(p),
-                                guess: Some((lift, td)),
-                                jump_at: 0.1,
-                                duration: 0.1 + td + a.after,
-                                ..Default::default()
-                            };
-                            let (log, err) = run_logged(&rs);
-                            let o = judge(&log, 1.0, 0.1);
-                            let note = match &err {
-                                Some(e) => format!("error: {e}"),
-                                None if !o.landed => "no touch-down".into(),
-                                None if o.landing_error > 0.1 => {
-                                    format!("landing error {:.3} m", o.landing_error)
-                                }
-                                None if o.min_height_after <= 0.15 => {
-                                    format!("base down to {:.3} m", o.min_height_after)
-                                }
-                                None if o.max_tilt_after_deg >= 30.0 => {
-                                    format!("tilt {:.0}°", o.max_tilt_after_deg)
-                                }
-                                None if !o.success => "landed too late to judge 1 s".into(),
-                                None => format!(
-                                    "td {:.3} s, travel {:.3} m",
-                                    o.touchdown_time - log.request_time,
-                                    o.travel[0].hypot(o.travel[1])
-                                ),
-                            };
-                            let success = err.is_none() && o.success;
-                            eprintln!(
-                                "{kind} sto={sto} lift {lift:.3} td {td:.3}: {} ({note})",
-                                if success { "ok" } else { "FAIL" }
-                            );
-                            results.lock().unwrap()[k] = Some(Cell { success, note });
-                        }
-                    });
+    let header = md.clone();
+    let ctrls = [true, false];
+    // Every (jump type, cell, controller) as one job; STO and fixed of a cell are adjacent so a
+    // partial run compares like with like. The tables are rewritten after every run.
+    let (nl, nt) = (lifts.len(), tds.len());
+    let mut jobs: Vec<(usize, usize, usize, usize)> = Vec::new();
+    for j in 0..a.jumps.len() {
+        for r in 0..nt {
+            for c in 0..nl {
+                for s in 0..2 {
+                    jobs.push((j, r, c, s));
                 }
-            });
-            let res = results.into_inner().unwrap();
-            let name = if sto { "MPC-STO" } else { "fixed-time MPC" };
-            let n_ok = res.iter().flatten().filter(|c| c.success).count();
-            let n_all = res.iter().flatten().count();
-            writeln!(md, "## {kind} jump, {name}: {n_ok}/{n_all} succeeded\n").unwrap();
-            write!(md, "| touch-down \\ lift-off |").unwrap();
-            for l in &lifts {
-                write!(md, " {l:.2} |").unwrap();
             }
-            writeln!(md).unwrap();
-            writeln!(md, "|---|{}", "---|".repeat(lifts.len())).unwrap();
-            let mut values = Vec::with_capacity(cells.len());
-            for (r, td) in tds.iter().enumerate() {
-                write!(md, "| {td:.2} |").unwrap();
-                for c in 0..lifts.len() {
-                    let cell = &res[r * lifts.len() + c];
-                    match cell {
-                        Some(x) => {
-                            write!(md, " {} |", if x.success { "✓" } else { "✗" }).unwrap();
-                            values.push(if x.success { 1.0 } else { 0.0 });
+        }
+    }
+    let ncell = tds.len() * lifts.len();
+    let results: Mutex<Vec<Option<Cell>>> = Mutex::new(vec![None; a.jumps.len() * 2 * ncell]);
+    let idx = |j: usize, s: usize, r: usize, c: usize| (j * 2 + s) * ncell + r * lifts.len() + c;
+    let next = Mutex::new(0usize);
+    let write_all = |res: &[Option<Cell>], done: bool| {
+        let mut md = header.clone();
+        for (j, kind) in a.jumps.iter().enumerate() {
+            for (si, &sto) in ctrls.iter().enumerate() {
+                let name = if sto { "MPC-STO" } else { "fixed-time MPC" };
+                let mut n_ok = 0;
+                let mut n_run = 0;
+                for r in 0..tds.len() {
+                    for c in 0..lifts.len() {
+                        if let Some(x) = &res[idx(j, si, r, c)] {
+                            n_run += 1;
+                            n_ok += x.success as usize;
                         }
-                        None => {
-                            write!(md, " – |").unwrap();
-                            values.push(f64::NAN);
+                    }
+                }
+                writeln!(md, "## {kind} jump, {name}: {n_ok}/{n_run} succeeded\n").unwrap();
+                write!(md, "| touch-down \\ lift-off |").unwrap();
+                for l in &lifts {
+                    write!(md, " {l:.2} |").unwrap();
+                }
+                writeln!(md).unwrap();
+                writeln!(md, "|---|{}", "---|".repeat(lifts.len())).unwrap();
+                let mut values = Vec::with_capacity(ncell);
+                for (r, td) in tds.iter().enumerate() {
+                    write!(md, "| {td:.2} |").unwrap();
+                    for c in 0..lifts.len() {
+                        let skip = td - lifts[c] < a.min_flight - 1e-9;
+                        match &res[idx(j, si, r, c)] {
+                            Some(x) => {
+                                write!(md, " {} |", if x.success { "✓" } else { "✗" }).unwrap();
+                                values.push(if x.success { 1.0 } else { 0.0 });
+                            }
+                            None => {
+                                write!(md, " {} |", if skip { "–" } else { "…" }).unwrap();
+                                values.push(f64::NAN);
+                            }
+                        }
+                    }
+                    writeln!(md).unwrap();
+                }
+                writeln!(md, "\nFailures:\n").unwrap();
+                for r in 0..tds.len() {
+                    for c in 0..lifts.len() {
+                        if let Some(x) = &res[idx(j, si, r, c)] {
+                            if !x.success {
+                                let (l, t) = (lifts[c], tds[r]);
+                                writeln!(md, "- lift-off {l:.2}, touch-down {t:.2}: {}", x.note)
+                                    .unwrap();
+                            }
                         }
                     }
                 }
                 writeln!(md).unwrap();
+                let file = format!("{kind}_{}.png", if sto { "sto" } else { "fixed" });
+                let _ = heat_map(
+                    a.out.join(&file),
+                    &format!("{kind} jump, {name}: {n_ok}/{n_run} succeeded (grey: not run)"),
+                    "initial lift-off guess [s after request]",
+                    "initial touch-down guess [s after request]",
+                    &HeatMap {
+                        x: lifts.clone(),
+                        y: tds.clone(),
+                        values,
+                        range: Some((0.0, 1.0)),
+                        annotate: false,
+                    },
+                );
+                writeln!(md, "![{kind} {name}]({file})\n").unwrap();
             }
-            writeln!(md, "\nFailures:\n").unwrap();
-            for (k, cell) in res.iter().enumerate() {
-                if let Some(x) = cell {
-                    if !x.success {
-                        let (r, c) = cells[k];
-                        writeln!(
-                            md,
-                            "- lift-off {:.2}, touch-down {:.2}: {}",
-                            lifts[c], tds[r], x.note
-                        )
-                        .unwrap();
-                    }
-                }
-            }
-            writeln!(md).unwrap();
-            let file = format!("{kind}_{}.png", if sto { "sto" } else { "fixed" });
-            let _ = heat_map(
-                a.out.join(&file),
-                &format!("{kind} jump, {name}: {n_ok}/{n_all} succeeded"),
-                "initial lift-off guess [s after request]",
-                "initial touch-down guess [s after request]",
-                &HeatMap {
-                    x: lifts.clone(),
-                    y: tds.clone(),
-                    values,
-                    range: Some((0.0, 1.0)),
-                    annotate: false,
-                },
-            );
-            writeln!(md, "![{kind} {name}]({file})\n").unwrap();
-            std::fs::write(a.out.join("README.md"), &md).expect("write the table");
         }
-    }
-    writeln!(
-        md,
-        "Wall time: {:.0} s, {} parallel runs.",
-        t_start.elapsed().as_secs_f64(),
-        a.jobs
-    )
-    .unwrap();
-    std::fs::write(a.out.join("README.md"), &md).expect("write the table");
+        writeln!(
+            md,
+            "{} after {:.0} s wall, {} parallel runs.",
+            if done { "Finished" } else { "In progress" },
+            t_start.elapsed().as_secs_f64(),
+            a.jobs
+        )
+        .unwrap();
+        std::fs::write(a.out.join("README.md"), &md).expect("write the table");
+        md
+    };
+    std::thread::scope(|s| {
+        for _ in 0..a.jobs.max(1) {
+            s.spawn(|| {
+                loop {
+                    let k = {
+                        let mut n = next.lock().unwrap();
+                        let k = *n;
+                        *n += 1;
+                        k
+                    };
+                    if k >= jobs.len() {
+                        break;
+                    }
+                    let (j, r, c, si) = jobs[k];
+                    let (lift, td, sto, kind) = (lifts[c], tds[r], ctrls[si], &a.jumps[j]);
+                    if td - lift < a.min_flight - 1e-9 {
+                        continue;
+                    }
+                    let mut p = pattern(kind);
+                    p.sto = sto;
+                    let rs = RunSettings {
+                        jump: Some(p),
+                        guess: Some((lift, td)),
+                        jump_at: 0.1,
+                        duration: 0.1 + td + a.after,
+                        ..Default::default()
+                    };
+                    let (log, err) = run_logged(&rs);
+                    let o = judge(&log, 1.0, 0.1);
+                    let note = match &err {
+                        Some(e) => format!("error: {e}"),
+                        None if !o.landed => "no touch-down".into(),
+                        None if o.landing_error > 0.1 => {
+                            format!("landing error {:.3} m", o.landing_error)
+                        }
+                        None if o.min_height_after <= 0.15 => {
+                            format!("base down to {:.3} m", o.min_height_after)
+                        }
+                        None if o.max_tilt_after_deg >= 30.0 => {
+                            format!("tilt {:.0}°", o.max_tilt_after_deg)
+                        }
+                        None if !o.success => "landed too late to judge 1 s".into(),
+                        None => format!(
+                            "td {:.3} s, travel {:.3} m",
+                            o.touchdown_time - log.request_time,
+                            o.travel[0].hypot(o.travel[1])
+                        ),
+                    };
+                    let success = err.is_none() && o.success;
+                    eprintln!(
+                        "{kind} sto={sto} lift {lift:.3} td {td:.3}: {} ({note})",
+                        if success { "ok" } else { "FAIL" }
+                    );
+                    let mut res = results.lock().unwrap();
+                    res[idx(j, si, r, c)] = Some(Cell { success, note });
+                    write_all(&res, false);
+                }
+            });
+        }
+    });
+    let res = results.into_inner().unwrap();
+    let md = write_all(&res, true);
     print!("{md}");
 }
