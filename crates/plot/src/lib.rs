@@ -158,18 +158,27 @@ pub fn line_plot(
         .map_err(draw_err)?;
     for (i, s) in series.iter().enumerate() {
         let c = color(i);
-        let pts =
-            s.x.iter()
-                .zip(&s.y)
-                .filter(|(x, y)| x.is_finite() && y.is_finite())
-                .map(|(&x, &y)| (x, y));
+        let finite = |p: &(&f64, &f64)| p.0.is_finite() && p.1.is_finite();
         let anno = if s.points {
+            let pts = s.x.iter().zip(&s.y).filter(finite);
             chart
-                .draw_series(pts.map(|p| Circle::new(p, 2, c.filled())))
+                .draw_series(pts.map(|(&x, &y)| Circle::new((x, y), 2, c.filled())))
                 .map_err(draw_err)?
         } else {
+            // A non-finite point breaks the line (a gap is data, e.g. a foot off the ground).
+            let mut segs: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
+            for p in s.x.iter().zip(&s.y) {
+                if finite(&p) {
+                    segs.last_mut().unwrap().push((*p.0, *p.1));
+                } else if !segs.last().unwrap().is_empty() {
+                    segs.push(Vec::new());
+                }
+            }
             chart
-                .draw_series(LineSeries::new(pts, c.stroke_width(2)))
+                .draw_series(
+                    segs.into_iter()
+                        .map(|seg| PathElement::new(seg, c.stroke_width(2))),
+                )
                 .map_err(draw_err)?
         };
         if !s.label.is_empty() {
