@@ -14,7 +14,8 @@ use kairos_ocp::solver::OcpSolver;
 use kairos_rbd::RootJoint;
 use std::hint::black_box;
 
-fn jump(threads: usize) -> OcpSolver<RbdRobot> {
+/// The jump; `sto`: lift-off and touch-down times are decision variables.
+fn jump(threads: usize, sto: bool) -> OcpSolver<RbdRobot> {
     let robot = a1(RootJoint::FreeFlyer, &FEET);
     let q = standing_q(true);
     let ground = phase(&robot, &q, &[0, 1, 2, 3], 0.5);
@@ -24,8 +25,8 @@ fn jump(threads: usize) -> OcpSolver<RbdRobot> {
         landing.positions[i][0] += 0.6;
     }
     let mut cs = ContactSequence::new(4, ground, 4).unwrap();
-    cs.push_back(air, 0.2, false).unwrap();
-    cs.push_back(landing, 0.5, false).unwrap();
+    cs.push_back(air, 0.2, sto).unwrap();
+    cs.push_back(landing, 0.5, sto).unwrap();
     let mut q_ref = q.clone();
     q_ref[0] += 0.6;
     let ocp = OcpSettings {
@@ -72,8 +73,8 @@ fn cpu_median(reps: usize, mut f: impl FnMut()) -> f64 {
 }
 
 fn bench(c: &mut Criterion) {
-    {
-        let mut s = jump(1);
+    for sto in [false, true] {
+        let mut s = jump(1, sto);
         let it = cpu_median(200, || {
             black_box(s.newton_direction().unwrap());
         });
@@ -81,13 +82,20 @@ fn bench(c: &mut Criterion) {
             black_box(s.evaluate().unwrap());
         });
         eprintln!(
-            "thread-CPU median, 1 thread: newton_iteration {:.3} ms, evaluation {:.3} ms",
+            "thread-CPU median, 1 thread, sto {sto}: newton_iteration {:.3} ms, evaluation {:.3} ms",
             1e3 * it,
             1e3 * ev
         );
     }
     for threads in [1, 2] {
-        let mut s = jump(threads);
+        let mut s = jump(threads, true);
+        c.bench_function(
+            &format!("ocp/newton_iteration_sto/a1_jump/{threads}t"),
+            |b| b.iter(|| black_box(s.newton_direction().unwrap())),
+        );
+    }
+    for threads in [1, 2] {
+        let mut s = jump(threads, false);
         c.bench_function(&format!("ocp/newton_iteration/a1_jump/{threads}t"), |b| {
             b.iter(|| black_box(s.newton_direction().unwrap()))
         });
@@ -95,7 +103,7 @@ fn bench(c: &mut Criterion) {
             b.iter(|| black_box(s.evaluate().unwrap()))
         });
         // Split of one iteration from the solver's own phase timers.
-        let mut s = jump(threads);
+        let mut s = jump(threads, false);
         let q = standing_q(true);
         s.solve(&q, &[0.0; 18]);
         let st = s.stats();

@@ -1,7 +1,7 @@
 //! The fast stage evaluation allocates nothing after the stage data exist
 //! (counting global allocator): every grid kind of a jump with a switching
-//! constraint, all inequalities, frame and CoM costs; and whole solver
-//! iterations with `Evaluation::Fast`.
+//! constraint and free switching times (STO terms), all inequalities, frame
+//! and CoM costs; and whole solver iterations with `Evaluation::Fast`.
 
 mod common;
 
@@ -45,8 +45,8 @@ fn fast_evaluation_does_not_allocate() {
         landing.positions[i][0] += 0.3;
     }
     let mut cs = ContactSequence::new(4, ground, 4).unwrap();
-    cs.push_back(air, 0.15, false).unwrap();
-    cs.push_back(landing, 0.3, false).unwrap();
+    cs.push_back(air, 0.15, true).unwrap();
+    cs.push_back(landing, 0.3, true).unwrap();
     let mut cost = CostSettings::a1_jump(q.clone());
     cost.frames.push(FrameCost {
         frame: robot.contact_frames[0],
@@ -91,6 +91,7 @@ fn fast_evaluation_does_not_allocate() {
     let mut lqs = solver.lq().grids[..n].to_vec();
     let mut kinds = Vec::with_capacity(8);
     let mut switching = false;
+    let mut sto = false;
     let before = ALLOCS.load(Ordering::SeqCst);
     for i in 0..n {
         let g = *solver.grids().grid(i);
@@ -118,11 +119,13 @@ fn fast_evaluation_does_not_allocate() {
             kinds.push(g.kind);
         }
         switching |= g.switching.is_some();
+        sto |= datas[i].has_sto;
     }
     let after = ALLOCS.load(Ordering::SeqCst);
     assert_eq!(after - before, 0, "eval_fast allocated");
     assert_eq!(kinds.len(), 4, "all grid kinds evaluated: {kinds:?}");
     assert!(switching, "a switching-constraint grid was evaluated");
+    assert!(sto, "STO terms were evaluated");
 
     // Whole iterations through the solver.
     let before = ALLOCS.load(Ordering::SeqCst);
