@@ -1,28 +1,12 @@
-//! A tick allocates nothing after warm-up (counting global allocator in this test binary).
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+//! A tick allocates nothing after warm-up (kairos-testing's counting allocator).
 
 use kairos_estimation::math::V3;
 use kairos_estimation::synth::{CartesianLegs, SensorNoise, Synth, SynthConfig};
 use kairos_estimation::{A1Legs, Estimator, EstimatorSettings, LowStateSample};
-
-struct Counting;
-
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
+use kairos_testing::{CountingAlloc, count_allocations};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static ALLOC: CountingAlloc = CountingAlloc;
 
 #[test]
 fn ticks_do_not_allocate() {
@@ -46,11 +30,12 @@ fn ticks_do_not_allocate() {
         .collect();
     let mut est = Estimator::new(EstimatorSettings::default(), CartesianLegs).unwrap();
     est.step(&samples[0], None);
-    let before = ALLOCS.load(Ordering::Relaxed);
-    for s in &samples[1..] {
-        est.step(s, None);
-    }
-    assert_eq!(ALLOCS.load(Ordering::Relaxed) - before, 0);
+    let allocs = count_allocations(|| {
+        for s in &samples[1..] {
+            est.step(s, None);
+        }
+    });
+    assert_eq!(allocs, 0);
 
     // Static stance (torques carrying 33.7 N per foot): calibration, then the standing lock;
     // at the end a few saturated samples.
@@ -72,19 +57,20 @@ fn ticks_do_not_allocate() {
     }
     let mut est = Estimator::new(EstimatorSettings::default(), legs).unwrap();
     est.step(&s, None);
-    let before = ALLOCS.load(Ordering::Relaxed);
     let mut standing = 0;
-    for k in 1..3000 {
-        let mut s = LowStateSample {
-            stamp: k as f64 * 1e-3,
-            ..s
-        };
-        if k >= 2900 && k % 20 == 0 {
-            s.accel[2] = 200.0;
+    let allocs = count_allocations(|| {
+        for k in 1..3000 {
+            let mut s = LowStateSample {
+                stamp: k as f64 * 1e-3,
+                ..s
+            };
+            if k >= 2900 && k % 20 == 0 {
+                s.accel[2] = 200.0;
+            }
+            standing += est.step(&s, None).standing as usize;
         }
-        standing += est.step(&s, None).standing as usize;
-    }
-    assert_eq!(ALLOCS.load(Ordering::Relaxed) - before, 0);
+    });
+    assert_eq!(allocs, 0);
     assert!(standing > 1000, "standing lock ran on {standing} ticks");
     assert!(est.output().accel_saturated > 0);
 }

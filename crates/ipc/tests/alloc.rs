@@ -2,33 +2,10 @@
 //! own per-loan bookkeeping (1 small allocation per sample in iceoryx2 0.10).
 
 use kairos_ipc::*;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-
-struct CountingAlloc;
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for CountingAlloc {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.realloc(p, l, n) }
-    }
-}
+use kairos_testing::{CountingAlloc, count_allocations};
 
 #[global_allocator]
-static GLOBAL: CountingAlloc = CountingAlloc;
+static ALLOC: CountingAlloc = CountingAlloc;
 
 #[test]
 fn publish_and_receive_do_not_allocate() {
@@ -47,22 +24,15 @@ fn publish_and_receive_do_not_allocate() {
         cmd_pub.publish(&c, k as u64).unwrap();
         cmd_sub.receive().unwrap().unwrap();
     }
-    let counted = |f: &mut dyn FnMut()| {
-        ALLOCS.store(0, Ordering::SeqCst);
-        COUNTING.store(true, Ordering::SeqCst);
-        f();
-        COUNTING.store(false, Ordering::SeqCst);
-        ALLOCS.load(Ordering::SeqCst)
-    };
     let (mut a_pub, mut a_recv) = (0, 0);
     let mut got = 0u32;
     for k in 100..1100 {
         m.tick = k;
-        a_pub += counted(&mut || {
+        a_pub += count_allocations(|| {
             publ.publish(&m, k as u64).unwrap();
             cmd_pub.publish(&c, k as u64).unwrap();
         });
-        a_recv += counted(&mut || {
+        a_recv += count_allocations(|| {
             got += sub
                 .receive_newest()
                 .unwrap()

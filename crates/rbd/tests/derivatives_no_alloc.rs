@@ -1,13 +1,14 @@
-//! The derivative routines allocate nothing once their workspaces are built: counted by a
-//! global allocator (one test function, since the counter is global).
+//! The derivative routines allocate nothing once their workspaces are built: counted by
+//! kairos-testing's global allocator (this thread only).
 
-#[path = "support/counting_alloc.rs"]
-mod counting_alloc;
-use counting_alloc::count;
 use faer::Mat;
 use kairos_rbd::*;
+use kairos_testing::count_allocations as count;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
+
+#[global_allocator]
+static ALLOC: kairos_testing::CountingAlloc = kairos_testing::CountingAlloc;
 
 #[test]
 fn derivatives_do_not_allocate() {

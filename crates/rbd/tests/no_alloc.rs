@@ -1,14 +1,15 @@
-//! No algorithm allocates once `Data` is built: counted by a global allocator.
+//! No algorithm allocates once `Data` is built: counted by kairos-testing's
+//! global allocator (this thread only).
 
-#[path = "support/counting_alloc.rs"]
-mod counting_alloc;
-use counting_alloc::count;
 use faer::Mat;
 use kairos_rbd::*;
+use kairos_testing::count_allocations as count;
+
+#[global_allocator]
+static ALLOC: kairos_testing::CountingAlloc = kairos_testing::CountingAlloc;
 
 mod common;
 
-// One test function only: the counter is global, parallel tests would pollute it.
 #[test]
 fn algorithms_do_not_allocate() {
     for m in common::models() {
