@@ -135,8 +135,8 @@ pub struct SolverSettings {
     /// Hessian of the Newton step (default Gauss–Newton).
     pub hessian: HessianMode,
     /// Smallest diagonal shift of the exact stage Hessian (default 1e-9). The
-    /// shift starts at max(1e-4, this), grows ×100 while the model is
-    /// indefinite (then a Gauss–Newton step) and shrinks ×0.1 per step.
+    /// shift starts at max(1e-4, this), grows ×10 while the model is
+    /// indefinite (up to 6 times, then a Gauss–Newton step) and shrinks ÷3 per step.
     pub hessian_regularization: f64,
     /// Exact mode takes Gauss–Newton steps while the KKT error (without the
     /// switching-time rows) is at or above this (default 1): far from a

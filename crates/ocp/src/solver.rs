@@ -770,8 +770,8 @@ where
             // indefinite, shrinks after each accepted step.
             let mut ok = self.riccati().is_ok();
             let mut tries = 0;
-            while !ok && tries < 4 {
-                self.model.hessian_reg *= 100.0;
+            while !ok && tries < 6 {
+                self.model.hessian_reg *= 10.0;
                 tries += 1;
                 kkt = self.evaluate()?;
                 ok = self.riccati().is_ok();
@@ -786,8 +786,10 @@ where
                 self.model.hessian = HessianMode::Exact;
                 r?;
             }
+            // Shrink slowly: a shift that bounces between indefinite and
+            // definite costs a re-evaluation every other iteration.
             self.model.hessian_reg =
-                (self.model.hessian_reg * 0.1).max(self.settings.hessian_regularization);
+                (self.model.hessian_reg / 3.0).max(self.settings.hessian_regularization);
         } else {
             self.riccati()?;
         }
@@ -901,5 +903,12 @@ where
     /// Riccati factors of the last iteration (`K`, `k` per grid).
     pub fn mpc_riccati_factors(&self) -> &[crate::riccati::RiccatiFactor] {
         self.riccati.factors()
+    }
+
+    /// Hessian model of the following iterations (exact for an offline initial
+    /// solve, Gauss–Newton in the loop).
+    pub fn mpc_set_hessian(&mut self, mode: HessianMode) {
+        self.settings.hessian = mode;
+        self.model.hessian = mode;
     }
 }

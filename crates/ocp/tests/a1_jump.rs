@@ -172,6 +172,7 @@ pub fn sto_settings() -> SolverSettings {
 fn a1_forward_jump_sto_converges_from_three_guesses() {
     let v0 = vec![0.0; 18];
     let mut optima = Vec::new();
+    let mut results = Vec::new();
     for (tl, td) in [(0.2, 0.5), (0.15, 0.45), (0.25, 0.55)] {
         let fixed_settings = SolverSettings {
             exact_hessian_below: 1.0,
@@ -184,7 +185,6 @@ fn a1_forward_jump_sto_converges_from_three_guesses() {
             fixed.stats().iterations,
             fixed.stats().kkt_error
         );
-        assert_eq!(fs, SolveStatus::Solved);
         let fixed_cost = fixed.cost();
         let (mut solver, q0, targets) = jump_solver_times(sto_settings(), |_| {}, tl, td, true);
         solver.set_min_dwell_times(&[0.04, 0.2, 0.2]).unwrap();
@@ -197,12 +197,7 @@ fn a1_forward_jump_sto_converges_from_three_guesses() {
             st.kkt_error,
             solver.cost()
         );
-        assert_eq!(status, SolveStatus::Solved);
-        assert!(st.kkt_error < 1e-6);
-        assert!(
-            solver.cost() <= fixed_cost,
-            "STO cost above the fixed-time cost"
-        );
+        results.push((tl, td, fs, status, st.kkt_error, solver.cost(), fixed_cost));
         let n = solver.n_grids();
         let ig = (0..n)
             .find(|&i| solver.grids().grid(i).kind == StageKind::Impact)
@@ -215,6 +210,16 @@ fn a1_forward_jump_sto_converges_from_three_guesses() {
             assert!(e < 1e-3, "landing foot {e:e} m off");
         }
         optima.push(ts);
+    }
+    for &(tl, td, fs, status, kkt, cost, fixed_cost) in &results {
+        assert_eq!(status, SolveStatus::Solved, "STO from ({tl}, {td})");
+        assert!(kkt < 1e-6);
+        // The fixed-time comparison needs a converged fixed-time solve.
+        assert_eq!(fs, SolveStatus::Solved, "fixed-time solve at ({tl}, {td})");
+        assert!(
+            cost <= fixed_cost,
+            "STO cost above the fixed-time cost at ({tl}, {td})"
+        );
     }
     for o in &optima[1..] {
         for (a, b) in o.iter().zip(&optima[0]) {

@@ -161,3 +161,32 @@ fn study_sto_jump() {
         s.primal_steps
     );
 }
+
+/// Fixed-time jump at (`TL`, `TD`) with the exact Hessian below `EXACT_BELOW`.
+#[test]
+#[ignore]
+fn study_fixed_times() {
+    let settings = SolverSettings {
+        kkt_tol: 1e-6,
+        max_iter: env("ITERS", 100usize),
+        hessian: HessianMode::Exact,
+        exact_hessian_below: env("EXACT_BELOW", 1.0),
+        n_threads: 2,
+        ..Default::default()
+    };
+    let (mut solver, q0, _) = jump::jump_solver_times(
+        settings,
+        |_: &mut OcpSettings| {},
+        env("TL", 0.15),
+        env("TD", 0.45),
+        false,
+    );
+    let st = solver.solve(&q0, &vec![0.0; 18]);
+    let h: Vec<String> = solver
+        .stats()
+        .kkt_history
+        .iter()
+        .map(|k| format!("{k:.1e}"))
+        .collect();
+    eprintln!("{st:?} {} | {}", solver.stats().iterations, h.join(" "));
+}

@@ -844,13 +844,7 @@ impl<R: RobotModel> StageModel<R> {
             add_outer(&mut dd.h, dd.jac.row(rc + k), wk);
             axpy(&mut dd.g[..nz], wk * rk, dd.jac.row(rc + k));
         }
-        // STO: the stage cost is dt·ℓ, so ∂/∂dt of it and of its gradient is 1/dt of them.
-        dd.has_sto = g.sto && matches!(g.kind, StageKind::Intermediate | StageKind::Lift);
-        if dd.has_sto {
-            for j in 0..nz {
-                dd.gdt[j] = dd.g[j] / g.dt;
-            }
-        }
+        self.sto_begin(dd, g, nz);
         if self.hessian == HessianMode::Exact {
             self.add_multiplier_curvature(dd, &l, g, cs, prev, s, next);
             for j in 0..nz {
@@ -1120,20 +1114,50 @@ impl<R: RobotModel> StageModel<R> {
             lq.sc.res[r] = b;
         }
         if dd.has_sto {
-            self.sto_terms(dd, &l, g, cs, s, next.expect("successor"), ev.cost, lq);
-            if dd.has_cross {
-                // The cross term's δq' also moves with dD: δqᵀC·ft dD.
-                for r in 0..nv {
-                    let mut a = 0.0;
-                    for k in 0..nv {
-                        a += dd.cross.at(r, k) * lq.sto.ft[k];
-                    }
-                    lq.sto.hx[r] += a;
-                }
-            }
+            self.sto_end(dd, &l, g, cs, s, next.expect("successor"), ev.cost, lq);
         }
         let _ = nu;
         Ok(ev)
+    }
+
+    /// STO, step 1 of 2 (any evaluation path): call right after the cost
+    /// rows have been added to `dd.g` (and nothing else yet). The stage cost is
+    /// dt·ℓ, so ∂/∂dt of it and of its gradient is 1/dt of them.
+    pub(crate) fn sto_begin(&self, dd: &mut StageData<R::Data>, g: &GridInfo, nz: usize) {
+        dd.has_sto = g.sto && matches!(g.kind, StageKind::Intermediate | StageKind::Lift);
+        if dd.has_sto {
+            for j in 0..nz {
+                dd.gdt[j] = dd.g[j] / g.dt;
+            }
+        }
+    }
+
+    /// STO, step 2 of 2: after condensing (`dd.tq` = −(∂c_q/∂q')⁻¹, `wy`,
+    /// `w0`, `lq` filled), if `dd.has_sto`. `cost` is the grid's cost.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn sto_end(
+        &self,
+        dd: &mut StageData<R::Data>,
+        l: &StageLayout,
+        g: &GridInfo,
+        cs: &ContactSequence,
+        s: &StageSolution,
+        next: &StageSolution,
+        cost: f64,
+        lq: &mut LqGrid,
+    ) {
+        let nv = self.nv;
+        self.sto_terms(dd, l, g, cs, s, next, cost, lq);
+        if dd.has_cross {
+            // The cross term's δq' also moves with dD: δqᵀC·ft dD.
+            for r in 0..nv {
+                let mut a = 0.0;
+                for k in 0..nv {
+                    a += dd.cross.at(r, k) * lq.sto.ft[k];
+                }
+                lq.sto.hx[r] += a;
+            }
+        }
     }
 
     /// STO terms of an intermediate/lift grid in its phase duration D = N·dt
