@@ -665,22 +665,45 @@ mod avx512 {
         // loads and stores do not touch the masked-out lanes.
         unsafe {
             let mut r = [[_mm512_setzero_pd(); MV]; NRB];
-            for p in 0..k {
-                let ap = a.add(p * lda);
-                let mut av = [_mm512_setzero_pd(); MV];
-                for (v, x) in av.iter_mut().enumerate() {
-                    *x = if v + 1 == MV {
-                        _mm512_maskz_loadu_pd(mask, ap.add(8 * v))
-                    } else {
-                        _mm512_loadu_pd(ap.add(8 * v))
-                    };
+            // rank-1 update of the accumulators `$r` with column p of A and row p of B
+            macro_rules! rank1 {
+                ($r:expr, $p:expr) => {{
+                    let ap = a.add($p * lda);
+                    let mut av = [_mm512_setzero_pd(); MV];
+                    for (v, x) in av.iter_mut().enumerate() {
+                        *x = if v + 1 == MV {
+                            _mm512_maskz_loadu_pd(mask, ap.add(8 * v))
+                        } else {
+                            _mm512_loadu_pd(ap.add(8 * v))
+                        };
+                    }
+                    for (j, rj) in $r.iter_mut().enumerate() {
+                        let bj = _mm512_set1_pd(*b.add($p + j * ldb));
+                        for v in 0..MV {
+                            rj[v] = _mm512_fmadd_pd(av[v], bj, rj[v]);
+                        }
+                    }
+                }};
+            }
+            let mut p = 0;
+            if MV * NRB < 8 {
+                // few accumulators (mat-vec shapes): a second set for odd p halves the
+                // FMA-latency chain
+                let mut r2 = [[_mm512_setzero_pd(); MV]; NRB];
+                while p + 1 < k {
+                    rank1!(r, p);
+                    rank1!(r2, p + 1);
+                    p += 2;
                 }
-                for (j, rj) in r.iter_mut().enumerate() {
-                    let bj = _mm512_set1_pd(*b.add(p + j * ldb));
+                for (rj, r2j) in r.iter_mut().zip(&r2) {
                     for v in 0..MV {
-                        rj[v] = _mm512_fmadd_pd(av[v], bj, rj[v]);
+                        rj[v] = _mm512_add_pd(rj[v], r2j[v]);
                     }
                 }
+            }
+            while p < k {
+                rank1!(r, p);
+                p += 1;
             }
             let al = _mm512_set1_pd(alpha);
             for (j, rj) in r.iter().enumerate() {
