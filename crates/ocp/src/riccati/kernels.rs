@@ -6,6 +6,7 @@
 //! Cholesky and the triangular solves. Transposed products are formed by transposing the
 //! left operand once (`transpose_into`) so that every product is an A·B with unit row stride.
 
+use faer::prelude::ReborrowMut;
 use faer::{MatMut, MatRef};
 
 /// Instruction set used by the kernels.
@@ -324,8 +325,6 @@ pub fn chol_solve_right(isa: Isa, l: MatRef<'_, f64>, x: MatMut<'_, f64>) {
         }
     }
 }
-
-use faer::prelude::ReborrowMut;
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
