@@ -49,6 +49,9 @@ pub struct LockstepSettings {
     /// Resend the last LowCmd when no valid LowState arrived for this long (ms): the robot
     /// side speaks only after a first command (PROTOCOL.md §1.2 S4).
     pub hello_interval_ms: f64,
+    /// Wall time (ms) without a valid LowState after which `low_state` reports the link
+    /// `Lost` (lockstep: simulated time may run slower than wall time, so this is long).
+    pub link_timeout_ms: f64,
 }
 
 impl Default for LockstepSettings {
@@ -57,6 +60,7 @@ impl Default for LockstepSettings {
             command_wait_ms: 0.0,
             max_command_age_ms: 2.5,
             hello_interval_ms: 200.0,
+            link_timeout_ms: 1000.0,
         }
     }
 }
@@ -81,6 +85,9 @@ pub struct BridgeConfig {
     pub safety: SafetySettings,
     /// Damping LowCmds sent (one per period) on SIGINT/SIGTERM before exiting.
     pub shutdown_damping_frames: u32,
+    /// Real time: no valid LowState for this long (ms) -> `low_state` reports the link `Lost`
+    /// (once, repeating the last state); the next valid state reports it `Up` again.
+    pub link_timeout_ms: f64,
 }
 
 impl Default for BridgeConfig {
@@ -101,6 +108,7 @@ impl Default for BridgeConfig {
             rt: RtSettings::default(),
             safety: SafetySettings::default(),
             shutdown_damping_frames: 10,
+            link_timeout_ms: 20.0,
         }
     }
 }
@@ -174,6 +182,17 @@ impl BridgeConfig {
         }
         if !(l.hello_interval_ms >= 1.0 && l.hello_interval_ms <= 10_000.0) {
             return invalid("lockstep.hello_interval_ms", "must be in [1, 10000] ms");
+        }
+        if !(l.link_timeout_ms >= 1.0 && l.link_timeout_ms <= 600_000.0) {
+            return invalid("lockstep.link_timeout_ms", "must be in [1, 600000] ms");
+        }
+        if !(self.link_timeout_ms * 1e6 >= 2.0 * self.period_ns() as f64
+            && self.link_timeout_ms <= 60_000.0)
+        {
+            return invalid(
+                "link_timeout_ms",
+                "must be at least two send periods and at most 60000 ms",
+            );
         }
         if let Err(e) = self.ipc.validate() {
             return Err(ConfigError::Invalid {

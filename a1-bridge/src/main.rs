@@ -12,7 +12,9 @@ use std::process::ExitCode;
 use clap::Parser;
 use kairos_a1_bridge::config::{BridgeConfig, Endpoint, LoopMode};
 use kairos_a1_bridge::link::ModelLowState;
-use kairos_a1_bridge::run::{Bridge, BridgeStats, CommandSource, StateSink, install_stop_handler};
+use kairos_a1_bridge::run::{
+    Bridge, BridgeStats, CommandSource, LinkState, StateSink, install_stop_handler,
+};
 use kairos_a1_bridge::safety::{JointTargets, TimedCommand};
 use kairos_ipc::{Bus, CommandMode, JointCommand, LinkStatus, LowState, Publisher, Subscriber};
 
@@ -43,6 +45,9 @@ struct Args {
     /// Override `ipc.service_prefix`.
     #[arg(long)]
     service_prefix: Option<String>,
+    /// Override `link_timeout_ms` (real time) and `lockstep.link_timeout_ms`.
+    #[arg(long)]
+    link_timeout_ms: Option<f64>,
 }
 
 /// Publishes each decoded state on `low_state`.
@@ -55,7 +60,11 @@ impl StateSink for IpcSink {
     fn publish(&mut self, stamp_ns: u64, s: &ModelLowState, stats: &BridgeStats) {
         let m = LowState {
             tick: s.tick,
-            link: LinkStatus::Up as u8,
+            link: match stats.link_state {
+                LinkState::Unknown => LinkStatus::Unknown,
+                LinkState::Up => LinkStatus::Up,
+                LinkState::Lost => LinkStatus::Lost,
+            } as u8,
             imu_temperature: s.imu_temperature,
             imu_quat_wxyz: s.quaternion,
             gyro: s.gyroscope,
@@ -162,6 +171,10 @@ fn load(args: &Args) -> Result<BridgeConfig, String> {
     if let Some(p) = &args.service_prefix {
         cfg.ipc.service_prefix = p.clone();
     }
+    if let Some(t) = args.link_timeout_ms {
+        cfg.link_timeout_ms = t;
+        cfg.lockstep.link_timeout_ms = t;
+    }
     // Our handler sends the stop frames.
     cfg.ipc.handle_signals = false;
     cfg.validate().map_err(|e| e.to_string())?;
@@ -196,7 +209,8 @@ fn run(cfg: BridgeConfig) -> Result<(), String> {
     let s = bridge.stats();
     eprintln!(
         "a1-bridge: stopped. rx ok {} crc {} length {} header {} wrong-source {}; tx {}; \
-         damping {} (watchdog trips {}, non-finite {}, power trips {}); late {}; overruns {}",
+         damping {} (watchdog trips {}, non-finite {}, power trips {}); late {}; overruns {}; \
+         link losses {}",
         s.link.rx_ok,
         s.link.rx_crc_errors,
         s.link.rx_bad_length,
@@ -209,6 +223,7 @@ fn run(cfg: BridgeConfig) -> Result<(), String> {
         s.safety.power_trips,
         s.safety.late_commands,
         s.looping.overruns,
+        s.looping.link_losses,
     );
     Ok(())
 }

@@ -15,7 +15,8 @@ use crate::wire::LOW_CMD_LEN;
 const RX_BUF: usize = 2048;
 
 /// Where decoded states go. `stamp_ns` is the receive time (real time) or the robot's time
-/// (lockstep), on the same clock the watchdog uses.
+/// (lockstep), on the same clock the watchdog uses. When the robot falls silent the last state
+/// is published once more, with its own stamp and `stats.link_state == LinkState::Lost`.
 pub trait StateSink {
     fn publish(&mut self, stamp_ns: u64, state: &ModelLowState, stats: &BridgeStats);
 }
@@ -26,6 +27,19 @@ pub struct BridgeStats {
     pub link: LinkCounters,
     pub safety: SafetyCounters,
     pub looping: LoopCounters,
+    pub link_state: LinkState,
+}
+
+/// The UDP link to the robot as the bridge sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LinkState {
+    /// No valid state yet.
+    #[default]
+    Unknown,
+    /// Valid states arrive.
+    Up,
+    /// No valid state for longer than the link timeout.
+    Lost,
 }
 
 /// Where joint commands come from: the newest one, if any was ever received.
@@ -65,6 +79,8 @@ pub struct LoopCounters {
     pub hellos: u64,
     /// Commands answered in damping mode.
     pub damping_sent: u64,
+    /// Up -> Lost transitions (the robot stopped sending).
+    pub link_losses: u64,
 }
 
 /// `CLOCK_MONOTONIC` in ns, the clock of real-time stamps across processes.
@@ -133,6 +149,11 @@ pub struct Bridge<S, C> {
     tx: [u8; LOW_CMD_LEN],
     counters: LoopCounters,
     ticks: TickUnwrap,
+    link_state: LinkState,
+    /// Wall time (monotonic ns) of the newest valid state.
+    last_rx_ns: u64,
+    /// The newest valid state and its published stamp, republished when the link is lost.
+    last_state: Option<(u64, ModelLowState)>,
 }
 
 impl<S: StateSink, C: CommandSource> Bridge<S, C> {
@@ -154,6 +175,9 @@ impl<S: StateSink, C: CommandSource> Bridge<S, C> {
             tx: [0; LOW_CMD_LEN],
             counters: LoopCounters::default(),
             ticks: TickUnwrap::default(),
+            link_state: LinkState::Unknown,
+            last_rx_ns: 0,
+            last_state: None,
         }
     }
 
@@ -175,6 +199,32 @@ impl<S: StateSink, C: CommandSource> Bridge<S, C> {
             link: *self.core.counters(),
             safety: *self.core.safety().counters(),
             looping: self.counters,
+            link_state: self.link_state,
+        }
+    }
+
+    pub fn link_state(&self) -> LinkState {
+        self.link_state
+    }
+
+    /// Marks the link lost after `timeout_ns` of wall time without a valid state, and
+    /// republishes the last state once, flagged `Lost` (consumers then see why it ages).
+    fn check_link(&mut self, timeout_ns: u64) {
+        if self.link_state != LinkState::Up
+            || monotonic_ns().saturating_sub(self.last_rx_ns) <= timeout_ns
+        {
+            return;
+        }
+        self.link_state = LinkState::Lost;
+        self.counters.link_losses += 1;
+        tracing::warn!(
+            robot = %self.core.robot(),
+            timeout_ms = timeout_ns as f64 * 1e-6,
+            "a1-bridge: link lost (no valid state from the robot)"
+        );
+        if let Some((stamp, state)) = self.last_state {
+            let stats = self.stats();
+            self.sink.publish(stamp, &state, &stats);
         }
     }
 
@@ -219,6 +269,12 @@ impl<S: StateSink, C: CommandSource> Bridge<S, C> {
                 };
                 let model = ModelLowState::from_wire(state);
                 self.counters.published += 1;
+                if self.link_state == LinkState::Lost {
+                    tracing::warn!(robot = %self.core.robot(), "a1-bridge: link up again");
+                }
+                self.link_state = LinkState::Up;
+                self.last_rx_ns = monotonic_ns();
+                self.last_state = Some((stamp, model));
                 let stats = self.stats();
                 self.sink.publish(stamp, &model, &stats);
                 Ok(Some(stamp))
@@ -242,6 +298,7 @@ impl<S: StateSink, C: CommandSource> Bridge<S, C> {
 
     fn run_realtime(&mut self, stop: &AtomicBool) -> io::Result<()> {
         let period = self.cfg.period_ns();
+        let link_timeout = (self.cfg.link_timeout_ms * 1e6) as u64;
         let mut next = monotonic_ns();
         while !stop.load(Ordering::Relaxed) {
             // Receive (and publish) until the send deadline.
@@ -252,6 +309,7 @@ impl<S: StateSink, C: CommandSource> Bridge<S, C> {
                 }
                 self.receive(Duration::from_nanos(next - now), true)?;
             }
+            self.check_link(link_timeout);
             let now = monotonic_ns();
             let cmd = self.source.newest();
             self.command_tick(now, cmd);
@@ -267,7 +325,10 @@ impl<S: StateSink, C: CommandSource> Bridge<S, C> {
 
     fn run_lockstep(&mut self, stop: &AtomicBool) -> io::Result<()> {
         let hello = Duration::from_secs_f64(self.cfg.lockstep.hello_interval_ms * 1e-3);
-        let poll = hello.min(Duration::from_millis(50));
+        let link_timeout = (self.cfg.lockstep.link_timeout_ms * 1e6) as u64;
+        let poll = hello
+            .min(Duration::from_millis(50))
+            .min(Duration::from_nanos(link_timeout.max(1_000_000)));
         // The robot side speaks only after a first command.
         self.core.make_damping(&mut self.tx);
         self.send();
@@ -280,6 +341,7 @@ impl<S: StateSink, C: CommandSource> Bridge<S, C> {
                     last_sent = monotonic_ns();
                 }
                 None => {
+                    self.check_link(link_timeout);
                     if monotonic_ns().saturating_sub(last_sent) >= hello.as_nanos() as u64 {
                         self.send();
                         self.counters.hellos += 1;

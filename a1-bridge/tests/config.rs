@@ -44,6 +44,11 @@ fn errors_name_the_field() {
     assert!(e.contains("robot.address"), "{e}");
     let e = err("[lockstep]\nmax_command_age_ms = 50.0");
     assert!(e.contains("lockstep.max_command_age_ms"), "{e}");
+    // Shorter than two send periods (2 ms at 500 Hz).
+    let e = err("link_timeout_ms = 3.0");
+    assert!(e.starts_with("link_timeout_ms"), "{e}");
+    let e = err("[lockstep]\nlink_timeout_ms = 0.0");
+    assert!(e.contains("lockstep.link_timeout_ms"), "{e}");
     let e = err("[ipc]\niox_prefix = \"a/b\"");
     assert!(e.contains("iox_prefix"), "{e}");
     let e = err("[rt]\nfifo_priority = 99");

@@ -5,27 +5,23 @@
 #![allow(clippy::field_reassign_with_default)] // fixtures read best field by field
 
 use std::net::{SocketAddr, UdpSocket};
-use std::process::{Child, Command, Stdio};
+use std::path::Path;
+use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use kairos_a1_bridge::wire::{LOW_STATE_LEN, LowCmd, LowState};
-use kairos_ipc::{
-    Bus, CommandMode, IpcSettings, JointCommand, LowState as IpcLowState, count_nodes,
-    remove_prefix_leftovers,
-};
+use kairos_ipc::{Bus, JointCommand, LinkStatus, LowState as IpcLowState, count_nodes};
 use kairos_rt::monotonic_ns;
+use kairos_testing::ipc::{IpcTestPrefix, hold_command};
+use kairos_testing::loopback::{BridgeOptions, BridgeProcess, STAND_LEG, spawn_bridge};
+use kairos_testing::process::ChildGuard;
 
-fn spawn_bridge(robot: SocketAddr, ipc: &IpcSettings) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_a1-bridge"))
-        .args(["--mode", "realtime", "--local", "127.0.0.1:0"])
-        .arg("--robot")
-        .arg(robot.to_string())
-        .arg("--iox-prefix")
-        .arg(&ipc.iox_prefix)
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("spawn a1-bridge")
+fn bridge(robot: SocketAddr, ipc: &IpcTestPrefix, extra: &[&str]) -> ChildGuard {
+    let mut o = BridgeOptions::new(robot, ipc.iox_prefix());
+    o.mode = Some("realtime");
+    o.extra = extra.iter().map(|s| s.to_string()).collect();
+    let BridgeProcess { child, .. } = spawn_bridge(Path::new(env!("CARGO_BIN_EXE_a1-bridge")), &o);
+    child
 }
 
 fn state_bytes(tick: u32) -> [u8; LOW_STATE_LEN] {
@@ -42,14 +38,8 @@ fn state_bytes(tick: u32) -> [u8; LOW_STATE_LEN] {
 }
 
 fn stand_command() -> JointCommand {
-    let mut c = JointCommand::default();
-    for j in 0..12 {
-        c.q_des[j] = [0.0, 0.67, -1.3][j % 3];
-        c.kp[j] = 60.0;
-        c.kd[j] = 5.0;
-    }
+    let mut c = hold_command(STAND_LEG, 60.0, 5.0);
     c.tau_ff[0] = 500.0; // FL hip, far beyond the limit: must arrive clamped to 33.5
-    c.mode = CommandMode::Position as u8;
     c
 }
 
@@ -63,15 +53,16 @@ fn serve(
     let mut buf = [0u8; 2048];
     let mut n_cmd = 0;
     let mut peer = None;
+    // Robot time runs on across calls (and restarts of the bridge).
+    static TICK: AtomicU32 = AtomicU32::new(0);
     let t0 = Instant::now();
-    let mut tick = 0u32;
     while t0.elapsed() < dur {
         if let Ok((n, src)) = robot.recv_from(&mut buf) {
             let cmd = LowCmd::decode(&buf[..n]).expect("bridge sent a bad LowCmd");
             on_cmd(&cmd);
             n_cmd += 1;
             peer = Some(src);
-            tick += 2000;
+            let tick = TICK.fetch_add(2000, Ordering::Relaxed) + 2000;
             robot.send_to(&state_bytes(tick), src).unwrap();
         }
     }
@@ -86,7 +77,7 @@ fn is_damping(c: &LowCmd) -> bool {
 
 #[test]
 fn bridge_process_flows_restarts_after_kill_and_stops_cleanly() {
-    let ipc = IpcSettings::unique_for_test("bridgeproc");
+    let ipc = IpcTestPrefix::new("bridgeproc");
     let robot = UdpSocket::bind("127.0.0.1:0").unwrap();
     robot
         .set_read_timeout(Some(Duration::from_millis(20)))
@@ -98,7 +89,7 @@ fn bridge_process_flows_restarts_after_kill_and_stops_cleanly() {
     let mut commands = bus.publisher::<JointCommand>().unwrap();
 
     for round in 0..2 {
-        let mut child = spawn_bridge(robot_addr, &ipc);
+        let mut child = bridge(robot_addr, &ipc, &[]);
         // Until a command is published: damping only.
         let (n, peer) = serve(&robot, Duration::from_millis(400), |c| {
             assert!(
@@ -140,18 +131,17 @@ fn bridge_process_flows_restarts_after_kill_and_stops_cleanly() {
 
         if round == 0 {
             // SIGKILL mid-run: the node is left dead; the next start must clean it up.
-            child.kill().unwrap();
-            child.wait().unwrap();
+            child.kill();
             let c = count_nodes(&ipc).unwrap();
             assert_eq!(c.dead, 1, "{c:?}");
         } else {
             // The restarted bridge removed its killed predecessor's node at start-up.
             assert_eq!(count_nodes(&ipc).unwrap().dead, 0);
             // SIGTERM: stop frames, exit 0, node removed.
-            unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+            child.sigterm();
             let mut last = None;
             serve(&robot, Duration::from_millis(300), |c| last = Some(*c));
-            let status = child.wait().unwrap();
+            let status = child.wait_within(Duration::from_secs(10));
             assert!(status.success(), "{status}");
             assert!(is_damping(&last.expect("stop frames")));
             let c = count_nodes(&ipc).unwrap();
@@ -165,8 +155,67 @@ fn bridge_process_flows_restarts_after_kill_and_stops_cleanly() {
     }
     let c = count_nodes(&ipc).unwrap();
     assert_eq!(c.dead, 0, "stale node after restart: {c:?}");
-    drop(states);
-    drop(commands);
-    drop(bus);
-    remove_prefix_leftovers(&ipc);
+    drop((states, commands, bus));
+    assert!(ipc.remove_files() > 0);
+    assert_eq!(ipc.files(), Vec::<std::path::PathBuf>::new());
+}
+
+#[test]
+fn low_state_reports_link_lost_when_the_robot_falls_silent_and_up_again() {
+    let ipc = IpcTestPrefix::new("bridgelink");
+    let robot = UdpSocket::bind("127.0.0.1:0").unwrap();
+    robot
+        .set_read_timeout(Some(Duration::from_millis(20)))
+        .unwrap();
+    let bus = Bus::new("link-test", &ipc).unwrap();
+    let mut states = bus.subscriber::<IpcLowState>().unwrap();
+    let mut child = bridge(
+        robot.local_addr().unwrap(),
+        &ipc,
+        &["--link-timeout-ms", "50"],
+    );
+    let (n, _) = serve(&robot, Duration::from_millis(400), |_| {});
+    assert!(n > 10);
+    // Right away, before the 50 ms link timeout.
+    let up = states
+        .receive_newest()
+        .unwrap()
+        .expect("low_state while the robot answers");
+    assert_eq!(LinkStatus::from_u8(up.link), Some(LinkStatus::Up));
+    // Silent robot: the bridge keeps sending; the newest low_state says Lost and repeats the
+    // last state with its old stamp.
+    std::thread::sleep(Duration::from_millis(200));
+    let mut lost = Vec::new();
+    while let Some(s) = states.receive().unwrap() {
+        lost.push(s);
+    }
+    assert!(!lost.is_empty(), "no sample after the robot fell silent");
+    let l = lost.last().unwrap();
+    assert_eq!(LinkStatus::from_u8(l.link), Some(LinkStatus::Lost));
+    // (A last Up sample may have been in flight when `up` was read.)
+    let n_lost = lost
+        .iter()
+        .filter(|s| s.link == LinkStatus::Lost as u8)
+        .count();
+    assert_eq!(n_lost, 1, "one Lost sample while silent");
+    assert!(lost.len() <= 2, "{} samples while silent", lost.len());
+    let before = if lost.len() == 2 { lost[0] } else { up };
+    assert_eq!(LinkStatus::from_u8(before.link), Some(LinkStatus::Up));
+    assert_eq!(
+        (l.tick, l.header.stamp_ns),
+        (before.tick, before.header.stamp_ns)
+    );
+    assert_eq!(l.header.seq, before.header.seq + 1);
+    assert_eq!(l.q, before.q);
+    // Back: Up again.
+    serve(&robot, Duration::from_millis(300), |_| {});
+    let back = states
+        .receive_newest()
+        .unwrap()
+        .expect("low_state after the robot is back");
+    assert_eq!(LinkStatus::from_u8(back.link), Some(LinkStatus::Up));
+    assert!(back.tick > l.tick);
+    child.sigterm();
+    assert!(child.wait_within(Duration::from_secs(10)).success());
+    drop((states, bus));
 }

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use kairos_a1_bridge::config::{BridgeConfig, Endpoint, LoopMode};
 use kairos_a1_bridge::link::{LinkCounters, ModelLowState};
 use kairos_a1_bridge::order::NUM_JOINTS;
-use kairos_a1_bridge::run::{Bridge, BridgeStats, FnSource, LoopCounters, monotonic_ns};
+use kairos_a1_bridge::run::{Bridge, BridgeStats, FnSource, LinkState, LoopCounters, monotonic_ns};
 use kairos_a1_bridge::safety::{JointTargets, SafetyCounters, TimedCommand};
 use kairos_a1_bridge::wire::*;
 
@@ -284,4 +284,77 @@ fn realtime_sends_at_rate_and_damps_when_commands_stop() {
             .iter()
             .all(|(stamp, _)| *stamp > 0)
     );
+}
+
+#[test]
+fn realtime_reports_link_lost_once_and_up_again() {
+    let robot = UdpSocket::bind("127.0.0.1:0").unwrap();
+    robot
+        .set_read_timeout(Some(Duration::from_millis(20)))
+        .unwrap();
+    let bridge_sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let bridge_addr = bridge_sock.local_addr().unwrap();
+    let mut cfg = BridgeConfig::default();
+    cfg.robot = local(robot.local_addr().unwrap().port());
+    cfg.local = local(bridge_addr.port());
+    // Well above scheduling stalls of the robot thread on a loaded box.
+    cfg.link_timeout_ms = 60.0;
+    let stop = Arc::new(AtomicBool::new(false));
+    let seen: Arc<Mutex<Vec<(u64, u32, LinkState)>>> = Arc::new(Mutex::new(Vec::new()));
+    let h = {
+        let (stop, seen) = (stop.clone(), seen.clone());
+        thread::spawn(move || {
+            let sink = move |stamp: u64, s: &ModelLowState, st: &BridgeStats| {
+                seen.lock().unwrap().push((stamp, s.tick, st.link_state))
+            };
+            let mut bridge =
+                Bridge::with_socket(cfg, bridge_sock, sink, FnSource(|| None::<TimedCommand>));
+            bridge.run(&stop).unwrap();
+            (*bridge.counters(), bridge.link_state())
+        })
+    };
+    // Answer each LowCmd with a state for `dur`, or stay silent; returns states sent.
+    let mut tick = 0u32;
+    let mut serve = |dur: Duration, answer: bool| {
+        let t0 = Instant::now();
+        let mut n = 0;
+        while t0.elapsed() < dur {
+            if recv_cmd(&robot).is_some() && answer {
+                tick += 2000;
+                robot.send_to(&state_bytes(tick), bridge_addr).unwrap();
+                n += 1;
+            }
+        }
+        n
+    };
+    let n1 = serve(Duration::from_millis(150), true);
+    serve(Duration::from_millis(300), false);
+    {
+        let s = seen.lock().unwrap();
+        let lost: Vec<_> = s.iter().filter(|e| e.2 == LinkState::Lost).collect();
+        assert_eq!(lost.len(), 1, "one Lost sample while silent: {lost:?}");
+        // The last state once more, with its own (old) stamp.
+        let (last_up, lost) = (s[s.len() - 2], s[s.len() - 1]);
+        assert_eq!(last_up.2, LinkState::Up);
+        assert_eq!(lost.2, LinkState::Lost);
+        assert_eq!((lost.0, lost.1), (last_up.0, last_up.1));
+        assert_eq!(last_up.1, 2000 * n1 as u32);
+    }
+    let n2 = serve(Duration::from_millis(150), true);
+    stop.store(true, Ordering::SeqCst);
+    let (lp, state) = h.join().unwrap();
+    assert!(n1 > 10 && n2 > 10, "{n1} {n2}");
+    assert_eq!(state, LinkState::Up);
+    assert_eq!(lp.link_losses, 1);
+    // The last state may still be in flight at stop.
+    let sent = (n1 + n2) as u64;
+    assert!(
+        (sent - 1..=sent).contains(&lp.published),
+        "{lp:?}, {sent} sent"
+    );
+    let s = seen.lock().unwrap();
+    let i = s.iter().position(|e| e.2 == LinkState::Lost).unwrap();
+    assert_eq!(s.len() as u64, lp.published + 1);
+    assert!(s[i + 1..].iter().all(|e| e.2 == LinkState::Up));
+    assert!(s[i + 1].0 > s[i].0, "resumed stamps are newer");
 }
