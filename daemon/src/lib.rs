@@ -3,12 +3,13 @@
 //! `joint_command` and `mpc_status`, serves the `kairos` client, and owns the failsafes.
 //!
 //! - [`controller`]: the `Controller` trait, `Policy`, `StateView`.
-//! - [`stand`]: the stand controller (also the fallback).
+//! - [`stand`]: the stand controller (also the fallback); [`mpc`]: the MPC-STO adapter.
 //! - [`supervisor`]: mode and failsafe logic, client requests (no IPC, testable).
 //! - [`run`]: the process loop; [`notify`]: systemd `READY`/`WATCHDOG`.
 
 pub mod config;
 pub mod controller;
+pub mod mpc;
 pub mod notify;
 pub mod run;
 pub mod stand;
@@ -20,7 +21,7 @@ pub use run::{DaemonError, RunSummary, run};
 pub use stand::{StandController, StandSettings};
 pub use supervisor::{Active, Output, Supervisor, SupervisorSettings};
 
-/// The MPC controller factory of this build (`None` until kairos-mpc is wired in).
+/// The MPC controller factory of this build (kairos-mpc `JumpMpc`).
 pub fn mpc_factory() -> Option<run::MpcFactory> {
-    None
+    Some(mpc::factory)
 }

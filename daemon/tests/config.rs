@@ -51,3 +51,23 @@ fn missing_urdf_and_wrong_joint_order_are_reported() {
     let e = check_model(&m, "swapped.urdf").unwrap_err().to_string();
     assert!(e.contains("FL_hip_joint"), "{e}");
 }
+
+#[test]
+fn mpc_settings_follow_the_daemon_config() {
+    let mut cfg = DaemonConfig {
+        rate_hz: 500.0,
+        ..Default::default()
+    };
+    cfg.stand.pose[1] = 0.7;
+    cfg.pool.n_threads = 2;
+    let s = kairos_daemon::mpc::mpc_settings(&cfg).unwrap();
+    assert_eq!(s.sample_period, 0.002);
+    assert_eq!(s.stand_joints, cfg.stand.pose);
+    assert_eq!(s.n_threads, 2);
+    let bad = DaemonConfig {
+        mpc_config: Some("/nonexistent/mpc.toml".into()),
+        ..Default::default()
+    };
+    let e = kairos_daemon::mpc::mpc_settings(&bad).unwrap_err();
+    assert!(e.contains("/nonexistent/mpc.toml"), "{e}");
+}

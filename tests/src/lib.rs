@@ -100,6 +100,8 @@ pub struct Stack {
     truth_thread: Option<std::thread::JoinHandle<()>>,
     pub dir: PathBuf,
     daemon_args: Vec<String>,
+    realtime: bool,
+    daemon_config: PathBuf,
 }
 
 static N: AtomicU64 = AtomicU64::new(0);
@@ -118,8 +120,13 @@ pub struct StackOptions {
     pub tag: &'static str,
     /// Extra kairosd arguments (e.g. `--controller mpc`).
     pub daemon_args: Vec<String>,
-    /// Bridge: wall-time wait (ms) per LowState for the daemon's answer.
+    /// Bridge: wall-time wait (ms) per LowState for the daemon's answer (lockstep).
     pub command_wait_ms: f64,
+    /// Real time instead of lockstep: a1-sim on the wall clock, bridge at 500 Hz, kairosd at
+    /// 400 Hz with its wall-clock failsafes.
+    pub realtime: bool,
+    /// kairosd configuration text instead of configs/daemon.toml.
+    pub daemon_config: Option<String>,
 }
 
 impl Default for StackOptions {
@@ -128,6 +135,8 @@ impl Default for StackOptions {
             tag: "loop",
             daemon_args: Vec::new(),
             command_wait_ms: 300.0,
+            realtime: false,
+            daemon_config: None,
         }
     }
 }
@@ -193,14 +202,15 @@ impl Stack {
             .unwrap();
 
         let bridge_cfg = dir.join("bridge.toml");
-        std::fs::write(
-            &bridge_cfg,
+        let bridge_text = if opt.realtime {
+            "mode = \"realtime\"\nrate_hz = 500.0\n".to_string()
+        } else {
             format!(
                 "mode = \"lockstep\"\n[lockstep]\ncommand_wait_ms = {}\nmax_command_age_ms = 0.0\n",
                 opt.command_wait_ms
-            ),
-        )
-        .unwrap();
+            )
+        };
+        std::fs::write(&bridge_cfg, bridge_text).unwrap();
         let bridge_addr: SocketAddr = format!("127.0.0.1:{}", free_udp_port()).parse().unwrap();
         let bridge = Command::new(bin("a1-bridge"))
             .current_dir(&root)
@@ -244,6 +254,15 @@ impl Stack {
             truth_thread: Some(truth_thread),
             dir,
             daemon_args: opt.daemon_args,
+            realtime: opt.realtime,
+            daemon_config: match &opt.daemon_config {
+                Some(text) => {
+                    let p = dir.join("daemon.toml");
+                    std::fs::write(&p, text).unwrap();
+                    p
+                }
+                None => root.join("configs/daemon.toml"),
+            },
         };
         s.start_daemon();
         s
