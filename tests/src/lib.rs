@@ -242,6 +242,14 @@ impl Stack {
             .spawn()
             .expect("spawn kairos-estimator");
 
+        let daemon_config = match &opt.daemon_config {
+            Some(text) => {
+                let p = dir.join("daemon.toml");
+                std::fs::write(&p, text).unwrap();
+                p
+            }
+            None => root.join("configs/daemon.toml"),
+        };
         let mut s = Self {
             ipc,
             sim,
@@ -255,14 +263,7 @@ impl Stack {
             dir,
             daemon_args: opt.daemon_args,
             realtime: opt.realtime,
-            daemon_config: match &opt.daemon_config {
-                Some(text) => {
-                    let p = dir.join("daemon.toml");
-                    std::fs::write(&p, text).unwrap();
-                    p
-                }
-                None => root.join("configs/daemon.toml"),
-            },
+            daemon_config,
         };
         s.start_daemon();
         s
