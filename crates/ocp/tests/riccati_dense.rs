@@ -4,7 +4,7 @@ mod riccati_common;
 
 use kairos_ocp::dense_kkt::solve_dense;
 use kairos_ocp::lq::{LqProblem, LqSolution};
-use kairos_ocp::riccati::{RiccatiSettings, RiccatiSolver, RiccatiStatus};
+use kairos_ocp::riccati::{Isa, RiccatiSettings, RiccatiSolver, RiccatiStatus};
 use riccati_common::{Spec, kinds, random_problem, rel_diff};
 
 fn exact() -> RiccatiSettings {
@@ -12,11 +12,41 @@ fn exact() -> RiccatiSettings {
     RiccatiSettings { max_dts: 1e6 }
 }
 
-fn riccati(lq: &LqProblem, reg: f64, set: RiccatiSettings) -> (LqSolution, RiccatiStatus) {
+fn riccati_on(
+    isa: Isa,
+    lq: &LqProblem,
+    reg: f64,
+    set: RiccatiSettings,
+) -> (LqSolution, RiccatiStatus) {
     let mut r = RiccatiSolver::new(lq, set).unwrap();
+    r.set_isa(isa);
+    assert_eq!(r.isa(), isa);
     let mut sol = LqSolution::new(&lq.dims);
     let st = r.solve(lq, reg, &mut sol).unwrap();
     (sol, st)
+}
+
+/// Kernel levels agree with the portable loops to this (relative, [`rel_diff`]) on the small
+/// well-conditioned problems here (different summation orders and FMA rounding).
+const LEVEL_TOL: f64 = 1e-12;
+
+/// Solve on every kernel level of this CPU: same status, and the same step as the portable
+/// level to [`LEVEL_TOL`]; returns the default level's.
+fn riccati(lq: &LqProblem, reg: f64, set: RiccatiSettings) -> (LqSolution, RiccatiStatus) {
+    let (base, st0) = riccati_on(Isa::Portable, lq, reg, set);
+    let mut out = None;
+    for isa in Isa::available() {
+        let (sol, st) = riccati_on(isa, lq, reg, set);
+        assert_eq!(st, st0, "{isa:?} status");
+        if st.is_solved() {
+            let d = rel_diff(lq, &sol, &base);
+            assert!(d < LEVEL_TOL, "{isa:?} vs portable {d:e}");
+        }
+        if isa == Isa::detect() {
+            out = Some((sol, st));
+        }
+    }
+    out.unwrap()
 }
 
 fn dense(lq: &LqProblem, reg: f64) -> LqSolution {
@@ -49,6 +79,7 @@ fn structures(nu: usize) -> Vec<Structure> {
 #[test]
 fn riccati_matches_dense_kkt_all_event_flags() {
     let mut worst = 0.0f64;
+    let mut worst_level = 0.0f64;
     let mut cases = 0;
     for (nx, nu) in [(4, 2), (6, 3), (8, 4)] {
         for (si, (ph, ev, sc)) in structures(nu).into_iter().enumerate() {
@@ -66,18 +97,32 @@ fn riccati_matches_dense_kkt_all_event_flags() {
                         seed: 1000 * si as u64 + 10 * mask as u64 + dwell as u64 + nx as u64,
                     };
                     let lq = random_problem(&spec);
-                    let (rs, st) = riccati(&lq, 0.0, exact());
-                    assert_eq!(st, RiccatiStatus::Solved { capped_events: 0 }, "{spec:?}");
                     let ds = dense(&lq, 0.0);
-                    let d = rel_diff(&lq, &rs, &ds);
-                    assert!(d < 1e-10, "riccati vs dense {d:e} for {spec:?}");
-                    worst = worst.max(d);
-                    cases += 1;
+                    let (base, _) = riccati_on(Isa::Portable, &lq, 0.0, exact());
+                    for isa in Isa::available() {
+                        let (rs, st) = riccati_on(isa, &lq, 0.0, exact());
+                        assert_eq!(
+                            st,
+                            RiccatiStatus::Solved { capped_events: 0 },
+                            "{isa:?} {spec:?}"
+                        );
+                        let d = rel_diff(&lq, &rs, &ds);
+                        assert!(d < 1e-10, "{isa:?} riccati vs dense {d:e} for {spec:?}");
+                        let dl = rel_diff(&lq, &rs, &base);
+                        assert!(dl < LEVEL_TOL, "{isa:?} vs portable {dl:e} for {spec:?}");
+                        worst = worst.max(d);
+                        worst_level = worst_level.max(dl);
+                        cases += 1;
+                    }
                 }
             }
         }
     }
-    eprintln!("{cases} cases, worst relative difference {worst:e}");
+    eprintln!(
+        "{cases} cases (levels {:?}), worst relative difference {worst:e} vs dense, \
+         {worst_level:e} vs portable",
+        Isa::available().collect::<Vec<_>>()
+    );
 }
 
 #[test]
@@ -216,12 +261,22 @@ fn riccati_matches_dense_kkt_a1_sized() {
             seed: 99,
         };
         let lq = random_problem(&spec);
-        let (rs, st) = riccati(&lq, 0.0, exact());
-        assert!(st.is_solved());
         let ds = dense(&lq, 0.0);
-        let d = rel_diff(&lq, &rs, &ds);
-        assert!(d < 1e-10, "riccati vs dense {d:e} for {:?}", spec.opt);
-        assert!(lq.kkt_residual(&rs).max() < 1e-9);
+        let (base, _) = riccati_on(Isa::Portable, &lq, 0.0, exact());
+        for isa in Isa::available() {
+            let (rs, st) = riccati_on(isa, &lq, 0.0, exact());
+            assert!(st.is_solved());
+            let d = rel_diff(&lq, &rs, &ds);
+            assert!(
+                d < 1e-10,
+                "{isa:?} riccati vs dense {d:e} for {:?}",
+                spec.opt
+            );
+            assert!(lq.kkt_residual(&rs).max() < 1e-9);
+            let dl = rel_diff(&lq, &rs, &base);
+            eprintln!("{isa:?}: vs dense {d:e}, vs portable {dl:e}");
+            assert!(dl < LEVEL_TOL, "{isa:?} vs portable {dl:e}");
+        }
     }
 }
 
@@ -254,7 +309,6 @@ fn safeguard_handles_negative_switching_time_curvature() {
 
 #[test]
 fn riccati_portable_and_simd_kernels_agree_on_the_a1_jump_shape() {
-    use kairos_ocp::riccati::Isa;
     let spec = Spec {
         nx: 36,
         nu: 12,
@@ -276,7 +330,9 @@ fn riccati_portable_and_simd_kernels_agree_on_the_a1_jump_shape() {
         }
     }
     let mut sols = Vec::new();
-    for isa in [Isa::detect(), Isa::Portable] {
+    let levels: Vec<Isa> = Isa::available().collect();
+    assert_eq!(levels.last(), Some(&Isa::Portable));
+    for &isa in &levels {
         let mut r = RiccatiSolver::new(&lq, exact()).unwrap();
         r.set_isa(isa);
         assert_eq!(r.isa(), isa);
@@ -297,9 +353,13 @@ fn riccati_portable_and_simd_kernels_agree_on_the_a1_jump_shape() {
         );
         sols.push(sol);
     }
-    let d = rel_diff(&lq, &sols[0], &sols[1]);
     // different summation orders; the problem's conditioning (~1e6) bounds the agreement
-    assert!(d < 1e-9, "{d:e}");
+    let base = sols.last().unwrap();
+    for (isa, sol) in levels.iter().zip(&sols) {
+        let d = rel_diff(&lq, sol, base);
+        eprintln!("{isa:?} vs portable: {d:e}");
+        assert!(d < 1e-9, "{isa:?} {d:e}");
+    }
 }
 
 #[test]

@@ -23,7 +23,7 @@ fn cpu_ns() -> f64 {
 #[ignore]
 fn riccati_timing_study() {
     let reps = 3000;
-    for isa in [Isa::detect(), Isa::Portable] {
+    for isa in Isa::available() {
         for (name, opt) in [
             ("fixed_times", [false, false]),
             ("sto_1_event", [false, true]),

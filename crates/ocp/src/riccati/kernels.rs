@@ -1,9 +1,9 @@
 //! Small dense kernels for the Riccati recursion (column-major `f64`, sizes ≲ 50).
 //!
 //! At nx = 36, nu = 12 faer's GEMM dispatch and packing cost as much as the arithmetic, so
-//! the recursion uses one register-blocked `C (+)= α·A·B` kernel (AVX-512 when the CPU has it,
-//! chosen once at run time; a portable loop otherwise) plus scalar helpers for the 12×12
-//! Cholesky and the triangular solves. Transposed products are formed by transposing the
+//! the recursion uses one register-blocked `C (+)= α·A·B` kernel (AVX-512 or AVX2+FMA, the best
+//! the CPU has, chosen once at run time and cappable by `KAIROS_SIMD`; a portable loop otherwise)
+//! plus a scalar 12×12 Cholesky and SIMD triangular solves. Transposed products are formed by transposing the
 //! left operand once (`transpose_into`) so that every product is an A·B with unit row stride.
 
 use faer::prelude::ReborrowMut;
@@ -12,22 +12,77 @@ use faer::{MatMut, MatRef};
 /// Instruction set used by the kernels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Isa {
-    /// AVX-512F register-blocked kernel.
+    /// AVX-512F register-blocked kernels.
     Avx512,
+    /// AVX2 + FMA register-blocked kernels (16 ymm registers).
+    Avx2,
     /// Plain loops (any CPU).
     Portable,
 }
 
+/// Environment variable that caps [`Isa::detect`]: `portable`, `avx2` or `avx512`.
+pub const SIMD_ENV: &str = "KAIROS_SIMD";
+
 impl Isa {
-    /// Best available on this CPU.
-    pub fn detect() -> Self {
-        #[cfg(target_arch = "x86_64")]
-        {
-            if std::arch::is_x86_feature_detected!("avx512f") {
-                return Isa::Avx512;
+    /// Every level, best first.
+    pub const ALL: [Isa; 3] = [Isa::Avx512, Isa::Avx2, Isa::Portable];
+
+    /// Whether this CPU can run the level.
+    pub fn supported(self) -> bool {
+        match self {
+            Isa::Portable => true,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
             }
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
         }
-        Isa::Portable
+    }
+
+    /// Levels this CPU can run, best first.
+    pub fn available() -> impl Iterator<Item = Isa> {
+        Isa::ALL.into_iter().filter(|i| i.supported())
+    }
+
+    /// Best level of the CPU, ignoring [`SIMD_ENV`].
+    pub fn best() -> Self {
+        Isa::available().next().unwrap_or(Isa::Portable)
+    }
+
+    /// `portable`, `avx2` or `avx512` (case-insensitive).
+    pub fn parse(s: &str) -> Option<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "portable" => Some(Isa::Portable),
+            "avx2" => Some(Isa::Avx2),
+            "avx512" => Some(Isa::Avx512),
+            _ => None,
+        }
+    }
+
+    /// Level to use: the CPU's best, capped by [`SIMD_ENV`] when set (a level the CPU lacks
+    /// gives the best one below it). The variable is read once per process.
+    ///
+    /// # Panics
+    /// If [`SIMD_ENV`] is set to an unknown value (at solver construction, not in a solve).
+    pub fn detect() -> Self {
+        static CHOSEN: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
+        *CHOSEN.get_or_init(|| match std::env::var(SIMD_ENV) {
+            Ok(v) => {
+                let want = Isa::parse(&v).unwrap_or_else(|| {
+                    panic!("{SIMD_ENV}={v:?}: expected portable, avx2 or avx512")
+                });
+                Isa::ALL
+                    .into_iter()
+                    .skip_while(|&i| i != want)
+                    .find(|i| i.supported())
+                    .unwrap_or(Isa::Portable)
+            }
+            Err(_) => Isa::best(),
+        })
     }
 }
 
@@ -119,6 +174,9 @@ pub fn gemm(
         // SAFETY: the CPU has AVX-512F (Isa::Avx512 only comes from detection); the views'
         // extents were checked above and the kernel touches only rows < m, cols < n, k < ra.n.
         Isa::Avx512 => unsafe { avx512::gemm(m, n, k, ra, rb, cp, ldc, c0, alpha, acc, lower) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above, with AVX2 + FMA.
+        Isa::Avx2 => unsafe { avx2::gemm(m, n, k, ra, rb, cp, ldc, c0, alpha, acc, lower) },
         _ => {
             for j in 0..n {
                 let i0 = if lower { j } else { 0 };
@@ -171,6 +229,12 @@ pub fn transpose_scaled(isa: Isa, dst: MatMut<'_, f64>, src: MatRef<'_, f64>, al
         unsafe { avx512::transpose(m, n, s, d, ldd, alpha) };
         return;
     }
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx2 {
+        // SAFETY: AVX2 + FMA detected; extents checked above.
+        unsafe { avx2::transpose(m, n, s, d, ldd, alpha) };
+        return;
+    }
     let _ = isa;
     // 8×8 tiles keep both sides in cache lines
     for j0 in (0..n).step_by(8) {
@@ -207,6 +271,12 @@ pub fn copy_into(isa: Isa, dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
         unsafe { avx512::copy(m, n, s, d, ldd) };
         return;
     }
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx2 {
+        // SAFETY: AVX2 + FMA detected; extents checked above.
+        unsafe { avx2::copy(m, n, s, d, ldd) };
+        return;
+    }
     let _ = isa;
     for j in 0..n {
         // SAFETY: column j of both views, m entries each; `dst` is borrowed mutably, so the
@@ -229,6 +299,12 @@ pub fn fill_upper(isa: Isa, m: MatMut<'_, f64>) {
     if isa == Isa::Avx512 {
         // SAFETY: AVX-512F detected; n × n extent checked above.
         unsafe { avx512::fill_upper(n, p, ld) };
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx2 {
+        // SAFETY: AVX2 + FMA detected; extents checked above.
+        unsafe { avx2::fill_upper(n, p, ld) };
         return;
     }
     let _ = isa;
@@ -301,6 +377,9 @@ pub fn chol_solve_right(isa: Isa, l: MatRef<'_, f64>, x: MatMut<'_, f64>) {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: AVX-512F detected; extents checked above.
         Isa::Avx512 => unsafe { avx512::chol_solve_right(m, n, rl, xp, ldx) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: AVX2 + FMA detected; extents checked above.
+        Isa::Avx2 => unsafe { avx2::chol_solve_right(m, n, rl, xp, ldx) },
         _ => {
             let lv = |i: usize, j: usize| unsafe { *rl.ptr.add(i + j * rl.ld) };
             // SAFETY (all accesses below): rows < m, columns < n.
@@ -325,6 +404,9 @@ pub fn chol_solve_right(isa: Isa, l: MatRef<'_, f64>, x: MatMut<'_, f64>) {
         }
     }
 }
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
@@ -739,7 +821,7 @@ mod tests {
 
     #[test]
     fn gemm_matches_faer_all_block_shapes() {
-        for isa in [Isa::detect(), Isa::Portable] {
+        for isa in Isa::available() {
             for (m, n, k) in [
                 (36, 36, 36),
                 (48, 12, 36),
@@ -806,35 +888,109 @@ mod tests {
         }
     }
 
+    /// Every SIMD level against the portable loops on all kernels, odd shapes included (the
+    /// summation order differs, so to rounding).
     #[test]
-    fn gemm_on_strided_subviews() {
-        let isa = Isa::detect();
-        let big = rnd(40, 40, 4);
-        let b = rnd(40, 40, 5);
-        let mut c = Mat::<f64>::zeros(40, 40);
-        let a = big.as_ref().submatrix(3, 2, 20, 30);
-        let bb = b.as_ref().submatrix(1, 4, 30, 10);
-        gemm(
-            isa,
-            c.as_mut().submatrix_mut(5, 6, 20, 10),
-            Init::Zero,
-            a,
-            bb,
-            1.0,
-            false,
-        );
-        let want = a * bb;
-        assert!((c.as_ref().submatrix(5, 6, 20, 10) - &want).norm_max() < 1e-13);
-        // nothing outside the target block
-        let mut outside = 0.0f64;
-        for j in 0..40 {
-            for i in 0..40 {
-                if !((5..25).contains(&i) && (6..16).contains(&j)) {
-                    outside = outside.max(c[(i, j)].abs());
+    fn every_level_matches_portable() {
+        let rel = |x: &Mat<f64>, y: &Mat<f64>| (x - y).norm_max() / y.norm_max().max(1e-300);
+        let mut levels = 0;
+        for isa in Isa::available() {
+            levels += 1;
+            for (m, n, k) in [
+                (48, 36, 36),
+                (36, 36, 36),
+                (13, 13, 7),
+                (5, 3, 1),
+                (50, 9, 37),
+            ] {
+                let a = rnd(m, k, 21);
+                let b = rnd(k, n, 22);
+                let c0 = rnd(m, n, 23);
+                for (init, lower) in [(0, false), (1, false), (2, false), (1, true)] {
+                    if lower && m != n {
+                        continue;
+                    }
+                    let run = |isa: Isa| {
+                        let mut c = c0.clone();
+                        let init = match init {
+                            0 => Init::Zero,
+                            1 => Init::Acc,
+                            _ => Init::From(c0.as_ref()),
+                        };
+                        gemm(isa, c.as_mut(), init, a.as_ref(), b.as_ref(), -0.7, lower);
+                        if lower {
+                            // only the lower triangle is specified
+                            for j in 0..n {
+                                for i in 0..j {
+                                    c[(i, j)] = 0.0;
+                                }
+                            }
+                        }
+                        c
+                    };
+                    let d = rel(&run(isa), &run(Isa::Portable));
+                    assert!(
+                        d < 1e-14,
+                        "{isa:?} gemm {m}x{n}x{k} init {init} lower {lower}: {d:e}"
+                    );
+                }
+                let mut t0 = Mat::<f64>::zeros(k, m);
+                let mut t1 = Mat::<f64>::zeros(k, m);
+                transpose_scaled(isa, t0.as_mut(), a.as_ref(), -2.0);
+                transpose_scaled(Isa::Portable, t1.as_mut(), a.as_ref(), -2.0);
+                assert_eq!(t0, t1, "{isa:?} transpose {m}x{k}");
+            }
+            for n in [1, 3, 4, 7, 12, 13] {
+                let r = rnd(n, n, 24);
+                let mut l = r.transpose() * &r + Mat::<f64>::identity(n, n);
+                assert!(chol_lower(l.as_mut()));
+                for m in [1, 4, 5, 11, 12, 13, 36, 48] {
+                    let h = rnd(m, n, 25);
+                    let (mut x0, mut x1) = (h.clone(), h.clone());
+                    chol_solve_right(isa, l.as_ref(), x0.as_mut());
+                    chol_solve_right(Isa::Portable, l.as_ref(), x1.as_mut());
+                    let d = rel(&x0, &x1);
+                    assert!(d < 1e-13, "{isa:?} chol_solve_right {m}x{n}: {d:e}");
                 }
             }
         }
-        assert_eq!(outside, 0.0);
+        // the portable level is always there
+        assert!(levels >= 1 && Isa::supported(Isa::Portable));
+        assert_eq!(Isa::parse(" AVX2 "), Some(Isa::Avx2));
+        assert_eq!(Isa::parse("sse"), None);
+        assert!(Isa::detect().supported());
+    }
+
+    #[test]
+    fn gemm_on_strided_subviews() {
+        for isa in Isa::available() {
+            let big = rnd(40, 40, 4);
+            let b = rnd(40, 40, 5);
+            let mut c = Mat::<f64>::zeros(40, 40);
+            let a = big.as_ref().submatrix(3, 2, 20, 30);
+            let bb = b.as_ref().submatrix(1, 4, 30, 10);
+            gemm(
+                isa,
+                c.as_mut().submatrix_mut(5, 6, 20, 10),
+                Init::Zero,
+                a,
+                bb,
+                1.0,
+                false,
+            );
+            let want = a * bb;
+            assert!((c.as_ref().submatrix(5, 6, 20, 10) - &want).norm_max() < 1e-13);
+            // nothing outside the target block
+            let mut outside = 0.0f64;
+            for j in 0..40 {
+                for i in 0..40 {
+                    if !((5..25).contains(&i) && (6..16).contains(&j)) {
+                        outside = outside.max(c[(i, j)].abs());
+                    }
+                }
+            }
+            assert_eq!(outside, 0.0);
+        }
     }
 
     #[test]
@@ -843,7 +999,7 @@ mod tests {
         let g = r.transpose() * &r + Mat::<f64>::identity(12, 12);
         let mut l = g.clone();
         assert!(chol_lower(l.as_mut()));
-        for isa in [Isa::detect(), Isa::Portable] {
+        for isa in Isa::available() {
             for m in [36, 3, 1, 9] {
                 let h = rnd(m, 12, 7);
                 let mut x = h.clone();
@@ -851,7 +1007,7 @@ mod tests {
                 assert!((&x * &g - &h).norm_max() < 1e-12, "{isa:?} {m}");
             }
         }
-        for isa in [Isa::detect(), Isa::Portable] {
+        for isa in Isa::available() {
             for (m, n) in [(8, 8), (13, 5), (36, 36), (36, 12), (12, 36), (1, 3)] {
                 let h = rnd(m, n, 3);
                 let mut t = Mat::<f64>::zeros(n + 2, m + 1);
@@ -864,7 +1020,7 @@ mod tests {
                 assert!(t.as_ref().col(m).norm_max() == 0.0);
             }
         }
-        for isa in [Isa::detect(), Isa::Portable] {
+        for isa in Isa::available() {
             for n in [1, 5, 8, 12, 36] {
                 let a = rnd(n, n, 11);
                 let mut b = a.clone();
@@ -882,7 +1038,7 @@ mod tests {
         }
         let src = rnd(7, 5, 8);
         let mut dst = Mat::<f64>::zeros(9, 6);
-        for isa in [Isa::detect(), Isa::Portable] {
+        for isa in Isa::available() {
             copy_into(isa, dst.as_mut().submatrix_mut(1, 1, 7, 5), src.as_ref());
         }
         assert!((dst.as_ref().submatrix(1, 1, 7, 5) - &src).norm_max() == 0.0);
@@ -915,44 +1071,45 @@ mod speed {
     #[test]
     #[ignore]
     fn kernel_shapes_throughput() {
-        let isa = Isa::detect();
-        for (m, n, k, lower) in [
-            (48, 36, 36, false),
-            (36, 36, 36, true),
-            (36, 12, 36, false),
-            (12, 12, 36, true),
-            (36, 36, 12, true),
-        ] {
-            let a = Mat::<f64>::from_fn(m, k, |i, j| (i * 3 + j) as f64 * 1e-3);
-            let b = Mat::<f64>::from_fn(k, n, |i, j| (i + 2 * j) as f64 * 1e-3);
-            let mut c = Mat::<f64>::zeros(m, n);
-            let reps = 20000;
-            let mut best = f64::INFINITY;
-            for _ in 0..5 {
-                let t = cpu();
-                for _ in 0..reps {
-                    gemm(
-                        isa,
-                        c.as_mut(),
-                        Init::Acc,
-                        a.as_ref(),
-                        b.as_ref(),
-                        1e-9,
-                        lower,
-                    );
+        for isa in Isa::available() {
+            for (m, n, k, lower) in [
+                (48, 36, 36, false),
+                (36, 36, 36, true),
+                (36, 12, 36, false),
+                (12, 12, 36, true),
+                (36, 36, 12, true),
+            ] {
+                let a = Mat::<f64>::from_fn(m, k, |i, j| (i * 3 + j) as f64 * 1e-3);
+                let b = Mat::<f64>::from_fn(k, n, |i, j| (i + 2 * j) as f64 * 1e-3);
+                let mut c = Mat::<f64>::zeros(m, n);
+                let reps = 20000;
+                let mut best = f64::INFINITY;
+                for _ in 0..5 {
+                    let t = cpu();
+                    for _ in 0..reps {
+                        gemm(
+                            isa,
+                            c.as_mut(),
+                            Init::Acc,
+                            a.as_ref(),
+                            b.as_ref(),
+                            1e-9,
+                            lower,
+                        );
+                    }
+                    best = best.min((cpu() - t) / reps as f64);
                 }
-                best = best.min((cpu() - t) / reps as f64);
+                let fl = if lower {
+                    (m * n + m) as f64 / 2.0 * k as f64
+                } else {
+                    (m * n * k) as f64
+                };
+                eprintln!(
+                    "{isa:?} {m}x{n}x{k} lower={lower}: {:.3} µs, {:.1} GFMA/s",
+                    best * 1e6,
+                    fl / best * 1e-9
+                );
             }
-            let fl = if lower {
-                (m * n + m) as f64 / 2.0 * k as f64
-            } else {
-                (m * n * k) as f64
-            };
-            eprintln!(
-                "{m}x{n}x{k} lower={lower}: {:.3} µs, {:.1} GFMA/s",
-                best * 1e6,
-                fl / best * 1e-9
-            );
         }
     }
 }

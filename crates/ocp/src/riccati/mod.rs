@@ -341,14 +341,10 @@ impl RiccatiSolver {
         self.isa
     }
 
-    /// Use the portable kernels (`Isa::Portable`), e.g. to test them; requesting a SIMD set the
-    /// CPU lacks keeps the portable one.
+    /// Force a kernel level (e.g. to test each one); requesting a SIMD set the CPU lacks keeps
+    /// the portable one.
     pub fn set_isa(&mut self, isa: Isa) {
-        self.isa = if isa == Isa::detect() {
-            isa
-        } else {
-            Isa::Portable
-        };
+        self.isa = if isa.supported() { isa } else { Isa::Portable };
     }
 
     /// Per-grid factorizations (valid after [`RiccatiSolver::backward`]).

@@ -1,0 +1,390 @@
+//! AVX2 + FMA versions of the kernels (16 ymm registers of 4 `f64`). Same algorithms and
+//! summation order as the AVX-512 ones, with blocks sized for half the vector width and half the
+//! register file; edges use `vmaskmovpd` with a lane-mask vector.
+
+use super::Raw;
+use core::arch::x86_64::*;
+
+/// Rows per register block (3 ymm vectors) and columns per block: 12 accumulators + 3 A
+/// vectors + 1 broadcast = 16 registers.
+const MR: usize = 12;
+const NR: usize = 4;
+
+/// Lane masks for `r` of 4 lanes (`MASKS[r]`).
+static MASKS: [[i64; 4]; 5] = [
+    [0, 0, 0, 0],
+    [-1, 0, 0, 0],
+    [-1, -1, 0, 0],
+    [-1, -1, -1, 0],
+    [-1, -1, -1, -1],
+];
+
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn mask(r: usize) -> __m256i {
+    // SAFETY: MASKS[r] is 32 readable bytes (r clamped to 4).
+    unsafe { _mm256_loadu_si256(MASKS[r.min(4)].as_ptr() as *const __m256i) }
+}
+
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn gemm(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: Raw,
+    b: Raw,
+    c: *mut f64,
+    ldc: usize,
+    c0: Option<Raw>,
+    alpha: f64,
+    acc: bool,
+    lower: bool,
+) {
+    let mut j0 = 0;
+    while j0 < n {
+        let nr = NR.min(n - j0);
+        // rows needed for the lower triangle of this column block
+        let mut i0 = if lower { j0 } else { 0 };
+        while i0 < m {
+            let mr = MR.min(m - i0);
+            let mv = mr.div_ceil(4);
+            let rem = mr - 4 * (mv - 1);
+            // SAFETY: block rows i0..i0+mr < m, cols j0..j0+nr < n; the last vector of each
+            // column is masked to the rows inside the block when it is partial.
+            unsafe {
+                let ap = a.ptr.add(i0);
+                let bp = b.ptr.add(j0 * b.ld);
+                let cp = c.add(i0 + j0 * ldc);
+                let (sp, lds) = match c0 {
+                    Some(r) => (r.ptr.add(i0 + j0 * r.ld), r.ld),
+                    None => (cp as *const f64, ldc),
+                };
+                dispatch(
+                    mv, nr, rem, k, ap, a.ld, bp, b.ld, cp, ldc, sp, lds, alpha, acc,
+                );
+            }
+            i0 += mr;
+        }
+        j0 += nr;
+    }
+}
+
+macro_rules! dispatch_table {
+    ($mv:expr, $nr:expr, $full:expr, $args:tt; $(($a:literal, $b:literal)),*) => {
+        match ($mv, $nr, $full) {
+            $(
+                ($a, $b, true) => kern::<$a, $b, false> $args,
+                ($a, $b, false) => kern::<$a, $b, true> $args,
+            )*
+            _ => unreachable!(),
+        }
+    };
+}
+
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn dispatch(
+    mv: usize,
+    nr: usize,
+    rem: usize,
+    k: usize,
+    a: *const f64,
+    lda: usize,
+    b: *const f64,
+    ldb: usize,
+    c: *mut f64,
+    ldc: usize,
+    src: *const f64,
+    lds: usize,
+    alpha: f64,
+    acc: bool,
+) {
+    let mk = mask(rem);
+    // SAFETY: forwarded from `gemm`.
+    unsafe {
+        dispatch_table!(mv, nr, rem == 4, (k, a, lda, b, ldb, c, ldc, src, lds, alpha, acc, mk);
+            (1, 1), (1, 2), (1, 3), (1, 4),
+            (2, 1), (2, 2), (2, 3), (2, 4),
+            (3, 1), (3, 2), (3, 3), (3, 4))
+    }
+}
+
+/// `C[0..4·MV (last vector masked if MASKED), 0..NRB] (+)= α·A[.., 0..k]·B[0..k, 0..NRB]`.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+#[allow(clippy::too_many_arguments)]
+unsafe fn kern<const MV: usize, const NRB: usize, const MASKED: bool>(
+    k: usize,
+    a: *const f64,
+    lda: usize,
+    b: *const f64,
+    ldb: usize,
+    c: *mut f64,
+    ldc: usize,
+    src: *const f64,
+    lds: usize,
+    alpha: f64,
+    acc: bool,
+    mask: __m256i,
+) {
+    // SAFETY: pointer arithmetic stays inside the block described by the caller; masked loads
+    // and stores do not touch the masked-out lanes.
+    unsafe {
+        let last = |v: usize| MASKED && v + 1 == MV;
+        let mut r = [[_mm256_setzero_pd(); MV]; NRB];
+        macro_rules! rank1 {
+            ($r:expr, $p:expr) => {{
+                let ap = a.add($p * lda);
+                let mut av = [_mm256_setzero_pd(); MV];
+                for (v, x) in av.iter_mut().enumerate() {
+                    *x = if last(v) {
+                        _mm256_maskload_pd(ap.add(4 * v), mask)
+                    } else {
+                        _mm256_loadu_pd(ap.add(4 * v))
+                    };
+                }
+                for (j, rj) in $r.iter_mut().enumerate() {
+                    let bj = _mm256_broadcast_sd(&*b.add($p + j * ldb));
+                    for v in 0..MV {
+                        rj[v] = _mm256_fmadd_pd(av[v], bj, rj[v]);
+                    }
+                }
+            }};
+        }
+        let mut p = 0;
+        if MV * NRB < 8 {
+            // few accumulators: a second set for odd p halves the FMA-latency chain
+            let mut r2 = [[_mm256_setzero_pd(); MV]; NRB];
+            while p + 1 < k {
+                rank1!(r, p);
+                rank1!(r2, p + 1);
+                p += 2;
+            }
+            for (rj, r2j) in r.iter_mut().zip(&r2) {
+                for v in 0..MV {
+                    rj[v] = _mm256_add_pd(rj[v], r2j[v]);
+                }
+            }
+        }
+        while p < k {
+            rank1!(r, p);
+            p += 1;
+        }
+        let al = _mm256_set1_pd(alpha);
+        for (j, rj) in r.iter().enumerate() {
+            let cj = c.add(j * ldc);
+            let sj = src.add(j * lds);
+            for (v, &x) in rj.iter().enumerate() {
+                if last(v) {
+                    let y = if acc {
+                        _mm256_fmadd_pd(x, al, _mm256_maskload_pd(sj.add(4 * v), mask))
+                    } else {
+                        _mm256_mul_pd(x, al)
+                    };
+                    _mm256_maskstore_pd(cj.add(4 * v), mask, y);
+                } else {
+                    let y = if acc {
+                        _mm256_fmadd_pd(x, al, _mm256_loadu_pd(sj.add(4 * v)))
+                    } else {
+                        _mm256_mul_pd(x, al)
+                    };
+                    _mm256_storeu_pd(cj.add(4 * v), y);
+                }
+            }
+        }
+    }
+}
+
+/// See [`super::chol_solve_right`]: up to 12 rows of X per pass (3 interleaved substitution
+/// chains, two accumulator sets each).
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn chol_solve_right(m: usize, n: usize, l: Raw, x: *mut f64, ldx: usize) {
+    let mut r0 = 0;
+    while r0 < m {
+        let mr = (m - r0).min(12);
+        let mv = mr.div_ceil(4);
+        let rem = mr - 4 * (mv - 1);
+        let mk = mask(rem);
+        // SAFETY: rows r0..r0+mr < m (last vector masked if partial), columns < n, L is n × n.
+        unsafe {
+            let base = x.add(r0);
+            match (mv, rem == 4) {
+                (1, true) => trsm_rows::<1, false>(n, l, base, ldx, mk),
+                (1, false) => trsm_rows::<1, true>(n, l, base, ldx, mk),
+                (2, true) => trsm_rows::<2, false>(n, l, base, ldx, mk),
+                (2, false) => trsm_rows::<2, true>(n, l, base, ldx, mk),
+                (_, true) => trsm_rows::<3, false>(n, l, base, ldx, mk),
+                (_, false) => trsm_rows::<3, true>(n, l, base, ldx, mk),
+            }
+        }
+        r0 += mr;
+    }
+}
+
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn trsm_rows<const MV: usize, const MASKED: bool>(
+    n: usize,
+    l: Raw,
+    base: *mut f64,
+    ldx: usize,
+    mask: __m256i,
+) {
+    // SAFETY: see `chol_solve_right`.
+    unsafe {
+        let lv = |i: usize, j: usize| *l.ptr.add(i + j * l.ld);
+        let last = |v: usize| MASKED && v + 1 == MV;
+        let load = |j: usize, acc: &mut [__m256d; MV]| {
+            for (v, a) in acc.iter_mut().enumerate() {
+                let p = base.add(j * ldx + 4 * v);
+                *a = if last(v) {
+                    _mm256_maskload_pd(p, mask)
+                } else {
+                    _mm256_loadu_pd(p)
+                };
+            }
+        };
+        let mut acc = [_mm256_setzero_pd(); MV];
+        let mut y = [_mm256_setzero_pd(); MV];
+        let mut y2 = [_mm256_setzero_pd(); MV];
+        let fin = |i: usize, acc: &[__m256d; MV], acc2: &[__m256d; MV]| {
+            let d = _mm256_set1_pd(1.0 / lv(i, i));
+            for v in 0..MV {
+                let r = _mm256_mul_pd(_mm256_add_pd(acc[v], acc2[v]), d);
+                let p = base.add(i * ldx + 4 * v);
+                if last(v) {
+                    _mm256_maskstore_pd(p, mask, r);
+                } else {
+                    _mm256_storeu_pd(p, r);
+                }
+            }
+        };
+        macro_rules! eliminate {
+            ($i:expr, $lcoef:expr, $ps:expr) => {{
+                load($i, &mut acc);
+                let mut acc2 = [_mm256_setzero_pd(); MV];
+                let mut it = $ps;
+                loop {
+                    let Some(p) = it.next() else { break };
+                    load(p, &mut y);
+                    let c = _mm256_set1_pd($lcoef(p));
+                    for v in 0..MV {
+                        acc[v] = _mm256_fnmadd_pd(c, y[v], acc[v]);
+                    }
+                    let Some(p2) = it.next() else { break };
+                    load(p2, &mut y2);
+                    let c2 = _mm256_set1_pd($lcoef(p2));
+                    for v in 0..MV {
+                        acc2[v] = _mm256_fnmadd_pd(c2, y2[v], acc2[v]);
+                    }
+                }
+                fin($i, &acc, &acc2);
+            }};
+        }
+        // Y Lᵀ = X
+        for i in 0..n {
+            eliminate!(i, |p| lv(i, p), 0..i);
+        }
+        // Z L = Y
+        for i in (0..n).rev() {
+            eliminate!(i, |p| lv(p, i), (i + 1)..n);
+        }
+    }
+}
+
+/// Column copy with 4-wide moves (masked tail).
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn copy(m: usize, n: usize, s: Raw, d: *mut f64, ldd: usize) {
+    let tail = mask(m % 4);
+    // SAFETY: rows < m (tail masked), columns < n of both extents.
+    unsafe {
+        for j in 0..n {
+            let (sj, dj) = (s.ptr.add(j * s.ld), d.add(j * ldd));
+            let mut i = 0;
+            while i + 4 <= m {
+                _mm256_storeu_pd(dj.add(i), _mm256_loadu_pd(sj.add(i)));
+                i += 4;
+            }
+            if i < m {
+                _mm256_maskstore_pd(dj.add(i), tail, _mm256_maskload_pd(sj.add(i), tail));
+            }
+        }
+    }
+}
+
+/// Transpose of 4 vectors (`out[i][j] = v[j][i]`): unpacks, then 128-bit lane permutes.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+fn tile4(v: &[__m256d; 4]) -> [__m256d; 4] {
+    let t0 = _mm256_unpacklo_pd(v[0], v[1]);
+    let t1 = _mm256_unpackhi_pd(v[0], v[1]);
+    let t2 = _mm256_unpacklo_pd(v[2], v[3]);
+    let t3 = _mm256_unpackhi_pd(v[2], v[3]);
+    [
+        _mm256_permute2f128_pd(t0, t2, 0x20),
+        _mm256_permute2f128_pd(t1, t3, 0x20),
+        _mm256_permute2f128_pd(t0, t2, 0x31),
+        _mm256_permute2f128_pd(t1, t3, 0x31),
+    ]
+}
+
+/// `dst = α·srcᵀ` by 4×4 register transposes (masked at the edges).
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn transpose(m: usize, n: usize, s: Raw, d: *mut f64, ldd: usize, alpha: f64) {
+    // SAFETY: tiles are masked to rows < m, cols < n of src (and the mirrored extent of dst).
+    unsafe {
+        let al = _mm256_set1_pd(alpha);
+        let mut j0 = 0;
+        while j0 < n {
+            let nc = (n - j0).min(4);
+            let cmask = mask(nc);
+            let mut i0 = 0;
+            while i0 < m {
+                let nr = (m - i0).min(4);
+                let rmask = mask(nr);
+                let mut v = [_mm256_setzero_pd(); 4];
+                for (j, vj) in v.iter_mut().enumerate().take(nc) {
+                    *vj = _mm256_maskload_pd(s.ptr.add(i0 + (j0 + j) * s.ld), rmask);
+                }
+                let o = tile4(&v);
+                for (i, oi) in o.iter().enumerate().take(nr) {
+                    let x = _mm256_mul_pd(*oi, al);
+                    _mm256_maskstore_pd(d.add(j0 + (i0 + i) * ldd), cmask, x);
+                }
+                i0 += 4;
+            }
+            j0 += 4;
+        }
+    }
+}
+
+/// Mirror the lower triangle of the `n × n` matrix at `p` onto its upper triangle, tile by tile.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn fill_upper(n: usize, p: *mut f64, ld: usize) {
+    // SAFETY: tiles are masked to rows/cols < n; a lower tile (bi ≥ bj) is read and written to
+    // the mirrored tile (bj, bi); on diagonal tiles only the strictly upper entries are written.
+    unsafe {
+        let mut j0 = 0;
+        while j0 < n {
+            let nc = (n - j0).min(4);
+            let mut i0 = j0;
+            while i0 < n {
+                let nr = (n - i0).min(4);
+                let rmask = mask(nr);
+                let mut v = [_mm256_setzero_pd(); 4];
+                for (j, vj) in v.iter_mut().enumerate().take(nc) {
+                    *vj = _mm256_maskload_pd(p.add(i0 + (j0 + j) * ld), rmask);
+                }
+                let o = tile4(&v);
+                for (i, oi) in o.iter().enumerate().take(nr) {
+                    // on a diagonal tile keep rows j0+r < i0+i only
+                    let mk = if i0 == j0 { mask(i.min(nc)) } else { mask(nc) };
+                    _mm256_maskstore_pd(p.add(j0 + (i0 + i) * ld), mk, *oi);
+                }
+                i0 += 4;
+            }
+            j0 += 4;
+        }
+    }
+}
