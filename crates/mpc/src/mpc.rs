@@ -348,7 +348,9 @@ impl JumpMpc {
 
     fn initial_solve(&mut self, t: f64, q: &[f64], v: &[f64]) -> Result<(), MpcError> {
         self.solver.mpc_set_max_iter(self.settings.init_iterations);
+        self.solver.mpc_set_hessian(self.settings.init_hessian);
         let st = self.solver.solve(q, v);
+        self.solver.mpc_set_hessian(self.settings.solver.hessian);
         if matches!(
             st,
             SolveStatus::NumericalError | SolveStatus::LineSearchFailed
@@ -492,7 +494,12 @@ impl JumpMpc {
                 Err(status) => return Err(MpcError::Solver { t, status }),
             }
         }
-        // 6. Read back the (possibly moved) switching times.
+        // 6. Keep the moved switching times inside the dwell bounds (2 iterations do not
+        //    always restore a violated bound; eq. 16 must hold absolutely).
+        if self.settings.project_switching_times {
+            self.project_switching_times(t);
+        }
+        // 7. Read back the (possibly moved) switching times.
         let cs = self.solver.contact_sequence();
         for e in 0..self.plan.events().len().min(cs.n_events()) {
             let te = cs.event(e).time;
@@ -507,6 +514,40 @@ impl JumpMpc {
         self.last_v.copy_from_slice(v);
         self.info.solve_time_s = t_start.elapsed().as_secs_f64();
         Ok(&self.policy)
+    }
+
+    /// Projects the optimized event times in the horizon onto the minimum dwell
+    /// times (latest from the horizon end backwards, then earliest from t forwards).
+    fn project_switching_times(&mut self, t: f64) {
+        let ne = self.solver.grids().n_events();
+        if ne == 0 || self.n_dwell != ne + 1 {
+            return;
+        }
+        let t_end = t + self.settings.horizon;
+        let mut ts = [0.0; MAX_SWITCHES];
+        let cs = self.solver.contact_sequence();
+        for (e, te) in ts.iter_mut().enumerate().take(ne) {
+            *te = cs.event(e).time;
+        }
+        let mut hi = t_end;
+        for e in (0..ne).rev() {
+            hi -= self.dwell[e + 1];
+            ts[e] = ts[e].min(hi);
+            hi = ts[e];
+        }
+        let mut lo = t;
+        for (e, te) in ts.iter_mut().enumerate().take(ne) {
+            lo += self.dwell[e];
+            *te = te.max(lo);
+            lo = *te;
+        }
+        let cs = self.solver.mpc_contact_sequence_mut();
+        for (e, &te) in ts.iter().enumerate().take(ne) {
+            if cs.event(e).sto && te != cs.event(e).time {
+                // Ordering holds by construction; a failure leaves the time as it was.
+                let _ = cs.set_event_time(e, te);
+            }
+        }
     }
 
     /// After a touch-down: the next jump's reference, or standing at the landing.

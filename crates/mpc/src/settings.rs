@@ -2,7 +2,7 @@
 
 use crate::NJ;
 use crate::policy::GainSource;
-use kairos_ocp::settings::{ConstraintSettings, CostSettings, SolverSettings};
+use kairos_ocp::settings::{ConstraintSettings, CostSettings, HessianMode, SolverSettings};
 use kairos_ocp::sto::{StoRegMode, StoRegSettings};
 use serde::{Deserialize, Serialize};
 
@@ -58,6 +58,14 @@ pub struct MpcSettings {
     pub fixed_kd: f64,
     /// Central-difference step of the OCP's temporary numerical Jacobians.
     pub fd_step: f64,
+    /// Hessian of the initial solves (`init`, `request_jump`). Exact converges the
+    /// frozen-time A1 jump to KKT ~1e-10 in ~40 iterations where Gauss–Newton stalls
+    /// near 10 (tests/mpc.rs `initial_solve_study`), but costs seconds.
+    pub init_hessian: HessianMode,
+    /// Project the optimized switching times onto the minimum dwell times after
+    /// each update (default off: it enforces eq. 16 but then the flight shrinks to
+    /// its minimum and the OCP grid hits "switching constraint on a grid without control").
+    pub project_switching_times: bool,
     /// Everything else of the OCP solver (Hessian mode, STO regularization, ...);
     /// `max_iter`, `barrier`, `n_threads`, `fd_step` are taken from the fields above.
     pub solver: SolverSettings,
@@ -105,6 +113,8 @@ impl Default for MpcSettings {
             fixed_kp: 30.0,
             fixed_kd: 1.0,
             fd_step: 1e-6,
+            init_hessian: HessianMode::GaussNewton,
+            project_switching_times: false,
             solver: SolverSettings {
                 // Paper §III-C: freeze the switching times (large penalty) while the
                 // iterate is far from a solution. 2 iterations per sample rarely get

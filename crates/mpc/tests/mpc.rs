@@ -156,6 +156,10 @@ fn jump_request_plans_events_and_pops_them() {
     );
     mpc.request_jump(0.0, &JumpPattern::forward(0.6)).unwrap();
     let info = *mpc.info();
+    eprintln!(
+        "initial jump solve: {} iterations, KKT {:e}",
+        info.iterations, info.kkt_error
+    );
     assert_eq!(info.n_switching_times, 2);
     assert!((info.switching_times[0] - 0.2).abs() < 1e-12);
     assert!((info.switching_times[1] - 0.5).abs() < 1e-12);
@@ -213,4 +217,33 @@ fn update_allocates_nothing_after_warm_up() {
     mpc.update(0.2, &q, &v).unwrap();
     ON.store(false, Ordering::Relaxed);
     assert_eq!(COUNT.load(Ordering::Relaxed), 0, "allocations in update");
+}
+
+/// Convergence of the initial (frozen-time) jump solve; a study, prints only.
+/// `cargo test -p kairos-mpc --test mpc initial_solve_study -- --ignored --nocapture`
+#[test]
+#[ignore]
+fn initial_solve_study() {
+    for (iters, exact) in [(50, false), (100, false), (50, true)] {
+        let mut s = MpcSettings {
+            init_iterations: iters,
+            ..Default::default()
+        };
+        if exact {
+            s.solver.hessian = kairos_ocp::settings::HessianMode::Exact;
+        }
+        let mut mpc = JumpMpc::new(model(), s).unwrap();
+        let q = stand_q(&mpc);
+        let v = vec![0.0; 18];
+        mpc.init(0.0, &q, &v).unwrap();
+        let t0 = std::time::Instant::now();
+        mpc.request_jump(0.0, &JumpPattern::forward(0.6)).unwrap();
+        let i = mpc.info();
+        eprintln!(
+            "init {iters} iterations exact={exact}: {} done, KKT {:e}, {:.2} s",
+            i.iterations,
+            i.kkt_error,
+            t0.elapsed().as_secs_f64()
+        );
+    }
 }

@@ -58,6 +58,9 @@ struct Args {
     /// Overrides of the OCP solver settings as JSON, e.g. '{"hessian":"exact"}'.
     #[arg(long)]
     solver_json: Option<String>,
+    /// Exact Hessian for the initial solves (converges; slow).
+    #[arg(long)]
+    init_exact: bool,
     /// Output directory.
     #[arg(long, default_value = "out/closed-loop")]
     out: PathBuf,
@@ -73,6 +76,9 @@ fn main() {
     rs.mpc.n_threads = a.threads;
     rs.mpc.newton_iterations = a.iterations;
     rs.feedback_delay = a.delay;
+    if a.init_exact {
+        rs.mpc.init_hessian = kairos_ocp::settings::HessianMode::Exact;
+    }
     if let Some(j) = &a.solver_json {
         rs.mpc.solver = serde_json::from_str(j).unwrap_or_else(|e| {
             eprintln!("--solver-json: {e}");
