@@ -32,8 +32,9 @@ struct Args {
     /// Parallel runs.
     #[arg(long, default_value_t = 2)]
     jobs: usize,
-    /// Seconds simulated after the guessed touch-down.
-    #[arg(long, default_value_t = 1.25)]
+    /// Seconds simulated after the guessed touch-down (STO may delay the touch-down by
+    /// 0.3 s or more; the judge needs 1 s after the actual one).
+    #[arg(long, default_value_t = 1.6)]
     after: f64,
     #[arg(long, default_value = "docs/study")]
     out: PathBuf,
