@@ -5,10 +5,11 @@
 use super::Raw;
 use core::arch::x86_64::*;
 
-/// Rows per register block (3 ymm vectors) and columns per block: 12 accumulators + 3 A
-/// vectors + 1 broadcast = 16 registers.
+/// Rows per register block (3 ymm vectors) and columns per block: 9 accumulators + 3 A
+/// vectors + 1 broadcast. (12×4 fills all 16 registers and LLVM then spills an accumulator
+/// inside the k loop: 6× slower.)
 const MR: usize = 12;
-const NR: usize = 4;
+const NR: usize = 3;
 
 /// Lane masks for `r` of 4 lanes (`MASKS[r]`).
 static MASKS: [[i64; 4]; 5] = [
@@ -104,9 +105,9 @@ unsafe fn dispatch(
     // SAFETY: forwarded from `gemm`.
     unsafe {
         dispatch_table!(mv, nr, rem == 4, (k, a, lda, b, ldb, c, ldc, src, lds, alpha, acc, mk);
-            (1, 1), (1, 2), (1, 3), (1, 4),
-            (2, 1), (2, 2), (2, 3), (2, 4),
-            (3, 1), (3, 2), (3, 3), (3, 4))
+            (1, 1), (1, 2), (1, 3),
+            (2, 1), (2, 2), (2, 3),
+            (3, 1), (3, 2), (3, 3))
     }
 }
 
@@ -153,8 +154,9 @@ unsafe fn kern<const MV: usize, const NRB: usize, const MASKED: bool>(
             }};
         }
         let mut p = 0;
-        if MV * NRB < 8 {
-            // few accumulators: a second set for odd p halves the FMA-latency chain
+        if MV * NRB < 6 {
+            // few accumulators: a second set for odd p halves the FMA-latency chain (both sets
+            // and the A vectors still fit in 16 registers)
             let mut r2 = [[_mm256_setzero_pd(); MV]; NRB];
             while p + 1 < k {
                 rank1!(r, p);
