@@ -1,7 +1,8 @@
 //! Timing study of the Riccati solve on the A1 jump shape (ignored; run with
 //! `cargo test --release -p kairos-ocp --test riccati_timing -- --ignored --nocapture`).
 //! Prints the minimum and median thread-CPU time over many solves: the minimum filters
-//! interference from other processes on a shared machine, the median shows it.
+//! interference from other processes on a shared machine, the median shows it. Times every
+//! kernel level of the CPU; `KAIROS_SIMD=avx2` starts at AVX2 (e.g. to profile it alone).
 
 mod riccati_common;
 
@@ -23,7 +24,8 @@ fn cpu_ns() -> f64 {
 #[ignore]
 fn riccati_timing_study() {
     let reps = 3000;
-    for isa in Isa::available() {
+    // every level of the CPU, from the one KAIROS_SIMD caps to (if set) downwards
+    for isa in Isa::available().skip_while(|&i| i != Isa::detect()) {
         for (name, opt) in [
             ("fixed_times", [false, false]),
             ("sto_1_event", [false, true]),
