@@ -284,6 +284,32 @@ where
         if !changed {
             return Ok(false);
         }
+        self.remesh(|td, cs, counts| td.set_phase_grids(cs, counts))?;
+        Ok(true)
+    }
+
+    /// Re-discretizes from the nominal grid t0 + j·T/N at the current event
+    /// times (robotoc's refinement): grid counts follow the phase durations,
+    /// so that solves from different switching-time guesses end on the same
+    /// discrete problem. The solution is interpolated, slacks and duals
+    /// re-initialized. Returns whether any phase's grid count changed.
+    pub fn rediscretize(&mut self) -> Result<bool, SetupError> {
+        let np = self.td.n_phases();
+        self.phase_counts.clear();
+        for k in 0..np {
+            self.phase_counts.push(self.td.phase_n_grids(k));
+        }
+        let t0 = self.td.t0();
+        self.remesh(move |td, cs, _| td.discretize(cs, t0))?;
+        let changed = (0..np).any(|k| self.td.phase_n_grids(k) != self.phase_counts[k]);
+        Ok(changed)
+    }
+
+    /// Rebuilds the grids with `build` and interpolates the solution onto them.
+    fn remesh(
+        &mut self,
+        build: impl FnOnce(&mut TimeDiscretization, &ContactSequence, &[usize]) -> Result<(), GridError>,
+    ) -> Result<(), SetupError> {
         let n_old = self.td.len();
         self.old_points.clear();
         for i in 0..n_old {
@@ -293,7 +319,7 @@ where
             self.trial[i].copy_from(&self.sols[i]);
         }
         let counts = std::mem::take(&mut self.phase_counts);
-        let r = self.td.set_phase_grids(&self.cs, &counts);
+        let r = build(&mut self.td, &self.cs, &counts);
         self.phase_counts = counts;
         r?;
         self.set_structure()?;
@@ -319,7 +345,7 @@ where
             )
             .map_err(|e| SetupError::Interpolation(e.to_string()))?;
         self.init_ipm();
-        Ok(true)
+        Ok(())
     }
 
     /// Total cost (stage, terminal and impact terms, without barrier) at the last evaluation.

@@ -151,7 +151,7 @@ fn a1_forward_jump_converges() {
 pub fn sto_settings() -> SolverSettings {
     SolverSettings {
         kkt_tol: 1e-6,
-        max_iter: 100,
+        max_iter: 150,
         hessian: HessianMode::Exact,
         exact_hessian_below: 100.0,
         n_threads: 2,
@@ -188,12 +188,22 @@ fn a1_forward_jump_sto_converges_from_three_guesses() {
         let fixed_cost = fixed.cost();
         let (mut solver, q0, targets) = jump_solver_times(sto_settings(), |_| {}, tl, td, true);
         solver.set_min_dwell_times(&[0.04, 0.2, 0.2]).unwrap();
-        let status = solver.solve(&q0, &v0);
+        let mut status = solver.solve(&q0, &v0);
+        let mut iters = solver.stats().iterations;
+        // Grid counts from the nominal grid at the converged times, then re-solve
+        // (robotoc's mesh refinement), so that every guess ends on the same problem.
+        for _ in 0..3 {
+            if status != SolveStatus::Solved || !solver.rediscretize().unwrap() {
+                break;
+            }
+            status = solver.solve(&q0, &v0);
+            iters += solver.stats().iterations;
+        }
         let st = solver.stats();
         let ts = solver.switching_times().to_vec();
         eprintln!(
-            "guess ({tl}, {td}): {status:?} in {} iterations, KKT {:e}, times {ts:?}, cost {} (fixed {fixed_cost})",
-            st.iterations,
+            "guess ({tl}, {td}): {status:?} in {iters} iterations ({} grids), KKT {:e}, times {ts:?}, cost {} (fixed {fixed_cost})",
+            solver.n_grids(),
             st.kkt_error,
             solver.cost()
         );
