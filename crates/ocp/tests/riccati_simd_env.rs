@@ -5,7 +5,7 @@ mod riccati_common;
 
 use std::process::Command;
 
-use kairos_ocp::riccati::{Isa, RiccatiSettings, RiccatiSolver};
+use kairos_ocp::riccati::{Isa, RiccatiSettings, RiccatiSolver, SIMD_ENV};
 use riccati_common::{Spec, kinds, random_problem};
 
 const EXPECT: &str = "KAIROS_TEST_SIMD_EXPECT";
@@ -17,7 +17,7 @@ fn child(val: &str, expect: Option<Isa>) -> bool {
             "kairos_simd_caps_the_detected_level",
             "--test-threads=1",
         ])
-        .env("KAIROS_SIMD", val)
+        .env(SIMD_ENV, val)
         .env(EXPECT, expect.map_or("panic".into(), |i| format!("{i:?}")))
         .output()
         .unwrap()

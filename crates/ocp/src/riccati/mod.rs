@@ -24,7 +24,7 @@
 
 mod kernels;
 use kernels::Init;
-pub use kernels::Isa;
+pub use kernels::{Isa, SIMD_ENV};
 
 use crate::lq::{EventLq, GridKind, LqError, LqGrid, LqProblem, LqSolution, PhaseLq};
 use faer::prelude::{Reborrow, ReborrowMut};
