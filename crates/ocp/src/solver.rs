@@ -915,6 +915,11 @@ where
     /// The per-grid solutions are left as they are (the caller re-maps them).
     pub fn mpc_discretize(&mut self, t0: f64) -> Result<(), SetupError> {
         self.td.discretize(&self.cs, t0)?;
+        // Switching-constraint rows of the previous horizon are stale: a grid that
+        // carried them may now be an impulse or terminal grid (fails validation).
+        for g in self.lq.grids.iter_mut() {
+            g.nc = 0;
+        }
         self.set_structure()?;
         Ok(())
     }
