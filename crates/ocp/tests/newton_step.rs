@@ -189,3 +189,68 @@ fn standing_contacts_only() {
     let solver = OcpSolver::new(robot, ocp, SolverSettings::default(), cs, &q).unwrap();
     dense_check(solver, 5);
 }
+
+/// STO off is the fixed-time solver: with the switching times frozen by the
+/// §III-C penalty, the Newton direction of the trajectory equals that of the
+/// same problem with fixed events (same finite-difference evaluation path).
+#[test]
+fn sto_frozen_equals_fixed_time_direction() {
+    use kairos_ocp::settings::Evaluation;
+    use kairos_ocp::sto::{StoRegMode, StoRegSettings};
+    let build = |sto: bool| {
+        let robot = a1(RootJoint::FreeFlyer, &FEET);
+        let q = standing_q(true);
+        let ground = phase(&robot, &q, &[0, 1, 2, 3], 0.5);
+        let air = phase(&robot, &q, &[], 0.5);
+        let mut cs = ContactSequence::new(4, ground, 4).unwrap();
+        cs.push_back(air, 0.1, sto).unwrap();
+        cs.push_back(ground, 0.21, sto).unwrap();
+        let mut ocp = settings(6, 0.3, true);
+        ocp.cost = weights(18, 12, true);
+        let s = SolverSettings {
+            evaluation: Evaluation::FiniteDifference,
+            sto_reg: StoRegSettings {
+                mode: StoRegMode::Iterations,
+                iterations: 10,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let mut solver = OcpSolver::new(robot, ocp, s, cs, &q).unwrap();
+        // Same perturbed iterate for both.
+        let mut rng = Lcg(11);
+        for i in 0..solver.n_grids() {
+            let x = solver.solution_mut(i);
+            for v in x.v.iter_mut() {
+                *v += 0.2 * rng.uniform();
+            }
+            for u in x.u.iter_mut() {
+                *u += rng.uniform();
+            }
+        }
+        solver.newton_direction().unwrap();
+        solver
+    };
+    let (fixed, frozen) = (build(false), build(true));
+    assert!(!fixed.sto_enabled() && frozen.sto_enabled());
+    let mut worst: f64 = 0.0;
+    let mut scale: f64 = 0.0;
+    for i in 0..fixed.n_grids() {
+        let (a, b) = (fixed.direction(i), frozen.direction(i));
+        let nz = fixed.stage_data(i).layout.nz;
+        for k in 0..nz {
+            worst = worst.max((a.dz[k] - b.dz[k]).abs());
+            scale = scale.max(a.dz[k].abs());
+        }
+    }
+    assert!(
+        frozen.lq_solution().dts[..2]
+            .iter()
+            .all(|d| d.abs() < 1e-20)
+    );
+    assert!(scale > 1e-3);
+    assert!(
+        worst < 1e-12 * scale,
+        "frozen STO direction differs: {worst:e}"
+    );
+}
