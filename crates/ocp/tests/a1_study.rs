@@ -181,7 +181,7 @@ fn study_fixed_times() {
         env("TD", 0.45),
         false,
     );
-    let st = solver.solve(&q0, &vec![0.0; 18]);
+    let st = solver.solve(&q0, &[0.0; 18]);
     let h: Vec<String> = solver
         .stats()
         .kkt_history

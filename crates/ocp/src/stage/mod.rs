@@ -1531,10 +1531,7 @@ impl<R: RobotModel> StageModel<R> {
         for j in 0..nz {
             for k in j..nz {
                 let (cj, ck) = (class(j), class(k));
-                let pair = match (cj.min(ck), cj.max(ck)) {
-                    (0, 0) | (0, 1) | (1, 1) | (0, 2) => true,
-                    _ => false,
-                };
+                let pair = matches!((cj.min(ck), cj.max(ck)), (0, 0) | (0, 1) | (1, 1) | (0, 2));
                 if !pair {
                     continue;
                 }
