@@ -179,11 +179,11 @@ impl RunLog {
         let mut contacts: Vec<Series> = (0..4)
             .map(|i| {
                 Series::new(
-                    format!("{} in contact", names[i]),
+                    format!("{} in contact (at {})", names[i], 8 - i),
                     t.clone(),
                     col(&|x| {
                         if x.foot_fz[i] > 1.0 {
-                            4.0 - i as f64
+                            8.0 - i as f64
                         } else {
                             f64::NAN
                         }
