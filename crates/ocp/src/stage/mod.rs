@@ -10,9 +10,11 @@
 //! by the constraint transformation `−(∂c/∂q')⁻¹` (robotoc-notes §2.3), and the
 //! inequality rows are condensed by the primal-dual interior point method.
 //!
-//! TEMPORARY: all Jacobians come from central finite differences
-//! ([`fd_jacobian`]), perturbing q through ⊕, until the analytical derivatives
-//! of `kairos-rbd` are wired in. The Hessian is Gauss–Newton.
+//! Two linearizations of the same residual stack: the reference one here by
+//! central finite differences ([`fd_jacobian`], perturbing q through ⊕), and
+//! the default analytical one in [`fast`] (kairos-rbd derivatives, structured
+//! condensing), tested equal in `tests/stage_fast.rs`. The Hessian is
+//! Gauss–Newton unless `HessianMode::Exact` adds the multiplier curvature.
 
 pub mod fast;
 
@@ -745,7 +747,7 @@ impl<R: RobotModel> StageModel<R> {
         );
     }
 
-    /// Residual stack at the iterate and (TEMPORARY) its central-difference Jacobian.
+    /// Residual stack at the iterate and its central-difference Jacobian (reference path).
     pub fn fd_jacobian(
         &self,
         dd: &mut StageData<R::Data>,
@@ -788,7 +790,7 @@ impl<R: RobotModel> StageModel<R> {
         }
     }
 
-    /// fn_prev = ∂(q_prev ⊖ q)/∂q at q (central differences, TEMPORARY).
+    /// fn_prev = ∂(q_prev ⊖ q)/∂q at q (central differences, reference path).
     fn fn_of(&self, dd: &mut StageData<R::Data>, q_prev: &[f64], q: &[f64]) {
         let nv = self.nv;
         let h = self.fd_step;
