@@ -177,14 +177,8 @@ impl Stack {
 
         let mut sim = Command::new(bin("a1-sim"))
             .current_dir(&root)
-            .args([
-                "--bind",
-                "127.0.0.1:0",
-                "--mode",
-                "lockstep",
-                "--rate",
-                "500",
-            ])
+            .args(["--bind", "127.0.0.1:0", "--rate", "500"])
+            .args(["--mode", if opt.realtime { "realtime" } else { "lockstep" }])
             .args(["--truth-udp", &truth_addr.to_string()])
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -274,14 +268,13 @@ impl Stack {
         let root = repo_root();
         let child = Command::new(bin("kairosd"))
             .current_dir(&root)
-            .args([
-                "--config",
-                "configs/daemon.toml",
-                "--mode",
-                "lockstep",
-                "--rate",
-                "500",
-            ])
+            .arg("--config")
+            .arg(&self.daemon_config)
+            .args(if self.realtime {
+                ["--mode", "realtime", "--rate", "400"]
+            } else {
+                ["--mode", "lockstep", "--rate", "500"]
+            })
             .args(["--iox-prefix", &self.ipc.iox_prefix])
             .args(&self.daemon_args)
             .stderr(Stdio::inherit())
@@ -395,6 +388,23 @@ impl Stack {
         kairos_ipc::remove_prefix_leftovers(&self.ipc);
         let _ = std::fs::remove_dir_all(&self.dir);
         err
+    }
+}
+
+impl Drop for Stack {
+    // A failed assertion must not leave the processes running.
+    fn drop(&mut self) {
+        let mut kids: Vec<&mut Child> = vec![&mut self.sim, &mut self.bridge, &mut self.estimator];
+        if let Some(d) = self.daemon.as_mut() {
+            kids.push(d);
+        }
+        for c in kids {
+            if c.try_wait().ok().flatten().is_none() {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+        self.truth_stop.store(true, Ordering::Relaxed);
     }
 }
 
