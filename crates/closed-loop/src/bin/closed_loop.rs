@@ -41,7 +41,7 @@ struct Args {
     #[arg(long, default_value_t = 0.1)]
     jump_at: f64,
     /// Initial guess: lift-off and touch-down after the request (s), e.g. 0.35,0.65.
-    #[arg(long, value_delimiter = ',', num_args = 2)]
+    #[arg(long, value_delimiter = ',')]
     guess: Option<Vec<f64>>,
     /// Threads of the stage-parallel evaluation.
     #[arg(long, default_value_t = 1)]
@@ -109,7 +109,14 @@ fn main() {
         p.sto = a.sto;
     }
     rs.jump = p;
-    rs.guess = a.guess.map(|g| (g[0], g[1]));
+    rs.guess = match a.guess.as_deref() {
+        None => None,
+        Some([l, t]) => Some((*l, *t)),
+        Some(g) => {
+            eprintln!("--guess needs LIFT,TD (2 values), got {}", g.len());
+            std::process::exit(2);
+        }
+    };
     std::fs::create_dir_all(&a.out).expect("create the output directory");
     let t0 = std::time::Instant::now();
     let (log, err) = run_logged(&rs);
