@@ -54,6 +54,9 @@ pub struct FailsafeSettings {
     pub overrun_is_failure: bool,
     /// After a solver failure (not a state fault, which always damps).
     pub after_solver_failure: Fallback,
+    /// Estimated base tilt (deg from upright) above which the robot has fallen: damping.
+    /// 0 = off.
+    pub max_tilt_deg: f64,
 }
 
 impl Default for FailsafeSettings {
@@ -64,6 +67,7 @@ impl Default for FailsafeSettings {
             budget_ms: 0.0,
             overrun_is_failure: true,
             after_solver_failure: Fallback::Stand,
+            max_tilt_deg: 60.0,
         }
     }
 }
@@ -210,6 +214,9 @@ impl DaemonConfig {
         }
         if !(f.hold_ms >= 0.0 && f.hold_ms <= 1000.0) {
             return invalid("failsafe.hold_ms", "must be in [0, 1000] ms");
+        }
+        if !(f.max_tilt_deg >= 0.0 && f.max_tilt_deg <= 180.0) {
+            return invalid("failsafe.max_tilt_deg", "must be in [0, 180] deg (0 = off)");
         }
         if !(f.budget_ms >= 0.0 && f.budget_ms <= 1000.0) {
             return invalid(

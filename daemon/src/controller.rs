@@ -136,6 +136,15 @@ impl StateView {
             .all(|x| x.is_finite())
     }
 
+    /// Angle between the base z axis and the world z axis (deg).
+    pub fn tilt_deg(&self) -> f64 {
+        let (x, y) = (self.q[3], self.q[4]);
+        (1.0 - 2.0 * (x * x + y * y))
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees()
+    }
+
     /// Base state finite, unit quaternion, estimator running.
     pub fn base_ok(&self) -> bool {
         let finite = self.q[..7]

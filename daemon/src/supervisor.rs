@@ -27,6 +27,8 @@ pub struct SupervisorSettings {
     pub budget_ns: u64,
     pub overrun_is_failure: bool,
     pub after_solver_failure: Fallback,
+    /// Fallen when the estimated base tilt exceeds this (deg); 0 = off.
+    pub max_tilt_deg: f64,
 }
 
 impl SupervisorSettings {
@@ -38,6 +40,7 @@ impl SupervisorSettings {
             budget_ns: c.budget_ns(),
             overrun_is_failure: c.failsafe.overrun_is_failure,
             after_solver_failure: c.failsafe.after_solver_failure,
+            max_tilt_deg: c.failsafe.max_tilt_deg,
         }
     }
 }
@@ -191,6 +194,12 @@ impl Supervisor {
             return self.fault(now_ns, Fault::State, None, msg);
         };
         let s = *s;
+        if self.settings.max_tilt_deg > 0.0
+            && s.base_ok()
+            && s.tilt_deg() > self.settings.max_tilt_deg
+        {
+            return self.go_damp(Failsafe::Damping, "fell over: base tilt above max_tilt_deg");
+        }
         if self.active == Active::Stand
             && self.want_mpc
             && self.mode == MpcMode::Standing

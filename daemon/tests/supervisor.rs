@@ -35,6 +35,7 @@ fn settings(realtime: bool) -> SupervisorSettings {
         budget_ns: 2_500_000,
         overrun_is_failure: true,
         after_solver_failure: Fallback::Stand,
+        max_tilt_deg: 60.0,
     }
 }
 
@@ -347,4 +348,32 @@ fn jump_arguments_are_checked_and_need_an_mpc() {
         sup.handle(0, &unknown).code(),
         Some(ReplyCode::InvalidArgument)
     );
+}
+
+#[test]
+fn a_fallen_robot_is_damped() {
+    let mut sup = supervisor(false, None);
+    sup.step(0, Some(&state(0)));
+    sup.handle(0, &req(RequestKind::Stand));
+    run(&mut sup, 0, 20 * MS);
+    // 50 deg of roll: still controlled.
+    let roll = |deg: f64| {
+        let mut s = state(20 * MS);
+        let a = deg.to_radians() / 2.0;
+        s.q[3] = a.sin();
+        s.q[6] = a.cos();
+        s
+    };
+    assert_eq!(
+        sup.step(20 * MS, Some(&roll(50.0))).mode,
+        CommandMode::Position
+    );
+    assert!((roll(50.0).tilt_deg() - 50.0).abs() < 1e-9);
+    // 70 deg: fallen, damping at once (no hold), said so.
+    assert_eq!(
+        sup.step(21 * MS, Some(&roll(70.0))).mode,
+        CommandMode::Damping
+    );
+    assert_eq!(sup.failsafe(), Failsafe::Damping);
+    assert!(sup.message().starts_with("fell over"), "{}", sup.message());
 }
