@@ -13,10 +13,10 @@ use clap::Parser;
 use kairos_a1_bridge::config::{BridgeConfig, Endpoint, LoopMode};
 use kairos_a1_bridge::link::ModelLowState;
 use kairos_a1_bridge::run::{
-    Bridge, BridgeStats, CommandSource, LinkState, StateSink, install_stop_handler,
+    Bridge, BridgeStats, CommandSource, StateSink, install_stop_handler, low_state_sample,
 };
 use kairos_a1_bridge::safety::{JointTargets, TimedCommand};
-use kairos_ipc::{Bus, CommandMode, JointCommand, LinkStatus, LowState, Publisher, Subscriber};
+use kairos_ipc::{Bus, CommandMode, JointCommand, LowState, Publisher, Subscriber};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -58,32 +58,7 @@ struct IpcSink {
 
 impl StateSink for IpcSink {
     fn publish(&mut self, stamp_ns: u64, s: &ModelLowState, stats: &BridgeStats) {
-        let m = LowState {
-            tick: s.tick,
-            link: match stats.link_state {
-                LinkState::Unknown => LinkStatus::Unknown,
-                LinkState::Up => LinkStatus::Up,
-                LinkState::Lost => LinkStatus::Lost,
-            } as u8,
-            imu_temperature: s.imu_temperature,
-            imu_quat_wxyz: s.quaternion,
-            gyro: s.gyroscope,
-            accel: s.accelerometer,
-            rpy: s.rpy,
-            q: s.q,
-            dq: s.dq,
-            ddq: s.ddq,
-            tau_est: s.tau_est,
-            temperature: s.motor_temperature,
-            foot_force_raw: s.foot_force.map(|f| f as i16),
-            crc_errors: stats.link.rx_crc_errors,
-            drops: stats.link.rx_dropped() - stats.link.rx_crc_errors,
-            late_commands: stats.safety.late_commands,
-            datagrams_rx: stats.link.rx_datagrams,
-            commands_tx: stats.looping.tx_sent,
-            wireless_remote: s.wireless_remote,
-            ..LowState::default()
-        };
+        let m = low_state_sample(s, stats);
         if self.publisher.publish(&m, stamp_ns).is_err() {
             self.errors += 1;
         }

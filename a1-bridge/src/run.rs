@@ -42,6 +42,37 @@ pub enum LinkState {
     Lost,
 }
 
+/// The `low_state` sample the bridge publishes for a state (header left for the publisher).
+pub fn low_state_sample(s: &ModelLowState, stats: &BridgeStats) -> kairos_ipc::LowState {
+    use kairos_ipc::LinkStatus;
+    kairos_ipc::LowState {
+        tick: s.tick,
+        link: match stats.link_state {
+            LinkState::Unknown => LinkStatus::Unknown,
+            LinkState::Up => LinkStatus::Up,
+            LinkState::Lost => LinkStatus::Lost,
+        } as u8,
+        imu_temperature: s.imu_temperature,
+        imu_quat_wxyz: s.quaternion,
+        gyro: s.gyroscope,
+        accel: s.accelerometer,
+        rpy: s.rpy,
+        q: s.q,
+        dq: s.dq,
+        ddq: s.ddq,
+        tau_est: s.tau_est,
+        temperature: s.motor_temperature,
+        foot_force_raw: s.foot_force.map(|f| f as i16),
+        crc_errors: stats.link.rx_crc_errors,
+        drops: stats.link.rx_dropped() - stats.link.rx_crc_errors,
+        late_commands: stats.safety.late_commands,
+        datagrams_rx: stats.link.rx_datagrams,
+        commands_tx: stats.looping.tx_sent,
+        wireless_remote: s.wireless_remote,
+        ..kairos_ipc::LowState::default()
+    }
+}
+
 /// Where joint commands come from: the newest one, if any was ever received.
 pub trait CommandSource {
     fn newest(&mut self) -> Option<TimedCommand>;

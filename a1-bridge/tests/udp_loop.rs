@@ -62,6 +62,19 @@ fn is_damping(c: &LowCmd) -> bool {
         .all(|m| m.kp == 0.0 && m.tau == 0.0 && m.kd > 0.0)
 }
 
+/// A scripted robot socket (reads time out after `timeout`), the bridge's socket and address,
+/// and a default config pointing the two at each other.
+fn endpoints(timeout: Duration) -> (UdpSocket, UdpSocket, SocketAddr, BridgeConfig) {
+    let robot = UdpSocket::bind("127.0.0.1:0").unwrap();
+    robot.set_read_timeout(Some(timeout)).unwrap();
+    let bridge_sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let bridge_addr = bridge_sock.local_addr().unwrap();
+    let mut cfg = BridgeConfig::default();
+    cfg.robot = local(robot.local_addr().unwrap().port());
+    cfg.local = local(bridge_addr.port());
+    (robot, bridge_sock, bridge_addr, cfg)
+}
+
 type Done = (LinkCounters, SafetyCounters, LoopCounters);
 
 /// Starts a bridge thread; `daemon_stamp` is the stamp the fake daemon puts on its command
@@ -97,15 +110,7 @@ fn spawn_bridge(
 
 #[test]
 fn lockstep_answers_each_state_once_and_damps_on_stale_command() {
-    let robot = UdpSocket::bind("127.0.0.1:0").unwrap();
-    robot
-        .set_read_timeout(Some(Duration::from_secs(2)))
-        .unwrap();
-    let bridge_sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let bridge_addr = bridge_sock.local_addr().unwrap();
-    let mut cfg = BridgeConfig::default();
-    cfg.robot = local(robot.local_addr().unwrap().port());
-    cfg.local = local(bridge_addr.port());
+    let (robot, bridge_sock, bridge_addr, mut cfg) = endpoints(Duration::from_secs(2));
     cfg.mode = LoopMode::Lockstep;
     cfg.lockstep.command_wait_ms = 100.0;
     cfg.lockstep.max_command_age_ms = 0.0;
@@ -204,15 +209,7 @@ fn lockstep_answers_each_state_once_and_damps_on_stale_command() {
 
 #[test]
 fn realtime_sends_at_rate_and_damps_when_commands_stop() {
-    let robot = UdpSocket::bind("127.0.0.1:0").unwrap();
-    robot
-        .set_read_timeout(Some(Duration::from_secs(2)))
-        .unwrap();
-    let bridge_sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let bridge_addr = bridge_sock.local_addr().unwrap();
-    let mut cfg = BridgeConfig::default();
-    cfg.robot = local(robot.local_addr().unwrap().port());
-    cfg.local = local(bridge_addr.port());
+    let (robot, bridge_sock, bridge_addr, mut cfg) = endpoints(Duration::from_secs(2));
     cfg.rate_hz = 1000.0;
     cfg.shutdown_damping_frames = 3;
     // Long enough that a load spike on the shared box does not trip it in the live phase.
@@ -288,15 +285,7 @@ fn realtime_sends_at_rate_and_damps_when_commands_stop() {
 
 #[test]
 fn realtime_reports_link_lost_once_and_up_again() {
-    let robot = UdpSocket::bind("127.0.0.1:0").unwrap();
-    robot
-        .set_read_timeout(Some(Duration::from_millis(20)))
-        .unwrap();
-    let bridge_sock = UdpSocket::bind("127.0.0.1:0").unwrap();
-    let bridge_addr = bridge_sock.local_addr().unwrap();
-    let mut cfg = BridgeConfig::default();
-    cfg.robot = local(robot.local_addr().unwrap().port());
-    cfg.local = local(bridge_addr.port());
+    let (robot, bridge_sock, bridge_addr, mut cfg) = endpoints(Duration::from_millis(20));
     // Well above scheduling stalls of the robot thread on a loaded box.
     cfg.link_timeout_ms = 60.0;
     let stop = Arc::new(AtomicBool::new(false));

@@ -65,6 +65,12 @@ pub struct SimConfig {
     pub start: StartSettings,
     pub truth: TruthSettings,
     pub physics: SimSettings,
+    /// Lockstep: wall time (ms) without a valid LowCmd, once started, after which the robot is
+    /// kept safe like the real one whose controller died: motors damp (`timeout_damping_kd`, no
+    /// torque) and simulated time runs on at the control rate until a LowCmd arrives. 0 = off.
+    pub client_timeout_ms: f64,
+    /// Damping gain (N m s/rad) applied on a client timeout.
+    pub timeout_damping_kd: f64,
 }
 
 impl Default for SimConfig {
@@ -78,6 +84,8 @@ impl Default for SimConfig {
             start: StartSettings::default(),
             truth: TruthSettings::default(),
             physics: SimSettings::default(),
+            client_timeout_ms: 2000.0,
+            timeout_damping_kd: 4.0,
         }
     }
 }
@@ -158,6 +166,22 @@ impl SimConfig {
                 reason: "must be in [0, 1) m",
             });
         }
+        let t = self.client_timeout_ms;
+        if !(t.is_finite() && (0.0..=600_000.0).contains(&t)) {
+            return Err(ConfigError::Invalid {
+                field: "client_timeout_ms",
+                value: t,
+                reason: "must be in [0, 600000] ms (0 = off)",
+            });
+        }
+        let kd = self.timeout_damping_kd;
+        if !(kd.is_finite() && (0.0..=50.0).contains(&kd)) {
+            return Err(ConfigError::Invalid {
+                field: "timeout_damping_kd",
+                value: kd,
+                reason: "must be in [0, 50] N m s/rad",
+            });
+        }
         if let Some(&bad) = self.start.joints.iter().find(|j| !j.is_finite()) {
             return Err(ConfigError::Invalid {
                 field: "start.joints",
@@ -210,5 +234,9 @@ mod tests {
         let cfg =
             SimConfig::from_toml_str("mode = \"realtime\"\nstate_rate_hz = 1000.0", "t").unwrap();
         assert_eq!((cfg.mode, cfg.steps_per_period()), (Mode::Realtime, 1));
+        let err = SimConfig::from_toml_str("client_timeout_ms = -1.0", "t").unwrap_err();
+        assert!(err.to_string().contains("client_timeout_ms"), "{err}");
+        let err = SimConfig::from_toml_str("timeout_damping_kd = 1e3", "t").unwrap_err();
+        assert!(err.to_string().contains("timeout_damping_kd"), "{err}");
     }
 }

@@ -52,6 +52,10 @@ pub struct Counters {
     pub periods: u64,
     /// Real time: physics steps that started more than a control period late.
     pub overruns: u64,
+    /// Lockstep: client timeouts (the motors damped until the next valid LowCmd).
+    pub client_timeouts: u64,
+    /// Lockstep: control periods simulated under timeout damping.
+    pub damped_periods: u64,
 }
 
 /// Ground truth per control period, for tests and plots.
@@ -260,6 +264,25 @@ impl SimRobot {
         Ok(())
     }
 
+    /// Damps every motor (Kp 0, no torque, `kd` towards zero velocity) until the next LowCmd.
+    pub fn apply_damping(&mut self, kd: f64) {
+        self.cmd = MotorCommand {
+            mode: [MotorMode::Servo; NJ],
+            q: self.sim.sensors().q,
+            dq: [0.0; NJ],
+            kp: [0.0; NJ],
+            kd: [kd; NJ],
+            tau: [0.0; NJ],
+        };
+        self.mode_sdk = [MODE_SERVO; NJ];
+        self.sim.set_command(&self.cmd);
+    }
+
+    /// The command the motors follow now (model order).
+    pub fn command(&self) -> &MotorCommand {
+        &self.cmd
+    }
+
     /// Advances one control period.
     pub fn advance(&mut self) -> StepStatus {
         self.counters.periods += 1;
@@ -336,7 +359,7 @@ fn done(robot: &SimRobot, duration_s: f64) -> bool {
 
 /// Lockstep: the first valid LowCmd gets the state at t = 0; each further one is applied, time
 /// advances one control period, and the new state is sent back to its sender. Wall time never
-/// enters, so results are identical on a loaded machine.
+/// enters, so results are identical on a loaded machine. No client timeout.
 pub fn run_lockstep(
     robot: &mut SimRobot,
     socket: &UdpSocket,
@@ -344,13 +367,98 @@ pub fn run_lockstep(
     stop: &AtomicBool,
     duration_s: f64,
 ) -> io::Result<RunEnd> {
-    socket.set_read_timeout(Some(Duration::from_millis(50)))?;
+    run_lockstep_with(robot, socket, truth, stop, duration_s, &ClientTimeout::OFF)
+}
+
+/// What lockstep does when the client falls silent.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClientTimeout {
+    /// Wall time without a valid LowCmd (once started); `None` = wait forever.
+    pub after: Option<Duration>,
+    /// Damping gain applied from then on.
+    pub damping_kd: f64,
+}
+
+impl ClientTimeout {
+    pub const OFF: Self = Self {
+        after: None,
+        damping_kd: 0.0,
+    };
+
+    pub fn from_config(cfg: &SimConfig) -> Self {
+        Self {
+            after: (cfg.client_timeout_ms > 0.0)
+                .then(|| Duration::from_secs_f64(cfg.client_timeout_ms * 1e-3)),
+            damping_kd: cfg.timeout_damping_kd,
+        }
+    }
+}
+
+/// [`run_lockstep`] with a client timeout: after `timeout.after` of wall time without a valid
+/// LowCmd the motors damp and time runs on, one control period per period of wall time (ground
+/// truth keeps flowing, no LowState is sent), until a valid LowCmd resumes lockstep. Logged to
+/// stderr.
+pub fn run_lockstep_with(
+    robot: &mut SimRobot,
+    socket: &UdpSocket,
+    truth: &mut TruthOut,
+    stop: &AtomicBool,
+    duration_s: f64,
+    timeout: &ClientTimeout,
+) -> io::Result<RunEnd> {
+    let poll = Duration::from_millis(50);
+    let period = Duration::from_secs_f64(robot.sim.timestep() * robot.steps_per_period as f64);
+    socket.set_read_timeout(Some(poll))?;
     let mut rx = [0u8; 2048];
     let mut tx = [0u8; LOW_STATE_LEN];
     let mut started = false;
+    let mut last_cmd = Instant::now();
+    let mut damping = false;
+    // Damped: the next period's wall deadline (time runs at the wall rate, catching up).
+    let mut next = Instant::now();
     loop {
         if stop.load(Ordering::Relaxed) {
             return Ok(RunEnd::Stopped);
+        }
+        if let Some(after) = timeout.after
+            && started
+            && !damping
+            && last_cmd.elapsed() >= after
+        {
+            damping = true;
+            robot.counters.client_timeouts += 1;
+            robot.apply_damping(timeout.damping_kd);
+            next = Instant::now();
+            eprintln!(
+                "a1-sim: no valid LowCmd for {:.0} ms at t = {:.3} s: motors damp (kd {}), \
+                 time runs on until the client is back",
+                after.as_secs_f64() * 1e3,
+                robot.time(),
+                timeout.damping_kd
+            );
+        }
+        if damping {
+            // Simulate the periods of wall time that passed without a command, damped.
+            let mut behind = 0;
+            while Instant::now() >= next {
+                if robot.advance() != StepStatus::Ok {
+                    return Ok(RunEnd::Diverged);
+                }
+                robot.counters.damped_periods += 1;
+                let t = robot.truth();
+                truth.publish(&t)?;
+                if done(robot, duration_s) {
+                    truth.flush()?;
+                    return Ok(RunEnd::Duration);
+                }
+                next += period;
+                behind += 1;
+                if behind > 50 {
+                    next = Instant::now() + period; // far behind: drop the backlog
+                }
+            }
+            let wait = next.saturating_duration_since(Instant::now());
+            socket.set_read_timeout(Some(wait.max(Duration::from_micros(100))))?;
         }
         let (n, src) = match socket.recv_from(&mut rx) {
             Ok(x) => x,
@@ -368,6 +476,16 @@ pub fn run_lockstep(
         };
         if robot.accept(&rx[..n]).is_err() {
             continue;
+        }
+        last_cmd = Instant::now();
+        if damping {
+            damping = false;
+            socket.set_read_timeout(Some(poll))?;
+            eprintln!(
+                "a1-sim: client back at t = {:.3} s after {} damped periods; lockstep resumes",
+                robot.time(),
+                robot.counters.damped_periods
+            );
         }
         if started && robot.advance() != StepStatus::Ok {
             return Ok(RunEnd::Diverged);

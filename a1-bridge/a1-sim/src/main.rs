@@ -6,7 +6,8 @@ use std::process::ExitCode;
 
 use clap::Parser;
 use kairos_a1_sim::{
-    Mode, RunEnd, SimConfig, SimRobot, TruthOut, resolve, run_lockstep, run_realtime,
+    ClientTimeout, Mode, RunEnd, SimConfig, SimRobot, TruthOut, resolve, run_lockstep_with,
+    run_realtime,
 };
 
 #[derive(Parser)]
@@ -32,6 +33,9 @@ struct Args {
     /// Write ground truth CSV here.
     #[arg(long)]
     truth_csv: Option<PathBuf>,
+    /// Lockstep: damp the motors after this many wall ms without a LowCmd (0 = off).
+    #[arg(long)]
+    client_timeout_ms: Option<f64>,
 }
 
 fn run(args: Args) -> Result<RunEnd, Box<dyn std::error::Error>> {
@@ -58,6 +62,9 @@ fn run(args: Args) -> Result<RunEnd, Box<dyn std::error::Error>> {
     if args.truth_csv.is_some() {
         cfg.truth.csv = args.truth_csv;
     }
+    if let Some(t) = args.client_timeout_ms {
+        cfg.client_timeout_ms = t;
+    }
     cfg.validate()?;
     let mut robot = SimRobot::new(&cfg)?;
     let mut truth = TruthOut::new(&cfg.truth)?;
@@ -71,7 +78,14 @@ fn run(args: Args) -> Result<RunEnd, Box<dyn std::error::Error>> {
         cfg.state_rate_hz
     );
     let end = match cfg.mode {
-        Mode::Lockstep => run_lockstep(&mut robot, &socket, &mut truth, stop, cfg.duration_s)?,
+        Mode::Lockstep => run_lockstep_with(
+            &mut robot,
+            &socket,
+            &mut truth,
+            stop,
+            cfg.duration_s,
+            &ClientTimeout::from_config(&cfg),
+        )?,
         Mode::Realtime => run_realtime(&mut robot, &socket, &mut truth, stop, cfg.duration_s)?,
     };
     truth.flush()?;

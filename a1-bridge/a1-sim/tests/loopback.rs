@@ -2,18 +2,22 @@
 //! the robot standing for 2 s; bad datagrams are dropped without advancing time; runs are
 //! byte-identical.
 
-use std::io::{BufRead, BufReader};
-use std::net::{SocketAddr, UdpSocket};
-use std::process::{Command, Stdio};
-use std::time::Duration;
+use std::io::Read;
+use std::net::UdpSocket;
+use std::path::Path;
+use std::time::{Duration, Instant};
 
 use kairos_a1_bridge::order::joints_model_to_sdk;
 use kairos_a1_bridge::wire::{LOW_CMD_LEN, LOW_STATE_LEN, LowCmd, LowState, MODE_SERVO};
 use kairos_a1_sim::TruthSample;
 use kairos_sim::STAND_JOINTS;
+use kairos_testing::loopback::{A1_WEIGHT as WEIGHT, SimOptions, SimProcess, spawn_a1_sim};
 
 const PERIODS: usize = 1000; // 2 s at 500 Hz
-const WEIGHT: f64 = 13.741 * 9.81;
+
+fn sim(opt: SimOptions) -> SimProcess {
+    spawn_a1_sim(Path::new(env!("CARGO_BIN_EXE_a1-sim")), &opt)
+}
 
 fn stand_cmd() -> [u8; LOW_CMD_LEN] {
     let mut cmd = LowCmd::default();
@@ -42,33 +46,11 @@ fn run(inject_garbage: bool) -> Run {
     truth_sock
         .set_read_timeout(Some(Duration::from_secs(5)))
         .unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_a1-sim"))
-        .args([
-            "--bind",
-            "127.0.0.1:0",
-            "--mode",
-            "lockstep",
-            "--rate",
-            "500",
-            "--duration",
-            "2.0",
-        ])
-        .arg("--truth-udp")
-        .arg(truth_sock.local_addr().unwrap().to_string())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("spawn a1-sim");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr: SocketAddr = line
-        .split_whitespace()
-        .nth(3)
-        .expect("address in banner")
-        .parse()
-        .unwrap();
+    let SimProcess { mut child, addr } = sim(SimOptions {
+        duration_s: Some(2.0),
+        truth_udp: Some(truth_sock.local_addr().unwrap()),
+        ..Default::default()
+    });
 
     let client = UdpSocket::bind("127.0.0.1:0").unwrap();
     client.connect(addr).unwrap(); // like the SDK: only datagrams from the robot port get through
@@ -100,7 +82,7 @@ fn run(inject_garbage: bool) -> Run {
         let n = truth_sock.recv(&mut buf).expect("truth datagram");
         truth.push(TruthSample::decode(&buf[..n]).expect("truth sample"));
     }
-    let status = child.wait().unwrap();
+    let status = child.wait_within(Duration::from_secs(30));
     assert!(status.success(), "a1-sim exited with {status}");
     Run { states, truth }
 }
@@ -172,26 +154,11 @@ fn stands_two_seconds_over_udp_lockstep() {
 
 #[test]
 fn realtime_mode_streams_states_to_the_last_client() {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_a1-sim"))
-        .args([
-            "--bind",
-            "127.0.0.1:0",
-            "--mode",
-            "realtime",
-            "--rate",
-            "500",
-            "--duration",
-            "0.5",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("spawn a1-sim");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr: SocketAddr = line.split_whitespace().nth(3).unwrap().parse().unwrap();
+    let SimProcess { mut child, addr } = sim(SimOptions {
+        mode: "realtime",
+        duration_s: Some(0.5),
+        ..Default::default()
+    });
     let client = UdpSocket::bind("127.0.0.1:0").unwrap();
     client.connect(addr).unwrap();
     // Nothing is sent before the first valid command.
@@ -215,7 +182,7 @@ fn realtime_mode_streams_states_to_the_last_client() {
             .set_read_timeout(Some(Duration::from_millis(500)))
             .unwrap();
     }
-    assert!(child.wait().unwrap().success());
+    assert!(child.wait_within(Duration::from_secs(30)).success());
     // Wall-clock pacing: on a loaded machine states may be fewer, never off-grid or out of order.
     assert!(ticks.len() >= 50, "only {} states", ticks.len());
     assert!(
@@ -231,4 +198,112 @@ fn realtime_mode_streams_states_to_the_last_client() {
         "last tick {}",
         ticks.last().unwrap()
     );
+}
+
+#[test]
+fn lockstep_client_timeout_damps_and_time_runs_on_until_the_client_returns() {
+    let truth_sock = UdpSocket::bind("127.0.0.1:0").unwrap();
+    truth_sock
+        .set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    let SimProcess { mut child, addr } = sim(SimOptions {
+        truth_udp: Some(truth_sock.local_addr().unwrap()),
+        extra: vec!["--client-timeout-ms".into(), "200".into()],
+        capture_stderr: true,
+        ..Default::default()
+    });
+    let client = UdpSocket::bind("127.0.0.1:0").unwrap();
+    client.connect(addr).unwrap();
+    client
+        .set_read_timeout(Some(Duration::from_secs(5)))
+        .unwrap();
+    let cmd = stand_cmd();
+    let mut buf = [0u8; 2048];
+    let mut truth = Vec::new();
+    // 1 s standing (500 periods), lockstep.
+    for _ in 0..=500 {
+        client.send(&cmd).unwrap();
+        client.recv(&mut buf).expect("LowState reply");
+        let n = truth_sock.recv(&mut buf).expect("truth datagram");
+        truth.push(TruthSample::decode(&buf[..n]).unwrap());
+    }
+    let stood = *truth.last().unwrap();
+    assert!(
+        (stood.t - 1.0).abs() < 1e-9 && stood.q[2] > 0.23,
+        "{stood:?}"
+    );
+    // The client falls silent for 1.5 s of wall time: after 200 ms the motors damp and time
+    // runs on (ground truth only, no LowState).
+    let silent = Instant::now();
+    while silent.elapsed() < Duration::from_millis(1500) {
+        if let Ok(n) = truth_sock.recv(&mut buf) {
+            truth.push(TruthSample::decode(&buf[..n]).unwrap());
+        }
+    }
+    client
+        .set_read_timeout(Some(Duration::from_millis(1)))
+        .unwrap();
+    assert!(
+        client.recv(&mut buf).is_err(),
+        "a LowState without a LowCmd"
+    );
+    let damped = &truth[501..];
+    // Wall pacing on a loaded box: at least 0.3 s of the 1.3 s simulated, never faster.
+    assert!(
+        (150..=700).contains(&damped.len()),
+        "{} damped periods",
+        damped.len()
+    );
+    assert!(
+        damped
+            .windows(2)
+            .all(|w| (w[1].t - w[0].t - 0.002).abs() < 1e-9)
+    );
+    let end = damped.last().unwrap();
+    eprintln!(
+        "{} damped periods (t {:.3} -> {:.3} s), base height {:.3} -> {:.3} m",
+        damped.len(),
+        stood.t,
+        end.t,
+        stood.q[2],
+        end.q[2]
+    );
+    // Kp 0, no torque: the robot sinks, slowly (kd 4), without falling over or diverging.
+    assert!(
+        end.q[2] < stood.q[2] - 0.03,
+        "height {} -> {}",
+        stood.q[2],
+        end.q[2]
+    );
+    for t in damped {
+        assert!(t.v.iter().all(|v| v.is_finite() && v.abs() < 10.0), "{t:?}");
+        let (x, y) = (t.q[3], t.q[4]);
+        let tilt = (1.0 - 2.0 * (x * x + y * y)).acos().to_degrees();
+        assert!(tilt < 20.0, "tilt {tilt} deg at t = {}", t.t);
+    }
+    // The client is back: lockstep resumes from the advanced time.
+    client
+        .set_read_timeout(Some(Duration::from_secs(5)))
+        .unwrap();
+    client.send(&cmd).unwrap();
+    let n = client
+        .recv(&mut buf)
+        .expect("LowState after the client returned");
+    let s = LowState::decode(&buf[..n]).unwrap();
+    let t_resume = s.tick as f64 * 1e-6;
+    assert!(
+        t_resume > end.t,
+        "resumed at {t_resume} s, damped until {} s",
+        end.t
+    );
+    child.sigterm();
+    assert!(child.wait_within(Duration::from_secs(10)).success());
+    let mut log = String::new();
+    child
+        .take_stderr()
+        .unwrap()
+        .read_to_string(&mut log)
+        .unwrap();
+    assert!(log.contains("no valid LowCmd for 200 ms"), "{log}");
+    assert!(log.contains("client back"), "{log}");
 }
