@@ -162,14 +162,19 @@ pub fn jump_summary(t: &Table, target: (f64, f64)) -> Option<JumpSummary> {
         .map(|i| t.col(&format!("q{i}")))
         .collect::<Option<_>>()?;
     let n = t.rows();
-    if n < 2 {
+    // A log's base pose is meaningful only once the estimator runs (status 2).
+    let first = match t.col("est_status") {
+        Some(st) => st.iter().position(|&x| x == 2.0)?,
+        None => 0,
+    };
+    if n < first + 2 {
         return None;
     }
-    let (dx, dy) = (q[0][n - 1] - q[0][0], q[1][n - 1] - q[1][0]);
+    let (dx, dy) = (q[0][n - 1] - q[0][first], q[1][n - 1] - q[1][first]);
     let t_end = time[n - 1];
     let mut max_tilt: f64 = 0.0;
     let mut min_h = f64::INFINITY;
-    for k in 0..n {
+    for k in first..n {
         min_h = min_h.min(q[2][k]);
         if time[k] >= t_end - 1.0 {
             max_tilt = max_tilt.max(tilt_deg(q[3][k], q[4][k], q[5][k], q[6][k]));
@@ -309,6 +314,7 @@ mod tests {
             s.q[0] = 0.002 * k as f64; // 0.598 m over the log
             s.q[2] = 0.3;
             s.q[6] = 1.0;
+            s.status = 2;
             write_row(&mut w, &s, None, if k % 2 == 0 { Some(&m) } else { None }).unwrap();
         }
         drop(w);
