@@ -2,7 +2,7 @@
 //! asserting a fixed tolerance, so that callers can demand ~1e-10 and report
 //! where (grid, block, row) a mismatch sits. Include with
 //! `#[path = "common/kkt_report.rs"] mod kkt_report;` next to `mod common;`.
-#![allow(dead_code)]
+#![allow(dead_code, clippy::needless_range_loop)]
 
 use crate::common::Lcg;
 use faer::Mat;
