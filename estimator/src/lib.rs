@@ -9,7 +9,7 @@ use kairos_estimation::{
     Estimator, EstimatorOutput, EstimatorSettings, EstimatorStatus, LegEvent, LowStateSample,
     RbdLegs, RbdLegsError, SettingsError,
 };
-use kairos_ipc::{Bus, IpcError, IpcSettings, LowState, RobotState};
+use kairos_ipc::{Bus, IpcError, IpcSettings, LinkStatus, LowState, RobotState};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -141,6 +141,8 @@ impl StateWriter {
 pub struct RunStats {
     pub samples: u64,
     pub published: u64,
+    /// Samples the bridge marked `LinkStatus::Lost` (republished stale states), not integrated.
+    pub skipped_lost: u64,
 }
 
 /// Runs until `stop` is set (or `max_samples` low states were processed).
@@ -161,9 +163,21 @@ pub fn run(
         if max_samples.is_some_and(|m| stats.samples >= m) {
             break;
         }
-        sub.wait(wait)?;
+        // SIGTERM interrupts the wait: that is a stop, not an error.
+        if let Err(e) = sub.wait(wait) {
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
+            return Err(e.into());
+        }
         // Every sample is integrated, not only the newest.
         while let Some(ls) = sub.receive()? {
+            // The bridge republishes its last state once with `Lost` when the robot falls silent:
+            // not a new measurement.
+            if ls.link == LinkStatus::Lost as u8 {
+                stats.skipped_lost += 1;
+                continue;
+            }
             let out = est.step(&sample_from(&ls), None);
             let rs = writer.write(out, &ls);
             publ.publish(&rs, ls.header.stamp_ns)?;

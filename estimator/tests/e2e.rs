@@ -6,7 +6,7 @@ use std::time::Duration;
 use kairos_estimation::math::V3;
 use kairos_estimation::{A1Legs, LegKinematics};
 use kairos_estimator::{ProcessConfig, run};
-use kairos_ipc::{Bus, EstimatorStatus, IpcSettings, LowState, RobotState};
+use kairos_ipc::{Bus, EstimatorStatus, IpcSettings, LinkStatus, LowState, RobotState};
 
 fn standing_low_state(k: u64) -> LowState {
     let legs = A1Legs::default();
@@ -69,6 +69,48 @@ fn standing_robot_state_over_ipc() {
         stop.store(true, Ordering::Relaxed);
         let stats = worker.join().unwrap().unwrap();
         assert_eq!(stats.samples, n);
+    });
+}
+
+/// A state the bridge republishes with `LinkStatus::Lost` is not a measurement: no robot_state
+/// answers it and the filter does not integrate it.
+#[test]
+fn lost_link_samples_are_skipped() {
+    let ipc = IpcSettings::unique_for_test("estimator_lost");
+    let mut cfg = ProcessConfig {
+        ipc: ipc.clone(),
+        ..Default::default()
+    };
+    cfg.urdf = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/a1/a1.urdf").into();
+    let n = 200u64;
+    let stop = AtomicBool::new(false);
+    std::thread::scope(|s| {
+        // One more than will be integrated: the run must still be going when the Lost sample comes.
+        let worker = s.spawn(|| run(&cfg, &stop, Some(n + 1)));
+        let bus = Bus::new("e2e", &ipc).unwrap();
+        let mut publ = bus.publisher::<LowState>().unwrap();
+        let mut sub = bus.subscriber::<RobotState>().unwrap();
+        std::thread::sleep(Duration::from_millis(300));
+        for k in 0..n {
+            let ls = standing_low_state(k);
+            publ.publish(&ls, ls.header.stamp_ns).unwrap();
+            sub.receive_newest_within(Duration::from_millis(500))
+                .unwrap()
+                .expect("no robot_state");
+        }
+        let mut lost = standing_low_state(n - 1);
+        lost.link = LinkStatus::Lost as u8;
+        publ.publish(&lost, lost.header.stamp_ns).unwrap();
+        assert!(
+            sub.receive_newest_within(Duration::from_millis(300))
+                .unwrap()
+                .is_none(),
+            "a robot_state answered a Lost sample"
+        );
+        stop.store(true, Ordering::Relaxed);
+        let stats = worker.join().unwrap().unwrap();
+        assert_eq!(stats.samples, n);
+        assert_eq!(stats.skipped_lost, 1);
     });
 }
 
