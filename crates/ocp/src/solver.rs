@@ -19,6 +19,7 @@ use crate::settings::{
     BarrierMode, Evaluation, HessianMode, LineSearchMode, OcpSettings, SettingsError,
     SolverSettings,
 };
+use crate::stage::fast::FastScratch;
 use crate::stage::{StageData, StageDirection, StageEval, StageModel, StageSolution};
 use crate::status::{SolveStatus, SolverStats};
 use crate::sto::{DwellTimes, QuadraticStoCost, SwitchingTimes};
@@ -64,6 +65,9 @@ pub struct OcpSolver<R: RobotModel> {
     trial: Vec<StageSolution>,
     dirs: Vec<StageDirection>,
     datas: Vec<StageData<R::Data>>,
+    /// Evaluation-only scratch of the fast path, one per pool thread (and the
+    /// caller): claimed per task by `try_lock`, so a worker reuses a warm set.
+    fast_scratch: Vec<std::sync::Mutex<FastScratch<R::Data>>>,
     evals: Vec<StageEval>,
     steps: Vec<(f64, f64)>,
     lq: LqProblem,
@@ -160,6 +164,9 @@ where
                 .map(|_| StageDirection::new(model.nz_max, nv, model.nf_max, model.ng_max))
                 .collect(),
             datas: (0..cap).map(|_| model.new_data()).collect(),
+            fast_scratch: (0..settings.n_threads + 1)
+                .map(|_| std::sync::Mutex::new(model.new_fast_scratch()))
+                .collect(),
             evals: vec![StageEval::default(); cap],
             steps: vec![(1.0, 1.0); cap],
             kinds: Vec::with_capacity(cap),
@@ -484,6 +491,7 @@ where
         let sto = self.sto_enabled();
         {
             let (model, td, cs, sols) = (&self.model, &self.td, &self.cs, &self.sols);
+            let scratch = &self.fast_scratch;
             // The fast path covers STO and the exact Hessian too (tests/stage_fast.rs).
             let fast = self.settings.evaluation == Evaluation::Fast;
             let task = |i: usize| {
@@ -497,7 +505,14 @@ where
                 let (d, lg, ev) = unsafe { (datas.get(i), lqg.get(i), evals.get(i)) };
                 let prev = if i > 0 { sols.get(i - 1) } else { None };
                 let res = if fast {
-                    model.eval_fast(d, g, cs, prev, &sols[i], next, lg)
+                    // At most one task per thread runs at a time, so a slot is free.
+                    let slot = scratch.iter().find_map(|m| m.try_lock().ok());
+                    match slot {
+                        Some(mut sc) => {
+                            model.eval_fast_with(d, &mut sc, g, cs, prev, &sols[i], next, lg)
+                        }
+                        None => model.eval_fast(d, g, cs, prev, &sols[i], next, lg),
+                    }
                 } else {
                     model.eval(d, g, cs, prev, &sols[i], next, lg)
                 };

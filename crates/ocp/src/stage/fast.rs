@@ -74,6 +74,28 @@ impl FastData {
     }
 }
 
+/// Per-worker scratch of the fast path: the parts of [`StageData`] that are
+/// only read during one grid's evaluation (robot workspaces, derivative
+/// buffers, `H·T`, the condensed-Hessian accumulator, the KKT inverse work).
+/// The solver keeps one per pool thread so they stay in that core's cache
+/// instead of coming back from L3/DRAM once per grid.
+pub struct FastScratch<D> {
+    robot: D,
+    fast: FastData,
+    m1: DMat,
+    m3: DMat,
+}
+
+impl<D> FastScratch<D> {
+    /// Swaps the scratch parts with those of `dd` (pointer swaps, no copies).
+    fn swap(&mut self, dd: &mut StageData<D>) {
+        std::mem::swap(&mut self.robot, &mut dd.robot);
+        std::mem::swap(&mut self.fast, &mut dd.fast);
+        std::mem::swap(&mut self.m1, &mut dd.m1);
+        std::mem::swap(&mut self.m3, &mut dd.m3);
+    }
+}
+
 /// Column indices of the nonzeros of `row` into `idx`; returns their count.
 fn nonzeros(row: &[f64], idx: &mut [usize]) -> usize {
     let mut n = 0;
@@ -269,6 +291,40 @@ fn kkt_inverse(
 }
 
 impl<R: RobotModel> StageModel<R> {
+    /// Scratch for [`Self::eval_fast_with`], sized like [`Self::new_data`].
+    pub fn new_fast_scratch(&self) -> FastScratch<R::Data> {
+        let d = self.new_data();
+        FastScratch {
+            robot: d.robot,
+            fast: d.fast,
+            m1: d.m1,
+            m3: d.m3,
+        }
+    }
+
+    /// [`Self::eval_fast`] with the evaluation-only scratch taken from `sc`
+    /// (shared by the grids one worker evaluates); the same arithmetic, so the
+    /// same results. Everything read afterwards stays in `dd`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn eval_fast_with(
+        &self,
+        dd: &mut StageData<R::Data>,
+        sc: &mut FastScratch<R::Data>,
+        g: &GridInfo,
+        cs: &ContactSequence,
+        prev: Option<&StageSolution>,
+        s: &StageSolution,
+        next: Option<&StageSolution>,
+        lq: &mut LqGrid,
+    ) -> Result<StageEval, StageFailure> {
+        sc.swap(dd);
+        let res = self.eval_fast(dd, g, cs, prev, s, next, lq);
+        sc.swap(dd);
+        res
+    }
+}
+
+impl<R: RobotModel> StageModel<R> {
     /// Residual stack at the iterate and its analytical Jacobian in z (the
     /// same rows and columns as [`StageModel::fd_jacobian`]), plus `tq`.
     pub fn analytic_jacobian(
@@ -304,8 +360,15 @@ impl<R: RobotModel> StageModel<R> {
             &mut dd.r,
         );
         let m = l.n_rows(nv);
+        // Every entry written below is written on every call with the same
+        // layout and kind, so the zeros elsewhere survive from the last call:
+        // re-zeroing the whole (~150 KB) Jacobian only on a new pattern.
+        let key = (l, g.kind);
+        if dd.jac_pattern != Some(key) || dd.jac.rows() != m || dd.jac.cols() != nz {
+            dd.jac.reshape(m, nz);
+            dd.jac_pattern = Some(key);
+        }
         let jac = &mut dd.jac;
-        jac.reshape(m, nz);
         let fd = &mut dd.fast;
         let eq = &mut fd.eq;
         let rd = l.row_dyn();
@@ -513,6 +576,10 @@ impl<R: RobotModel> StageModel<R> {
                 for j in 0..nv {
                     let w = [ja[j], ja[nv + j], ja[2 * nv + j]];
                     if w == [0.0; 3] {
+                        // Written (as zeros) so the pattern does not depend on values.
+                        for i in 0..coef.len() {
+                            *jac.at_mut(r + i, cq + j) = 0.0;
+                        }
                         continue;
                     }
                     let x = [

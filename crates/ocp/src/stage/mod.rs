@@ -257,6 +257,9 @@ pub struct StageData<D> {
     /// Residual stack and its Jacobian in z.
     pub r: Vec<f64>,
     pub jac: DMat,
+    /// Layout and kind whose sparsity pattern the fast path last wrote into
+    /// `jac` (`None` after any other writer): entries outside it are zero.
+    pub(crate) jac_pattern: Option<(StageLayout, StageKind)>,
     /// ∂c_q/∂q' (for the transformation) and its negative inverse.
     pub tq: DMat,
     /// Inverse of ∂c_q/∂q of the previous grid's equation (Fn of grid i−1), for the multiplier.
@@ -393,6 +396,7 @@ impl<R: RobotModel> StageModel<R> {
             layout: StageLayout::default(),
             r: vec![0.0; m],
             jac: DMat::with_capacity(m, nz),
+            jac_pattern: None,
             tq: DMat::with_capacity(nv, nv),
             fn_prev: DMat::with_capacity(nv, nv),
             fn_prev_inv: DMat::with_capacity(nv, nv),
@@ -760,6 +764,7 @@ impl<R: RobotModel> StageModel<R> {
         let m = l.n_rows(self.nv);
         let h = self.fd_step;
         dd.jac.reshape(m, l.nz);
+        dd.jac_pattern = None;
         self.perturb(dd, l, s, usize::MAX, 0.0);
         self.eval_point(dd, l, g, cs, next, 0);
         for k in 0..l.nz {
