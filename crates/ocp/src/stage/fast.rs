@@ -98,12 +98,11 @@ impl<D> FastScratch<D> {
 
 /// Column indices of the nonzeros of `row` into `idx`; returns their count.
 fn nonzeros(row: &[f64], idx: &mut [usize]) -> usize {
+    // Branch-free: the zero pattern is irregular, so the branch mispredicts.
     let mut n = 0;
     for (j, &x) in row.iter().enumerate() {
-        if x != 0.0 {
-            idx[n] = j;
-            n += 1;
-        }
+        idx[n] = j;
+        n += (x != 0.0) as usize;
     }
     n
 }
