@@ -6,9 +6,8 @@
 //! (the 0.1 s safeguard would change the step of these random iterates).
 
 mod common;
-#[path = "common/kkt_report.rs"]
-mod kkt_report;
 
+use common::kkt_report::{Report, dense_report, perturb};
 use common::*;
 use kairos_ocp::contact::{ContactPhase, ContactSequence};
 use kairos_ocp::grid::StageKind;
@@ -16,7 +15,6 @@ use kairos_ocp::rbd_robot::RbdRobot;
 use kairos_ocp::settings::{CostSettings, Evaluation, HessianMode, OcpSettings, SolverSettings};
 use kairos_ocp::solver::OcpSolver;
 use kairos_rbd::RootJoint;
-use kkt_report::{Report, dense_report, perturb};
 
 /// Forward agreement with the dense solve, relative to the largest step entry.
 const TOL: f64 = 1e-10;

@@ -1,10 +1,12 @@
-//! The dense oracle of `kkt.rs`, returning the worst deviation instead of
-//! asserting a fixed tolerance, so that callers can demand ~1e-10 and report
-//! where (grid, block, row) a mismatch sits. Include with
-//! `#[path = "common/kkt_report.rs"] mod kkt_report;` next to `mod common;`.
+//! Dense oracle: the Newton step of the full problem (condensed stages +
+//! Riccati + expansion) against a dense solve of the *uncondensed* KKT system
+//! (every stage variable, equality multiplier, slack, dual and costate),
+//! assembled with faer from the per-grid linearizations. Returns the worst
+//! deviation and where it sits (grid, block, row), plus backward errors, so
+//! callers choose the tolerance; `kkt.rs` wraps it with the default assertion.
 #![allow(dead_code, clippy::needless_range_loop)]
 
-use crate::common::Lcg;
+use super::Lcg;
 use faer::Mat;
 use faer::linalg::solvers::Solve;
 use kairos_ocp::rbd_robot::RbdRobot;

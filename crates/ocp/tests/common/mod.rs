@@ -2,6 +2,7 @@
 #![allow(dead_code)]
 
 pub mod kkt;
+pub mod kkt_report;
 
 use kairos_ocp::contact::{ContactMask, ContactPhase, ContactSequence};
 use kairos_ocp::rbd_robot::RbdRobot;
