@@ -12,10 +12,29 @@ use kairos_loopback::{Stack, StackOptions, Watcher, height_stats};
 const WALL: Duration = Duration::from_secs(120);
 
 /// Stands up and returns the simulated time at which the stand ramp ended.
+/// kairosd refuses `stand` until the first robot state reached it (the estimator may still be
+/// starting when three stacks share 2 cores): retry that refusal for a bounded time only.
 fn stand(stack: &Stack) -> f64 {
-    let out = stack.client_ok(&["stand", "--wait", "60"]);
-    assert!(out.contains("standing"), "{out}");
-    stack.truth_now().expect("truth").t
+    let t0 = std::time::Instant::now();
+    loop {
+        let o = stack.client(&["stand", "--wait", "60"]);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        if !o.status.success()
+            && stderr.contains("no fresh robot state")
+            && t0.elapsed() < Duration::from_secs(30)
+        {
+            std::thread::sleep(Duration::from_millis(200));
+            continue;
+        }
+        let out = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            o.status.success(),
+            "kairos stand: {}\n{out}\n{stderr}",
+            o.status
+        );
+        assert!(out.contains("standing"), "{out}");
+        return stack.truth_now().expect("truth").t;
+    }
 }
 
 #[test]
