@@ -102,9 +102,15 @@ pub struct Stack {
     daemon_args: Vec<String>,
     realtime: bool,
     daemon_config: PathBuf,
+    // Last field: released after Drop has stopped the processes.
+    _serial: std::sync::MutexGuard<'static, ()>,
 }
 
 static N: AtomicU64 = AtomicU64::new(0);
+
+/// One stack at a time per test binary: five processes per stack already fill 2 cores, and
+/// several stacks starting together made the lockstep timing checks flaky.
+static SERIAL: Mutex<()> = Mutex::new(());
 
 fn free_udp_port() -> u16 {
     UdpSocket::bind("127.0.0.1:0")
@@ -143,6 +149,7 @@ impl Default for StackOptions {
 
 impl Stack {
     pub fn start(opt: StackOptions) -> Self {
+        let serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
         for b in BINARIES {
             bin(b);
         }
@@ -258,6 +265,7 @@ impl Stack {
             daemon_args: opt.daemon_args,
             realtime: opt.realtime,
             daemon_config,
+            _serial: serial,
         };
         s.start_daemon();
         s
