@@ -1019,7 +1019,7 @@ impl<R: RobotModel> StageModel<R> {
         lq: &mut LqGrid,
     ) {
         let nv = self.nv;
-        let (nz, ny, nw) = (l.nz, l.ny, l.nw);
+        let (nz, ny) = (l.nz, l.ny);
         let nk = g.n_grids_in_phase as f64;
         let ln = &next.lam;
         // ∂c/∂dt = [v; a] (untransformed), so λ'ᵀ[v; a] and its z-gradient.
@@ -1064,38 +1064,7 @@ impl<R: RobotModel> StageModel<R> {
                 dd.gdt[k] += acc / (2.0 * hz);
             }
         }
-        // ft = T·[v; a] / N.
-        for i in 0..nv {
-            let mut a = 0.0;
-            for k in 0..nv {
-                a += dd.tq.at(i, k) * s.v[k];
-            }
-            lq.sto.ft[i] = a / nk;
-            lq.sto.ft[nv + i] = s.w[i] / nk;
-        }
-        // Condense: hy = Tᵀ gdt, h += gdt_wᵀ w0.
-        let nx = 2 * nv;
-        for j in 0..ny {
-            let mut a = dd.gdt[j];
-            for k in 0..nw {
-                a += dd.wy.at(k, j) * dd.gdt[ny + k];
-            }
-            if j < nx {
-                lq.sto.hx[j] = a / nk;
-            } else {
-                lq.sto.hu[j - nx] = a / nk;
-            }
-        }
-        // ∂L/∂D itself (KKT); the LQ's h adds the condensing shift gdt_wᵀw0.
-        dd.sto_h = h / nk;
-        for k in 0..nw {
-            h += dd.gdt[ny + k] * dd.w0[k];
-        }
-        lq.sto.h = h / nk;
-        lq.sto.qtt = qtt / (nk * nk);
-        for x in &mut dd.gdt[..nz] {
-            *x /= nk;
-        }
+        self.sto_condense(dd, l, s, nk, h, qtt, lq);
     }
 
     /// The switching-constraint rows of [`StageModel::residuals`] alone, at z

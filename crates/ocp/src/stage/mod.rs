@@ -1184,7 +1184,7 @@ impl<R: RobotModel> StageModel<R> {
         lq: &mut LqGrid,
     ) {
         let nv = self.nv;
-        let (nz, ny, nw) = (l.nz, l.ny, l.nw);
+        let (nz, ny) = (l.nz, l.ny);
         let nk = g.n_grids_in_phase as f64;
         let ln = &next.lam;
         // ∂c/∂dt = [v; a] (untransformed), so λ'ᵀ[v; a] and its z-gradient.
@@ -1225,6 +1225,24 @@ impl<R: RobotModel> StageModel<R> {
                 dd.gdt[k] += acc / (2.0 * hz);
             }
         }
+        self.sto_condense(dd, l, s, nk, h, qtt, lq);
+    }
+
+    /// The common end of both STO evaluations: ft, the condensed hx/hu, h and Qtt
+    /// (1/N_k scaled), from the z-gradient `gdt` of ∂L/∂dt, `h` = ∂L/∂dt and `qtt`.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn sto_condense(
+        &self,
+        dd: &mut StageData<R::Data>,
+        l: &StageLayout,
+        s: &StageSolution,
+        nk: f64,
+        mut h: f64,
+        qtt: f64,
+        lq: &mut LqGrid,
+    ) {
+        let nv = self.nv;
+        let (nz, ny, nw) = (l.nz, l.ny, l.nw);
         // ft = T·[v; a] / N.
         for i in 0..nv {
             let mut a = 0.0;
