@@ -258,6 +258,10 @@ impl JumpMpc {
     pub fn solver(&self) -> &OcpSolver<RbdRobot> {
         &self.solver
     }
+    /// Pinning / SCHED_FIFO outcome of each OCP pool worker (`n_threads - 1`).
+    pub fn worker_reports(&self) -> &[kairos_ocp::solver::ThreadRtReport] {
+        self.solver.worker_reports()
+    }
     /// Landing targets of the current plan.
     pub fn targets(&self) -> &[JumpTarget] {
         &self.targets

@@ -2,7 +2,9 @@
 
 use crate::NJ;
 use crate::policy::GainSource;
-use kairos_ocp::settings::{ConstraintSettings, CostSettings, HessianMode, SolverSettings};
+use kairos_ocp::settings::{
+    ConstraintSettings, CostSettings, HessianMode, SettingsError, SolverSettings,
+};
 use kairos_ocp::sto::{StoRegMode, StoRegSettings};
 use serde::{Deserialize, Serialize};
 
@@ -189,6 +191,18 @@ impl MpcSettings {
         if self.stand_joints.iter().any(|x| !x.is_finite()) {
             return bad("stand_joints", f64::NAN, "must be finite");
         }
+        // The solver's own checks (pool cores vs n_threads, FIFO priority, ...).
+        if let Err(e) = self.solver_settings().validate() {
+            let (field, value) = match e {
+                SettingsError::BadValue { field, value, .. } => (field, value),
+                SettingsError::BadLength { field, len, .. } => (field, len as f64),
+            };
+            return bad(
+                field,
+                value,
+                "invalid solver setting (see kairos-ocp SolverSettings)",
+            );
+        }
         Ok(())
     }
 
@@ -231,6 +245,14 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(s.validate().unwrap_err().field, "newton_iterations");
+        let mut s = MpcSettings {
+            n_threads: 2,
+            ..Default::default()
+        };
+        s.solver.worker_cores = vec![0, 1];
+        assert_eq!(s.validate().unwrap_err().field, "worker_cores");
+        s.solver.worker_cores = vec![1];
+        s.validate().unwrap();
         let r: Result<MpcSettings, _> = serde_json::from_str(r#"{"horizn": 1.0}"#);
         assert!(r.is_err());
     }

@@ -128,6 +128,12 @@ pub struct SolverSettings {
     pub filter_margin: f64,
     /// Threads for stage-parallel evaluation, incl. the caller (default 1).
     pub n_threads: usize,
+    /// Core per pool worker: empty (default, no pinning) or `n_threads - 1`
+    /// entries. The caller pins itself.
+    pub worker_cores: Vec<usize>,
+    /// SCHED_FIFO priority (1..=98) of the pool workers (default none); a
+    /// refusal is reported by `OcpSolver::worker_reports`, not an error.
+    pub fifo_priority: Option<i32>,
     /// Central-difference step of the temporary numerical linearization (default 1e-6).
     pub fd_step: f64,
     /// Stage linearization (default `fast`; `finite_difference` uses `fd_step`).
@@ -167,6 +173,8 @@ impl Default for SolverSettings {
             min_step: 0.05,
             filter_margin: 0.005,
             n_threads: 1,
+            worker_cores: Vec::new(),
+            fifo_priority: None,
             fd_step: 1e-6,
             evaluation: Evaluation::Fast,
             hessian: HessianMode::GaussNewton,
@@ -212,6 +220,22 @@ impl SolverSettings {
                 field: "n_threads",
                 value: 0.0,
                 reason: "must be >= 1",
+            });
+        }
+        if !self.worker_cores.is_empty() && self.worker_cores.len() != self.n_threads - 1 {
+            return Err(SettingsError::BadLength {
+                field: "worker_cores",
+                len: self.worker_cores.len(),
+                expected: self.n_threads - 1,
+            });
+        }
+        if let Some(p) = self.fifo_priority
+            && !(1..=98).contains(&p)
+        {
+            return Err(SettingsError::BadValue {
+                field: "fifo_priority",
+                value: p as f64,
+                reason: "must be in 1..=98",
             });
         }
         positive("fd_step", self.fd_step)?;
@@ -531,6 +555,30 @@ mod tests {
             c.validate(19, 18, 12),
             Err(SettingsError::BadValue {
                 field: "force_weight",
+                ..
+            })
+        ));
+        let s = SolverSettings {
+            n_threads: 2,
+            worker_cores: vec![0, 1],
+            ..Default::default()
+        };
+        assert!(matches!(
+            s.validate(),
+            Err(SettingsError::BadLength {
+                field: "worker_cores",
+                len: 2,
+                expected: 1
+            })
+        ));
+        let s = SolverSettings {
+            fifo_priority: Some(0),
+            ..Default::default()
+        };
+        assert!(matches!(
+            s.validate(),
+            Err(SettingsError::BadValue {
+                field: "fifo_priority",
                 ..
             })
         ));

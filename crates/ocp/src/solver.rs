@@ -24,6 +24,8 @@ use crate::stage::{StageData, StageDirection, StageEval, StageModel, StageSoluti
 use crate::status::{SolveStatus, SolverStats};
 use crate::sto::{DwellTimes, QuadraticStoCost, SwitchingTimes};
 use kairos_rt::pool::{PoolSettings, WorkerPool};
+/// What a pool worker got of its real-time request (see [`OcpSolver::worker_reports`]).
+pub use kairos_rt::sched::ThreadRtReport;
 use std::time::Instant;
 use thiserror::Error;
 
@@ -153,6 +155,8 @@ where
         .map_err(|e| SetupError::Pool(e.to_string()))?;
         let pool = WorkerPool::new(&PoolSettings {
             n_threads: settings.n_threads,
+            worker_cores: settings.worker_cores.clone(),
+            fifo_priority: settings.fifo_priority,
             ..Default::default()
         })
         .map_err(|e| SetupError::Pool(e.to_string()))?;
@@ -402,6 +406,11 @@ where
     }
     pub fn n_grids(&self) -> usize {
         self.td.len()
+    }
+    /// What each pool worker got of its pinning / SCHED_FIFO request (one per
+    /// worker, `n_threads - 1`).
+    pub fn worker_reports(&self) -> &[ThreadRtReport] {
+        self.pool.worker_reports()
     }
 
     /// Constant initial guess: every grid at (q, v), forces sharing the weight
