@@ -56,7 +56,8 @@ pub struct SimConfig {
     /// The robot's low-level endpoint; replies go from this socket (PROTOCOL.md §1.2 S1).
     pub bind: SocketAddr,
     pub mode: Mode,
-    /// LowState rate = control rate, Hz; the control period must be a whole number of physics steps.
+    /// LowState rate = control rate, Hz. A period that is not a whole number of physics steps
+    /// alternates (400 Hz at 1 ms: 3, 2, 3, 2 steps), as the in-process closed loop does.
     pub state_rate_hz: f64,
     /// Stop after this much simulated time, s (0 = run until stopped).
     pub duration_s: f64,
@@ -127,9 +128,20 @@ impl SimConfig {
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
-    /// Physics steps per control period.
+    /// Physics steps per control period (real; 2.5 at 400 Hz and 1 ms).
+    pub fn period_in_steps(&self) -> f64 {
+        1.0 / (self.state_rate_hz * self.physics.timestep)
+    }
+
+    /// Most physics steps in one control period (the IMU averaging window).
     pub fn steps_per_period(&self) -> usize {
-        (1.0 / (self.state_rate_hz * self.physics.timestep)).round() as usize
+        let s = self.period_in_steps();
+        // A whole number within rounding stays itself.
+        if (s - s.round()).abs() < 1e-9 {
+            s.round() as usize
+        } else {
+            s.ceil() as usize
+        }
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
@@ -142,12 +154,11 @@ impl SimConfig {
                 reason: "must be in [100, 1000] Hz (PROTOCOL.md §1)",
             });
         }
-        let steps = 1.0 / (r * self.physics.timestep);
-        if (steps - steps.round()).abs() > 1e-9 || steps.round() < 1.0 {
+        if self.period_in_steps() < 1.0 - 1e-9 {
             return Err(ConfigError::Invalid {
                 field: "state_rate_hz",
                 value: r,
-                reason: "the control period must be a whole number of physics timesteps",
+                reason: "the control period must be at least one physics timestep",
             });
         }
         let d = self.duration_s;
@@ -207,7 +218,7 @@ mod tests {
 
     #[test]
     fn bad_fields_are_named() {
-        let err = SimConfig::from_toml_str("state_rate_hz = 300.0", "t").unwrap_err();
+        let err = SimConfig::from_toml_str("state_rate_hz = 90.0", "t").unwrap_err();
         assert!(
             matches!(
                 err,
@@ -234,6 +245,12 @@ mod tests {
         let cfg =
             SimConfig::from_toml_str("mode = \"realtime\"\nstate_rate_hz = 1000.0", "t").unwrap();
         assert_eq!((cfg.mode, cfg.steps_per_period()), (Mode::Realtime, 1));
+        let err =
+            SimConfig::from_toml_str("state_rate_hz = 1000.0\n[physics]\ntimestep = 0.002", "t")
+                .unwrap_err();
+        assert!(err.to_string().contains("at least one physics"), "{err}");
+        let cfg = SimConfig::from_toml_str("state_rate_hz = 400.0", "t").unwrap();
+        assert_eq!((cfg.period_in_steps(), cfg.steps_per_period()), (2.5, 3));
         let err = SimConfig::from_toml_str("client_timeout_ms = -1.0", "t").unwrap_err();
         assert!(err.to_string().contains("client_timeout_ms"), "{err}");
         let err = SimConfig::from_toml_str("timeout_damping_kd = 1e3", "t").unwrap_err();

@@ -182,6 +182,9 @@ impl TruthOut {
 pub struct SimRobot {
     sim: Sim,
     steps_per_period: usize,
+    /// Control period in physics steps (may be fractional) and periods simulated so far.
+    period_in_steps: f64,
+    period_index: u64,
     cmd: MotorCommand,
     /// Commanded mode byte per SDK slot, echoed in the state.
     mode_sdk: [u8; NJ],
@@ -207,6 +210,8 @@ impl SimRobot {
         Ok(Self {
             sim,
             steps_per_period: cfg.steps_per_period(),
+            period_in_steps: cfg.period_in_steps(),
+            period_index: 0,
             cmd: MotorCommand::zero_torque(),
             mode_sdk: [0; NJ],
             counters: Counters::default(),
@@ -227,8 +232,20 @@ impl SimRobot {
         &self.counters
     }
 
+    /// Most physics steps in one control period.
     pub fn steps_per_period(&self) -> usize {
         self.steps_per_period
+    }
+
+    /// Physics steps that end control period `k` (0-based) counted from t = 0: a fractional
+    /// period alternates whole steps (400 Hz at 1 ms: 3, 5, 8, 10, ...).
+    pub fn period_end_step(&self, k: u64) -> u64 {
+        ((k + 1) as f64 * self.period_in_steps).round() as u64
+    }
+
+    /// Wall duration of one control period.
+    pub fn period(&self) -> Duration {
+        Duration::from_secs_f64(self.sim.timestep() * self.period_in_steps)
     }
 
     /// Decodes a LowCmd and holds it (S3: exactly 610 bytes, valid CRC, levelFlag 0xFF; anything
@@ -286,7 +303,14 @@ impl SimRobot {
     /// Advances one control period.
     pub fn advance(&mut self) -> StepStatus {
         self.counters.periods += 1;
-        self.sim.step(self.steps_per_period)
+        let k = self.period_index;
+        self.period_index += 1;
+        let start = if k == 0 {
+            0
+        } else {
+            self.period_end_step(k - 1)
+        };
+        self.sim.step((self.period_end_step(k) - start) as usize)
     }
 
     /// Simulated time, s.
@@ -407,7 +431,7 @@ pub fn run_lockstep_with(
     timeout: &ClientTimeout,
 ) -> io::Result<RunEnd> {
     let poll = Duration::from_millis(50);
-    let period = Duration::from_secs_f64(robot.sim.timestep() * robot.steps_per_period as f64);
+    let period = robot.period();
     socket.set_read_timeout(Some(poll))?;
     let mut rx = [0u8; 2048];
     let mut tx = [0u8; LOW_STATE_LEN];
@@ -516,7 +540,7 @@ pub fn run_realtime(
 ) -> io::Result<RunEnd> {
     socket.set_nonblocking(true)?;
     let dt = Duration::from_secs_f64(robot.sim.timestep());
-    let period = dt * robot.steps_per_period as u32;
+    let period = robot.period();
     let mut rx = [0u8; 2048];
     let mut tx = [0u8; LOW_STATE_LEN];
     let mut client: Option<SocketAddr> = None;
@@ -544,7 +568,7 @@ pub fn run_realtime(
             return Ok(RunEnd::Diverged);
         }
         k += 1;
-        if k % robot.steps_per_period as u64 == 0 {
+        if k == robot.period_end_step(robot.counters.periods) {
             robot.counters.periods += 1;
             if let Some(dst) = client {
                 robot.encode_state(&mut tx);
