@@ -11,8 +11,8 @@ use kairos_ocp::grid::StageKind;
 use kairos_ocp::rbd_robot::{RbdData, RbdRobot};
 use kairos_ocp::robot::RobotModel;
 use kairos_ocp::settings::{ContactSettings, CostSettings, OcpSettings};
-use kairos_ocp::solver::{OcpSolver, SetupError};
-use kairos_ocp::stage::StageSolution;
+use kairos_ocp::solver::{OcpSolver, SetupError, WarmStartReport};
+use kairos_ocp::stage::{StageLayout, StageSolution};
 use kairos_ocp::status::SolveStatus;
 use std::time::Instant;
 
@@ -97,6 +97,11 @@ pub struct JumpMpc {
     jump_cost: CostSettings,
     prev: Vec<StageSolution>,
     prev_tag: Vec<GridTag>,
+    /// Inequality layout of each previous grid, and per new grid the layout its
+    /// remapped slacks and duals came from (interior-point warm start).
+    prev_layout: Vec<StageLayout>,
+    from_layout: Vec<Option<StageLayout>>,
+    warm: WarmStartReport,
     tags: Vec<GridTag>,
     q_ref: Vec<f64>,
     dwell: [f64; MAX_SWITCHES + 1],
@@ -226,6 +231,9 @@ impl JumpMpc {
             jump_cost,
             prev,
             prev_tag: vec![GridTag::default(); cap],
+            prev_layout: vec![StageLayout::default(); cap],
+            from_layout: vec![None; cap],
+            warm: WarmStartReport::default(),
             tags: vec![GridTag::default(); cap],
             q_ref: q.clone(),
             dwell: [0.0; MAX_SWITCHES + 1],
@@ -272,6 +280,10 @@ impl JumpMpc {
     /// Minimum dwell times of the phases in the horizon at the last update (phase 0 first).
     pub fn min_dwell_times(&self) -> &[f64] {
         &self.dwell[..self.n_dwell]
+    }
+    /// What the interior-point warm start of the last update re-initialized.
+    pub fn warm_start_report(&self) -> &WarmStartReport {
+        &self.warm
     }
     /// The configuration reference of the cost.
     pub fn q_ref(&self) -> &[f64] {
@@ -457,7 +469,7 @@ impl JumpMpc {
         // 1. Events that fall before the next sample are passed.
         let n_pop = self.plan.pop_passed(t, dt);
         for _ in 0..n_pop {
-            self.solver.mpc_contact_sequence_mut().pop_front();
+            self.solver.mpc_pop_front_event();
             self.popped += 1;
             self.on_event_passed();
         }
@@ -477,14 +489,25 @@ impl JumpMpc {
         self.solver.mpc_discretize(t)?;
         self.refresh_tags();
         self.remap();
-        self.solver.init_ipm();
         let np = self.solver.grids().n_phases();
         for k in self.n_dwell..np.min(self.dwell.len()) {
             self.dwell[k] = self.plan.pattern().min_ground_time;
         }
         self.n_dwell = np.min(self.dwell.len());
-        self.solver
-            .set_min_dwell_times(&self.dwell[..self.n_dwell])?;
+        if self.settings.warm_start_ipm {
+            // Slacks and duals travel with the remapped solution; the dwell rows
+            // keep theirs (their constraint values move with eq. 16).
+            self.solver
+                .mpc_set_min_dwell_times(&self.dwell[..self.n_dwell])?;
+            self.warm = self.solver.mpc_warm_ipm(&self.from_layout);
+            if self.settings.sto_reg_per_update {
+                self.solver.mpc_reset_sto_reg();
+            }
+        } else {
+            self.solver.init_ipm();
+            self.solver
+                .set_min_dwell_times(&self.dwell[..self.n_dwell])?;
+        }
         // 5. Newton iterations.
         self.solver.set_initial_state(q, v);
         let mut kkt = f64::NAN;
@@ -575,6 +598,7 @@ impl JumpMpc {
         for i in 0..n {
             self.prev[i].copy_from(self.solver.solution(i));
             self.prev_tag[i] = self.tags[i];
+            self.prev_layout[i] = self.solver.stage_data(i).layout;
         }
         for tag in self.prev_tag[n..].iter_mut() {
             tag.kind = None;
@@ -583,6 +607,7 @@ impl JumpMpc {
 
     fn remap(&mut self) {
         let n = self.solver.n_grids();
+        self.from_layout[..n].fill(None);
         let n_old = self
             .prev_tag
             .iter()
@@ -624,6 +649,7 @@ impl JumpMpc {
             }
             if let Some((j, _)) = best {
                 self.solver.solution_mut(i).copy_from(&self.prev[j]);
+                self.from_layout[i] = Some(self.prev_layout[j]);
             }
         }
     }

@@ -68,6 +68,12 @@ pub struct MpcSettings {
     /// each update (default off: it enforces eq. 16 but then the flight shrinks to
     /// its minimum and the OCP grid hits "switching constraint on a grid without control").
     pub project_switching_times: bool,
+    /// Keep the remapped slacks and duals and the dwell-time slacks and duals
+    /// across samples (default on); off: re-initialize them every update.
+    pub warm_start_ipm: bool,
+    /// Restart the §III-C regularization rule (`solver.sto_reg`) at every
+    /// update (default off: robotoc's MPC runs its updates without it).
+    pub sto_reg_per_update: bool,
     /// Everything else of the OCP solver (Hessian mode, STO regularization, ...);
     /// `max_iter`, `barrier`, `n_threads`, `fd_step` are taken from the fields above.
     pub solver: SolverSettings,
@@ -117,12 +123,13 @@ impl Default for MpcSettings {
             fd_step: 1e-6,
             init_hessian: HessianMode::GaussNewton,
             project_switching_times: false,
+            warm_start_ipm: true,
+            sto_reg_per_update: false,
+            // robotoc's MPC updates run without the §III-C penalty (its
+            // initial solve freezes the times by construction here).
             solver: SolverSettings {
-                // Paper §III-C: freeze the switching times (large penalty) while the
-                // iterate is far from a solution. 2 iterations per sample rarely get
-                // below KKT 1; 10 let STO act in the closed-loop forward jump.
                 sto_reg: StoRegSettings {
-                    mode: StoRegMode::KktThreshold,
+                    mode: StoRegMode::Off,
                     kkt_threshold: 10.0,
                     ..Default::default()
                 },

@@ -20,9 +20,9 @@ use crate::settings::{
     SolverSettings,
 };
 use crate::stage::fast::FastScratch;
-use crate::stage::{StageData, StageDirection, StageEval, StageModel, StageSolution};
+use crate::stage::{StageData, StageDirection, StageEval, StageLayout, StageModel, StageSolution};
 use crate::status::{SolveStatus, SolverStats};
-use crate::sto::{DwellTimes, QuadraticStoCost, SwitchingTimes};
+use crate::sto::{DwellTimes, QuadraticStoCost, StoRegSettings, SwitchingTimes};
 use kairos_rt::pool::{PoolSettings, WorkerPool};
 /// What a pool worker got of its real-time request (see [`OcpSolver::worker_reports`]).
 pub use kairos_rt::sched::ThreadRtReport;
@@ -186,7 +186,7 @@ where
                 horizon: ocp_horizon,
                 ts: Vec::with_capacity(max_events),
             },
-            dwell: DwellTimes::new(Vec::new()),
+            dwell: DwellTimes::with_capacity(max_events + 1),
             sto_cost: None,
             inner_iter: 0,
             kkt_trajectory: f64::INFINITY,
@@ -225,9 +225,15 @@ where
             self.lq.events[e].optimized = self.cs.event(e).sto;
         }
         let np = self.td.n_phases();
-        if self.dwell.min_dwell.len() != np {
-            // Allocates only when the number of phases changes.
-            self.dwell = DwellTimes::new(vec![self.settings.min_dwell; np]);
+        let old = self.dwell.min_dwell.len();
+        if old != np {
+            // Within the capacity reserved by `new`: no allocation. Rows that
+            // are new, or whose phase now ends at a new event, get initialized
+            // by the next `init_ipm` / `mpc_warm_ipm`.
+            self.dwell.resize(np, self.settings.min_dwell);
+            if np > old && old > 0 {
+                self.dwell.invalidate(old - 1);
+            }
         }
         self.sync_times();
         Ok(())
@@ -960,10 +966,123 @@ where
         self.riccati.factors()
     }
 
+    /// Pops the first event of the contact sequence (it has passed) together
+    /// with the dwell-time row of its phase; call [`Self::mpc_discretize`] after.
+    pub fn mpc_pop_front_event(&mut self) {
+        if self.cs.n_events() > 0 {
+            self.cs.pop_front();
+            self.dwell.pop_front();
+        }
+    }
+
+    /// Minimum dwell times per phase without touching the dwell slacks and
+    /// duals (warm start; `set_min_dwell_times` re-initializes them).
+    pub fn mpc_set_min_dwell_times(&mut self, min_dwell: &[f64]) -> Result<(), SetupError> {
+        if min_dwell.len() != self.td.n_phases() {
+            return Err(SetupError::Settings(SettingsError::BadLength {
+                field: "min_dwell",
+                len: min_dwell.len(),
+                expected: self.td.n_phases(),
+            }));
+        }
+        self.dwell.min_dwell.copy_from_slice(min_dwell);
+        Ok(())
+    }
+
+    /// Dwell-time constraint values `D_k − Δ_k`, slacks and duals (phase order).
+    pub fn mpc_dwell(&self) -> &crate::ipm::IpmBlock {
+        &self.dwell.ipm
+    }
+
+    /// Restarts the §III-C regularization rule (iteration count, release) as
+    /// `init_ipm` does, without touching the iterate.
+    pub fn mpc_reset_sto_reg(&mut self) {
+        self.inner_iter = 0;
+        self.sto_released = false;
+    }
+
+    /// The §III-C switching-time regularization of the following iterations.
+    pub fn mpc_set_sto_reg(&mut self, reg: StoRegSettings) {
+        self.settings.sto_reg = reg;
+    }
+
+    /// Warm start of the interior point after a re-discretization and remap:
+    /// `from[i]` is the layout of the grid whose solution was copied into grid
+    /// `i` (None: nothing copied). Grids whose inequality rows match that
+    /// layout keep their slacks and duals (entries that are not positive and
+    /// finite are repaired: s = √μ, w = μ/s); the others are initialized from
+    /// the residuals like [`Self::init_ipm`]. Dwell-time rows are kept, new
+    /// ones initialized. Unlike `init_ipm` this keeps the §III-C regularization
+    /// state (iteration count, release). Allocates nothing.
+    pub fn mpc_warm_ipm(&mut self, from: &[Option<StageLayout>]) -> WarmStartReport {
+        let n = self.td.len();
+        let mu = self.model.barrier;
+        let smin = mu.sqrt();
+        let mut rep = WarmStartReport::default();
+        for i in 0..n {
+            let g = *self.td.grid(i);
+            let l = self.model.layout(&g, &self.cs);
+            let keep = from
+                .get(i)
+                .copied()
+                .flatten()
+                .is_some_and(|o| same_inequalities(&o, &l));
+            if keep {
+                let s = &mut self.sols[i];
+                for k in 0..l.n_ineq {
+                    let ok = |x: f64| x > 0.0 && x.is_finite();
+                    if !ok(s.slack[k]) {
+                        s.slack[k] = smin;
+                        rep.repaired += 1;
+                    }
+                    if !ok(s.dual[k]) {
+                        s.dual[k] = mu / s.slack[k];
+                        rep.repaired += 1;
+                    }
+                }
+            } else {
+                let (a, b) = self.sols.split_at_mut(i + 1);
+                let next = if g.kind == StageKind::Terminal {
+                    None
+                } else {
+                    b.first()
+                };
+                self.model
+                    .init_ipm(&mut self.datas[i], &g, &self.cs, &mut a[i], next);
+                rep.reinitialized_grids += 1;
+            }
+        }
+        self.sync_times();
+        rep.reinitialized_dwell = self.dwell.repair(&self.times, mu).unwrap_or(usize::MAX);
+        self.filter.clear();
+        rep
+    }
+
     /// Hessian model of the following iterations (exact for an offline initial
     /// solve, Gauss–Newton in the loop).
     pub fn mpc_set_hessian(&mut self, mode: HessianMode) {
         self.settings.hessian = mode;
         self.model.hessian = mode;
     }
+}
+
+/// What [`OcpSolver::mpc_warm_ipm`] had to re-initialize.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct WarmStartReport {
+    /// Grids whose slacks and duals came from a different inequality layout (or none).
+    pub reinitialized_grids: usize,
+    /// Slack or dual entries of kept grids that were not positive and finite.
+    pub repaired: usize,
+    /// Dwell-time rows initialized (new phases; `usize::MAX`: length mismatch).
+    pub reinitialized_dwell: usize,
+}
+
+/// Same inequality rows in the same order (slacks and duals transfer).
+fn same_inequalities(a: &StageLayout, b: &StageLayout) -> bool {
+    a.n_ineq == b.n_ineq
+        && a.mask == b.mask
+        && a.joint_pos == b.joint_pos
+        && a.joint_vel == b.joint_vel
+        && a.joint_torque == b.joint_torque
+        && a.cone == b.cone
 }

@@ -58,6 +58,9 @@ struct Args {
     /// Overrides of the OCP solver settings as JSON, e.g. '{"hessian":"exact"}'.
     #[arg(long)]
     solver_json: Option<String>,
+    /// MPC settings as JSON (missing fields: defaults), applied before the other options.
+    #[arg(long)]
+    mpc_json: Option<String>,
     /// Exact Hessian for the initial solves (converges; slow).
     #[arg(long)]
     init_exact: bool,
@@ -73,6 +76,14 @@ fn main() {
         jump_at: a.jump_at,
         ..Default::default()
     };
+    if let Some(j) = &a.mpc_json {
+        let gains = rs.mpc.gains;
+        rs.mpc = serde_json::from_str(j).unwrap_or_else(|e| {
+            eprintln!("--mpc-json: {e}");
+            std::process::exit(2);
+        });
+        rs.mpc.gains = gains;
+    }
     rs.mpc.n_threads = a.threads;
     rs.mpc.newton_iterations = a.iterations;
     rs.feedback_delay = a.delay;

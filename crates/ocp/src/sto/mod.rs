@@ -174,6 +174,77 @@ impl DwellTimes {
         }
     }
 
+    /// No rows, storage for `cap` rows: [`Self::resize`] and [`Self::pop_front`]
+    /// allocate nothing within it.
+    pub fn with_capacity(cap: usize) -> Self {
+        let mut d = Self::new(vec![0.0; cap]);
+        d.resize(0, 0.0);
+        d
+    }
+
+    /// `n` rows: rows past the old length get `min_dwell` and slack = dual = 0
+    /// (not interior: [`Self::repair`] initializes them).
+    pub fn resize(&mut self, n: usize, min_dwell: f64) {
+        self.min_dwell.resize(n, min_dwell);
+        let b = &mut self.ipm;
+        for v in [
+            &mut b.s,
+            &mut b.w,
+            &mut b.g,
+            &mut b.sigma,
+            &mut b.cond,
+            &mut b.ds,
+            &mut b.dw,
+        ] {
+            v.resize(n, 0.0);
+        }
+    }
+
+    /// Drops row 0 (its phase has passed); the other rows keep their slacks and duals.
+    pub fn pop_front(&mut self) {
+        if self.min_dwell.is_empty() {
+            return;
+        }
+        self.min_dwell.remove(0);
+        let b = &mut self.ipm;
+        for v in [
+            &mut b.s,
+            &mut b.w,
+            &mut b.g,
+            &mut b.sigma,
+            &mut b.cond,
+            &mut b.ds,
+            &mut b.dw,
+        ] {
+            v.remove(0);
+        }
+    }
+
+    /// Marks row `k` for re-initialization by [`Self::repair`].
+    pub fn invalidate(&mut self, k: usize) {
+        self.ipm.s[k] = 0.0;
+        self.ipm.w[k] = 0.0;
+    }
+
+    /// Evaluates and keeps every row whose slack and dual are positive and
+    /// finite; the others are initialized as in [`Self::init`]. Returns how
+    /// many rows were initialized.
+    pub fn repair(&mut self, times: &SwitchingTimes, mu: f64) -> Result<usize, StoError> {
+        self.evaluate(times)?;
+        let smin = mu.sqrt();
+        let b = &mut self.ipm;
+        let mut n = 0;
+        for k in 0..b.s.len() {
+            let ok = |x: f64| x > 0.0 && x.is_finite();
+            if !(ok(b.s[k]) && ok(b.w[k])) {
+                b.s[k] = b.g[k].max(smin);
+                b.w[k] = mu / b.s[k];
+                n += 1;
+            }
+        }
+        Ok(n)
+    }
+
     fn check(&self, times: &SwitchingTimes) -> Result<(), StoError> {
         if self.min_dwell.len() != times.num_events() + 1 {
             return Err(StoError::Length {
