@@ -99,6 +99,108 @@ impl DMat {
     }
 }
 
+impl DMat {
+    /// The `rows × cols` block at (`r0`, `c0`) (row-major, leading dimension `cols()`).
+    #[inline]
+    #[track_caller]
+    pub fn block(&self, r0: usize, c0: usize, rows: usize, cols: usize) -> Block<'_> {
+        assert!(
+            r0 + rows <= self.r && c0 + cols <= self.c,
+            "DMat block out of range"
+        );
+        Block {
+            data: &self.data[r0 * self.c + c0..],
+            rows,
+            cols,
+            ld: self.c,
+        }
+    }
+    /// The entries in use (row-major, `rows() × cols()`).
+    #[inline]
+    pub fn as_slice(&self) -> &[f64] {
+        &self.data[..self.r * self.c]
+    }
+    #[inline]
+    pub fn as_mut_slice(&mut self) -> &mut [f64] {
+        let n = self.r * self.c;
+        &mut self.data[..n]
+    }
+    /// Changes the shape (within capacity) without zeroing: for outputs that
+    /// are written whole before they are read.
+    #[track_caller]
+    pub fn reshape_uninit(&mut self, rows: usize, cols: usize) {
+        assert!(
+            rows * cols <= self.cap,
+            "DMat capacity {} < {}x{}",
+            self.cap,
+            rows,
+            cols
+        );
+        self.r = rows;
+        self.c = cols;
+    }
+}
+
+/// Row-major block of a matrix: entry (i, j) at `data[i·ld + j]`.
+#[derive(Clone, Copy)]
+pub struct Block<'a> {
+    pub data: &'a [f64],
+    pub rows: usize,
+    pub cols: usize,
+    pub ld: usize,
+}
+
+impl<'a> Block<'a> {
+    /// The same memory read column-major: the transpose (`cols × rows`).
+    fn t(self) -> faer::MatRef<'a, f64> {
+        let n = if self.rows == 0 {
+            0
+        } else {
+            (self.rows - 1) * self.ld + self.cols
+        };
+        faer::MatRef::from_column_major_slice_with_stride(
+            &self.data[..n],
+            self.cols,
+            self.rows,
+            self.ld.max(self.cols),
+        )
+    }
+}
+
+/// `C = C0 + α·A·B` (`C0` = 0 when `None`) on row-major blocks, by the SIMD
+/// kernels of the Riccati recursion (`Cᵀ = Bᵀ·Aᵀ` on the column-major view of
+/// the same memory). `C` is `a.rows × b.cols` at `c[i·ldc + j]`; with `upper`,
+/// only its entries on and above the diagonal are guaranteed.
+#[track_caller]
+#[allow(clippy::too_many_arguments)]
+pub fn mul_rows(
+    isa: crate::riccati::Isa,
+    c: &mut [f64],
+    ldc: usize,
+    c0: Option<Block<'_>>,
+    a: Block<'_>,
+    b: Block<'_>,
+    alpha: f64,
+    upper: bool,
+) {
+    use crate::riccati::kernels::{Init, gemm};
+    let (m, n) = (a.rows, b.cols);
+    assert_eq!(a.cols, b.rows, "mul_rows inner dims");
+    if m == 0 || n == 0 {
+        return;
+    }
+    let len = (m - 1) * ldc + n;
+    let cv = faer::MatMut::from_column_major_slice_with_stride_mut(&mut c[..len], n, m, ldc.max(n));
+    let init = match c0 {
+        Some(c0) => {
+            assert!(c0.rows == m && c0.cols == n, "mul_rows C0 dims");
+            Init::From(c0.t())
+        }
+        None => Init::Zero,
+    };
+    gemm(isa, cv, init, b.t(), a.t(), alpha, upper);
+}
+
 /// out = alpha·op(a)·op(b) + beta·out over the block sizes of `out`;
 /// `ta`/`tb` transpose. Panics on dimension mismatch.
 #[track_caller]
@@ -220,6 +322,46 @@ pub fn invert(a: &mut DMat, work: &mut DMat) -> Result<(), Singular> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn mul_rows_matches_naive_product_on_blocks() {
+        use crate::riccati::Isa;
+        let mut s = 7u64;
+        let mut fill = |m: &mut DMat| {
+            for x in m.as_mut_slice() {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                *x = ((s >> 33) as f64 / (1u64 << 31) as f64) - 0.5;
+            }
+        };
+        // Blocks inside larger matrices (offsets, leading dimensions > cols).
+        let (m, k) = (13, 9);
+        let (mut a, mut c0) = (DMat::zeros(m + 2, k + 3), DMat::zeros(m + 1, 20));
+        fill(&mut a);
+        fill(&mut c0);
+        for isa in Isa::available() {
+            for (n, with_c0, upper) in [(11, false, false), (11, true, false), (m, true, true)] {
+                let mut b = DMat::zeros(k + 1, n + 4);
+                fill(&mut b);
+                let (ab, bb) = (a.block(2, 1, m, k), b.block(1, 3, k, n));
+                let cb = with_c0.then(|| c0.block(1, 2, m, n));
+                let ldc = n + 2;
+                let mut c = vec![f64::NAN; m * ldc];
+                mul_rows(isa, &mut c, ldc, cb, ab, bb, -0.5, upper);
+                for i in 0..m {
+                    for j in (if upper { i } else { 0 })..n {
+                        let mut e = cb.map_or(0.0, |c| c.data[i * c.ld + j]);
+                        for p in 0..k {
+                            e -= 0.5 * ab.data[i * ab.ld + p] * bb.data[p * bb.ld + j];
+                        }
+                        let got = c[i * ldc + j];
+                        assert!((got - e).abs() < 1e-12, "{isa:?} ({i},{j}): {got} vs {e}");
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn inverse_roundtrip() {

@@ -22,7 +22,7 @@
 //! (robotoc-notes §3.6, plus the floor); the step is then the exact step of a problem with extra
 //! curvature on that event.
 
-mod kernels;
+pub(crate) mod kernels;
 use kernels::Init;
 pub use kernels::{Isa, SIMD_ENV};
 

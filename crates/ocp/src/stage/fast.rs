@@ -10,9 +10,10 @@
 
 use super::{StageData, StageEval, StageFailure, StageLayout, StageModel, StageSolution, axpy};
 use crate::contact::{ContactSequence, MAX_CONTACTS};
-use crate::dense::{DMat, Singular, invert};
+use crate::dense::{DMat, Singular, invert, mul_rows};
 use crate::grid::{GridInfo, StageKind};
 use crate::lq::LqGrid;
+use crate::riccati::Isa;
 use crate::robot::{ContactKinematics, EqLinearization, RobotModel};
 use crate::settings::HessianMode;
 
@@ -31,6 +32,8 @@ pub struct FastData {
     tv: Vec<f64>,
     qp: Vec<f64>,
     idx: Vec<usize>,
+    /// Column ranges of each inequality row.
+    segs: Vec<[(usize, usize); 2]>,
     kin: [ContactKinematics; MAX_CONTACTS],
     /// ny × ny accumulator of the condensed Hessian.
     hyy: DMat,
@@ -42,6 +45,8 @@ pub struct FastData {
     bot: Vec<f64>,
     sm: DMat,
     sw: DMat,
+    /// wyᵀ (ny × nw).
+    wyt: DMat,
     blk: DMat,
     blkw: DMat,
 }
@@ -59,6 +64,7 @@ impl FastData {
             tv: vec![0.0; nv],
             qp: vec![0.0; nq],
             idx: vec![0; nz_max],
+            segs: vec![[(0, 0); 2]; 6 * nu + 5 * (nf_max / 3)],
             kin: [ContactKinematics::default(); MAX_CONTACTS],
             hyy: DMat::with_capacity(ny, ny),
             chol: vec![0.0; nv * nv],
@@ -68,6 +74,7 @@ impl FastData {
             bot: vec![0.0; nf_max * (nv + nf_max)],
             sm: DMat::with_capacity(nf_max, nf_max),
             sw: DMat::with_capacity(nf_max, nf_max),
+            wyt: DMat::with_capacity(ny, nv + nf_max),
             blk: DMat::with_capacity(6, 6),
             blkw: DMat::with_capacity(6, 6),
         }
@@ -96,13 +103,16 @@ impl<D> FastScratch<D> {
     }
 }
 
-/// Column indices of the nonzeros of `row` into `idx`; returns their count.
-fn nonzeros(row: &[f64], idx: &mut [usize]) -> usize {
-    // Branch-free: the zero pattern is irregular, so the branch mispredicts.
+/// Column indices of the nonzeros of `row` within the column ranges `segs`
+/// (ascending) into `idx`; returns their count. Branch-free: the zero pattern
+/// is irregular, so a branch mispredicts.
+fn nonzeros_in(row: &[f64], segs: &[(usize, usize)], idx: &mut [usize]) -> usize {
     let mut n = 0;
-    for (j, &x) in row.iter().enumerate() {
-        idx[n] = j;
-        n += (x != 0.0) as usize;
+    for &(a, b) in segs {
+        for (j, &x) in row[a..b].iter().enumerate() {
+            idx[n] = a + j;
+            n += (x != 0.0) as usize;
+        }
     }
     n
 }
@@ -324,6 +334,65 @@ impl<R: RobotModel> StageModel<R> {
 }
 
 impl<R: RobotModel> StageModel<R> {
+    /// Columns [a, b) that [`Self::analytic_jacobian`] writes in cost row `k`:
+    /// the q block (configuration, frames, CoM) or one column.
+    fn cost_cols(&self, l: &StageLayout, kind: StageKind, k: usize) -> (usize, usize) {
+        let (nv, nu) = (self.nv, self.nu);
+        let (cv, cu, cw) = (nv, 2 * nv, l.ny);
+        let one = |c: usize| (c, c + 1);
+        if k < nv {
+            return (0, nv);
+        }
+        let mut k = k - nv;
+        if k < nv {
+            return one(cv + k);
+        }
+        k -= nv;
+        if kind != StageKind::Terminal {
+            if k < nv {
+                return one(cw + k);
+            }
+            k -= nv;
+            if kind != StageKind::Impact {
+                if k < nu {
+                    return one(cu + k);
+                }
+                k -= nu;
+            }
+            if k < l.nf {
+                return one(cw + nv + k);
+            }
+        }
+        (0, nv)
+    }
+
+    /// Column ranges that [`Self::analytic_jacobian`] writes in each
+    /// inequality row: a joint block for the limits, the q block and the
+    /// contact's three force columns for the cone (empty ranges pad).
+    fn ineq_cols(&self, l: &StageLayout, out: &mut [[(usize, usize); 2]]) {
+        let (nv, nu) = (self.nv, self.nu);
+        let mut r = 0;
+        let (qj, vj, cu) = (nv - nu, 2 * nv - nu, 2 * nv);
+        for (on, c0) in [(l.joint_pos, qj), (l.joint_vel, vj), (l.joint_torque, cu)] {
+            if on {
+                for row in &mut out[r..r + 2 * nu] {
+                    *row = [(c0, c0 + nu), (0, 0)];
+                }
+                r += 2 * nu;
+            }
+        }
+        if l.cone {
+            for k in 0..l.mask.count() {
+                let cf0 = l.ny + nv + 3 * k;
+                for row in &mut out[r..r + 5] {
+                    *row = [(0, nv), (cf0, cf0 + 3)];
+                }
+                r += 5;
+            }
+        }
+        debug_assert_eq!(r, l.n_ineq);
+    }
+
     /// Residual stack at the iterate and its analytical Jacobian in z (the
     /// same rows and columns as [`StageModel::fd_jacobian`]), plus `tq`.
     pub fn analytic_jacobian(
@@ -642,7 +711,7 @@ impl<R: RobotModel> StageModel<R> {
             let rk = dd.r[rc + k];
             ev.cost += 0.5 * wk * rk * rk;
             let row = dd.jac.row(rc + k);
-            let n = nonzeros(row, &mut dd.fast.idx);
+            let n = nonzeros_in(row, &[self.cost_cols(&l, g.kind, k)], &mut dd.fast.idx);
             let idx = &dd.fast.idx[..n];
             outer_idx(&mut dd.h, row, wk, idx);
             axpy_idx(&mut dd.g[..nz], wk * rk, row, idx);
@@ -747,6 +816,7 @@ impl<R: RobotModel> StageModel<R> {
         }
         // Inequalities: condensed barrier terms.
         let ri = l.row_ineq();
+        self.ineq_cols(&l, &mut dd.fast.segs);
         dd.v1[..nz].fill(0.0);
         for k in 0..l.n_ineq {
             let (sl, du) = (s.slack[k], s.dual[k]);
@@ -759,7 +829,7 @@ impl<R: RobotModel> StageModel<R> {
             ev.violation += res.abs();
             // Lagrangian part into g; the barrier condensation into v1 (added after g_kkt).
             let row = dd.jac.row(ri + k);
-            let n = nonzeros(row, &mut dd.fast.idx);
+            let n = nonzeros_in(row, &dd.fast.segs[k], &mut dd.fast.idx);
             let idx = &dd.fast.idx[..n];
             axpy_idx(&mut dd.g[..nz], du, row, idx);
             outer_idx(&mut dd.h, row, du / sl, idx);
@@ -773,32 +843,13 @@ impl<R: RobotModel> StageModel<R> {
 
         // Condense w: wy = −E_w⁻¹ E_y, w0 = −E_w⁻¹ E.
         lq.clear();
-        dd.wy.reshape(nw, ny);
+        let isa = Isa::detect();
         if nw > 0 {
             kkt_inverse(&dd.jac, ny, nv, nw - nv, &mut dd.fast, &mut dd.ewinv).map_err(|_| fail)?;
-            for k in 0..nw {
-                // E_y row k: dense in (q, v), sparse in u.
-                let src = &dd.jac.row(k)[..ny];
-                let mut n = 0;
-                for (j, &x) in src[nx..].iter().enumerate() {
-                    if x != 0.0 {
-                        dd.fast.idx[n] = nx + j;
-                        n += 1;
-                    }
-                }
-                for i in 0..nw {
-                    let e = dd.ewinv.at(i, k);
-                    if e != 0.0 {
-                        let dst = dd.wy.row_mut(i);
-                        for (d, x) in dst[..nx].iter_mut().zip(&src[..nx]) {
-                            *d -= e * x;
-                        }
-                        for &j in &dd.fast.idx[..n] {
-                            dst[j] -= e * src[j];
-                        }
-                    }
-                }
-            }
+            dd.wy.reshape_uninit(nw, ny);
+            let ey = dd.jac.block(0, 0, nw, ny);
+            let ew = dd.ewinv.block(0, 0, nw, nw);
+            mul_rows(isa, dd.wy.as_mut_slice(), ny, None, ew, ey, -1.0, false);
             for i in 0..nw {
                 let er = dd.ewinv.row(i);
                 let mut a = 0.0;
@@ -807,43 +858,46 @@ impl<R: RobotModel> StageModel<R> {
                 }
                 dd.w0[i] = -a;
             }
+        } else {
+            dd.wy.reshape(0, ny);
         }
         // m1 = H·T (nz × ny), T = [I; wy]; v2 = g + H·[0; w0].
-        dd.m1.reshape(nz, ny);
+        dd.m1.reshape_uninit(nz, ny);
+        if nw > 0 {
+            let (hy, hw) = (dd.h.block(0, 0, nz, ny), dd.h.block(0, ny, nz, nw));
+            let wy = dd.wy.block(0, 0, nw, ny);
+            mul_rows(isa, dd.m1.as_mut_slice(), ny, Some(hy), hw, wy, 1.0, false);
+        } else {
+            for i in 0..nz {
+                dd.m1.row_mut(i).copy_from_slice(&dd.h.row(i)[..ny]);
+            }
+        }
         for i in 0..nz {
+            let hw = &dd.h.row(i)[ny..nz];
             let mut b = dd.g[i];
             for k in 0..nw {
-                let hk = dd.h.at(i, ny + k);
-                if hk != 0.0 {
-                    b += hk * dd.w0[k];
-                    let (src, dst) = (dd.wy.row(k), dd.m1.row_mut(i));
-                    for j in 0..ny {
-                        dst[j] += hk * src[j];
-                    }
-                }
+                b += hw[k] * dd.w0[k];
             }
             dd.v2[i] = b;
-            let (hr, dst) = (&dd.h.row(i)[..ny], dd.m1.row_mut(i));
-            for j in 0..ny {
-                dst[j] += hr[j];
-            }
         }
-        // Hyy = m1_y + wyᵀ m1_w (upper triangle accumulated, then mirrored).
+        // Hyy = m1_y + wyᵀ m1_w (upper triangle, then mirrored).
         let hyy = &mut dd.fast.hyy;
-        hyy.reshape(ny, ny);
-        for i in 0..ny {
-            hyy.row_mut(i)[i..].copy_from_slice(&dd.m1.row(i)[i..ny]);
-        }
-        for k in 0..nw {
-            let (wr, mr) = (dd.wy.row(k), dd.m1.row(ny + k));
-            for i in 0..ny {
-                let c = wr[i];
-                if c != 0.0 {
-                    let dst = &mut hyy.row_mut(i)[i..];
-                    for (d, m) in dst.iter_mut().zip(&mr[i..ny]) {
-                        *d += c * m;
-                    }
+        hyy.reshape_uninit(ny, ny);
+        if nw > 0 {
+            let wyt = &mut dd.fast.wyt;
+            wyt.reshape_uninit(ny, nw);
+            for k in 0..nw {
+                let wr = dd.wy.row(k);
+                for i in 0..ny {
+                    *wyt.at_mut(i, k) = wr[i];
                 }
+            }
+            let (my, mw) = (dd.m1.block(0, 0, ny, ny), dd.m1.block(ny, 0, nw, ny));
+            let wt = wyt.block(0, 0, ny, nw);
+            mul_rows(isa, hyy.as_mut_slice(), ny, Some(my), wt, mw, 1.0, true);
+        } else {
+            for i in 0..ny {
+                hyy.row_mut(i).copy_from_slice(&dd.m1.row(i)[..ny]);
             }
         }
         for i in 0..ny {
