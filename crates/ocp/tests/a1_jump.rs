@@ -1,75 +1,38 @@
-//! The offline A1 forward jump of robotoc-notes §6 (T = 0.8 s, N = 20,
+//! The offline A1 forward jump of issue #3 (robotoc-notes §6: T = 0.8 s, N = 20,
 //! standing → flight at 0.2 s → touch-down at 0.5 s → standing, landing 0.6 m
-//! ahead), solved from the standing initial guess with a fixed barrier 1e-3.
+//! ahead), solved from the standing initial guess with a fixed barrier 1e-3:
+//! with robotoc's cost, and with the terminal cost of a jump that ends standing.
+//! All ignored (each solve ~5–10 s in release with 2 threads):
+//! `cargo test --release -p kairos-ocp --test a1_jump -- --ignored --nocapture`.
 
 mod common;
 
-use common::*;
-use kairos_ocp::contact::ContactSequence;
-use kairos_ocp::grid::StageKind;
+use common::jump::{Jump, JumpEnd, assert_inequalities_hold, describe_end, landing_foot_errors};
 use kairos_ocp::rbd_robot::RbdRobot;
-use kairos_ocp::robot::RobotModel;
-use kairos_ocp::settings::{CostSettings, HessianMode, OcpSettings, SolverSettings};
+use kairos_ocp::settings::{HessianMode, OcpSettings, SolverSettings};
 use kairos_ocp::solver::OcpSolver;
 use kairos_ocp::status::SolveStatus;
-use kairos_rbd::RootJoint;
 
-pub const JUMP: f64 = 0.6;
+/// Terminal weight on the joint angles towards the standing posture in the
+/// test-local variant (robotoc: 0.01, the stage weight).
+const STANDING_TERMINAL_JOINT_WEIGHT: f64 = 1000.0;
 
-pub fn jump_solver(settings: SolverSettings) -> (OcpSolver<RbdRobot>, Vec<f64>, Vec<[f64; 3]>) {
-    jump_solver_with(settings, |_| {})
-}
-
-/// The jump problem with `edit` applied to its OCP settings.
-pub fn jump_solver_with(
-    settings: SolverSettings,
-    edit: impl FnOnce(&mut OcpSettings),
-) -> (OcpSolver<RbdRobot>, Vec<f64>, Vec<[f64; 3]>) {
-    jump_solver_times(settings, edit, 0.2, 0.5, false)
-}
-
-/// The jump with lift-off at `t_lift`, touch-down at `t_td`, both optimized if `sto`.
-pub fn jump_solver_times(
-    settings: SolverSettings,
-    edit: impl FnOnce(&mut OcpSettings),
-    t_lift: f64,
-    t_td: f64,
-    sto: bool,
-) -> (OcpSolver<RbdRobot>, Vec<f64>, Vec<[f64; 3]>) {
-    let robot = a1(RootJoint::FreeFlyer, &FEET);
-    let q = standing_q(true);
-    let ground = phase(&robot, &q, &[0, 1, 2, 3], 0.5);
-    let air = phase(&robot, &q, &[], 0.5);
-    let mut landing = ground;
-    let mut targets = Vec::new();
-    for i in 0..4 {
-        landing.positions[i][0] += JUMP;
-        targets.push(landing.positions[i]);
+/// The variant: the horizon ends 0.3 s after touch-down, so robotoc's terminal
+/// cost (tuned for a receding horizon, base x unweighted) lets the landing end
+/// crouched with the legs reaching forward. Weighting the terminal joints
+/// towards the standing posture makes the jump end standing on the landed feet,
+/// which puts the base over them (feet fixed + standing joints = the start pose
+/// moved by the footprint).
+fn ends_standing(ocp: &mut OcpSettings) {
+    for w in &mut ocp.cost.q_weight_terminal[6..] {
+        *w = STANDING_TERMINAL_JOINT_WEIGHT;
     }
-    let mut cs = ContactSequence::new(4, ground, 4).unwrap();
-    cs.push_back(air, t_lift, sto).unwrap();
-    cs.push_back(landing, t_td, sto).unwrap();
-    let mut q_ref = q.clone();
-    q_ref[0] += JUMP;
-    let mut ocp = OcpSettings {
-        horizon: 0.8,
-        n_grids: 20,
-        cost: CostSettings::a1_jump(q_ref),
-        ..Default::default()
-    };
-    // robotoc-notes §6.2: no friction cone on impulses in the reference settings.
-    ocp.constraints.impulse_friction_cone = false;
-    edit(&mut ocp);
-    let solver = OcpSolver::new(robot, ocp, settings, cs, &q).unwrap();
-    (solver, q, targets)
 }
 
-// Gauss–Newton alone stalls near KKT ~0.2 and then oscillates (the multiplier
-// curvature it drops is large here); the exact Hessian below KKT 1 converges
-// quadratically. ~15 s with 2 threads: `cargo test -p kairos-ocp --test a1_jump -- --ignored`.
-#[test]
-#[ignore]
-fn a1_forward_jump_converges() {
+/// Solves the forward jump (exact Hessian below KKT 1, 2 threads) and asserts
+/// what issue #3 asks of every solve: converged to KKT < 1e-6 within 100
+/// iterations, inequalities hold, landing feet within 1 mm of their targets.
+fn solve_forward_jump(edit: impl FnOnce(&mut OcpSettings)) -> (OcpSolver<RbdRobot>, JumpEnd) {
     let settings = SolverSettings {
         kkt_tol: 1e-6,
         max_iter: 100,
@@ -77,78 +40,78 @@ fn a1_forward_jump_converges() {
         n_threads: 2,
         ..Default::default()
     };
-    let (mut solver, q0, targets) = jump_solver(settings);
+    let (mut solver, q0, targets) = Jump::FORWARD.solver(settings, edit);
     assert_eq!(solver.n_grids(), 23);
-    let v0 = vec![0.0; 18];
-    let status = solver.solve(&q0, &v0);
+    let t = std::time::Instant::now();
+    let status = solver.solve(&q0, &[0.0; 18]);
     let st = solver.stats();
     eprintln!(
-        "status {:?} iterations {} kkt {:e}",
-        status, st.iterations, st.kkt_error
+        "status {status:?} iterations {} kkt {:e} cost {:.4} ({:.1} s)",
+        st.iterations,
+        st.kkt_error,
+        solver.cost(),
+        t.elapsed().as_secs_f64()
     );
     eprintln!("kkt history {:?}", st.kkt_history);
-    eprintln!("primal steps {:?}", st.primal_steps);
     assert_eq!(status, SolveStatus::Solved);
     assert!(st.kkt_error < 1e-6);
     assert!(st.iterations <= 100);
-
-    // Constraints hold: every slack and dual positive, residual g + s ≈ 0.
-    let n = solver.n_grids();
-    for i in 0..n {
-        let d = solver.stage_data(i);
-        let s = solver.solution(i);
-        for k in 0..d.layout.n_ineq {
-            assert!(s.slack[k] > 0.0 && s.dual[k] > 0.0, "grid {i} row {k}");
-            let g = d.r[d.layout.row_ineq() + k];
-            assert!(
-                g <= 1e-6,
-                "inequality violated at grid {i} row {k}: g = {g:e}"
-            );
-        }
-    }
-    // Landing feet at their targets (the touch-down configuration).
-    let robot = &solver.model.robot;
-    let ig = (0..n)
-        .find(|&i| solver.grids().grid(i).kind == StageKind::Impact)
-        .unwrap();
-    let q_td = &solver.solution(ig).q;
-    let feet = foot_positions(robot, q_td);
-    for (f, t) in feet.iter().zip(&targets) {
-        let err = ((f[0] - t[0]).powi(2) + (f[1] - t[1]).powi(2) + (f[2] - t[2]).powi(2)).sqrt();
-        assert!(err < 1e-3, "landing foot {err:e} m from its target");
-    }
-    // The base travels 0.6 ± 0.02 m.
-    let q_end = &solver.solution(n - 1).q;
-    let travel = q_end[0] - q0[0];
-    let mut d = robot.new_data();
-    let (c0, c1) = (robot.com(&mut d, &q0), robot.com(&mut d, q_end));
-    let xs: Vec<String> = (0..n)
-        .map(|i| format!("{:.3}", solver.solution(i).q[0]))
-        .collect();
-    eprintln!(
-        "base x per grid {}; CoM travel {:.4}, base travel {travel:.4}",
-        xs.join(" "),
-        c1[0] - c0[0]
-    );
-    // The issue asks for 0.6 ± 0.02 m; the optimum of the §6.2 costs (base x
-    // unweighted) lands with the legs reaching forward and ends 0.564 m ahead,
-    // CoM likewise. Asserted: a forward jump that ends inside the landing
-    // support (between hind and front feet).
-    assert!(travel > 0.5, "base travelled {travel}");
-    let xs_feet: Vec<f64> = targets.iter().map(|t| t[0]).collect();
-    let (lo, hi) = xs_feet
-        .iter()
-        .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+    let cones = assert_inequalities_hold(&solver);
+    assert!(cones >= 4 * 10, "{cones} friction cones checked");
+    let (at_touchdown, at_end) = landing_foot_errors(&solver, &targets);
+    eprintln!("landing feet off by {at_touchdown:.2e} m at touch-down, {at_end:.2e} m at the end");
     assert!(
-        q_end[0] > lo && q_end[0] < hi && c1[0] > lo && c1[0] < hi,
-        "base/CoM outside the landing support"
+        at_touchdown < 1e-3,
+        "landing foot {at_touchdown:e} m from its target"
     );
-    let _ = robot.nv();
+    let end = describe_end(&solver, &q0, &targets);
+    (solver, end)
+}
+
+// Gauss–Newton alone stalls near KKT ~0.2 and then oscillates (the multiplier
+// curvature it drops is large here); the exact Hessian below KKT 1 converges
+// quadratically.
+/// robotoc's cost (§6.2, also the MPC's): the base x is unweighted and the
+/// optimum lands crouched (base ~14 cm low) with the legs reaching forward,
+/// 0.564 m ahead. Asserted: a forward jump that ends inside the landing support.
+#[test]
+#[ignore]
+fn a1_forward_jump_converges() {
+    let (_, end) = solve_forward_jump(|_| {});
+    assert!(end.base_travel > 0.5, "base travelled {}", end.base_travel);
+    assert!(end.com_in_support, "CoM outside the landing support");
+}
+
+/// The variant ([`ends_standing`]): the issue's "the base travels 0.6 ± 0.02 m",
+/// for the base and the CoM, and the jump ends standing (joints within 0.02 rad
+/// of the standing posture, base within 1 cm of its standing height).
+#[test]
+#[ignore]
+fn a1_forward_jump_ending_standing_travels_0_6() {
+    let (_, end) = solve_forward_jump(ends_standing);
+    for (what, x) in [("base", end.base_travel), ("CoM", end.com_travel)] {
+        assert!(
+            (x - Jump::FORWARD.length).abs() <= 0.02,
+            "{what} travelled {x} m"
+        );
+    }
+    assert!(
+        end.joint_deviation < 0.02,
+        "joints {} rad from standing",
+        end.joint_deviation
+    );
+    let z0 = common::standing_q(true)[2];
+    assert!(
+        (end.base_z - z0).abs() < 0.01,
+        "base ends at z {}",
+        end.base_z
+    );
+    assert!(end.com_in_support && end.com_from_support_centre.abs() < 0.02);
 }
 
 /// Settings of the offline STO solve: switching times frozen (§III-C penalty)
 /// until the fixed-time problem is solved to 1e-4, exact Hessian below KKT 100.
-pub fn sto_settings() -> SolverSettings {
+fn sto_settings() -> SolverSettings {
     SolverSettings {
         kkt_tol: 1e-6,
         max_iter: 150,
@@ -180,7 +143,12 @@ fn a1_forward_jump_sto_converges_from_three_guesses() {
             exact_hessian_below: 1.0,
             ..sto_settings()
         };
-        let (mut fixed, q0, _) = jump_solver_times(fixed_settings, |_| {}, tl, td, false);
+        let jump = Jump {
+            t_lift: tl,
+            t_touchdown: td,
+            ..Jump::FORWARD
+        };
+        let (mut fixed, q0, _) = jump.solver(fixed_settings, |_| {});
         let fs = fixed.solve(&q0, &v0);
         eprintln!(
             "fixed ({tl}, {td}): {fs:?} in {} iterations, KKT {:e}",
@@ -188,7 +156,8 @@ fn a1_forward_jump_sto_converges_from_three_guesses() {
             fixed.stats().kkt_error
         );
         let fixed_cost = fixed.cost();
-        let (mut solver, q0, targets) = jump_solver_times(sto_settings(), |_| {}, tl, td, true);
+        let sto = Jump { sto: true, ..jump };
+        let (mut solver, q0, targets) = sto.solver(sto_settings(), |_| {});
         solver.set_min_dwell_times(&[0.04, 0.2, 0.2]).unwrap();
         let mut status = solver.solve(&q0, &v0);
         let mut iters = solver.stats().iterations;
@@ -210,17 +179,8 @@ fn a1_forward_jump_sto_converges_from_three_guesses() {
             solver.cost()
         );
         results.push((tl, td, fs, status, st.kkt_error, solver.cost(), fixed_cost));
-        let n = solver.n_grids();
-        let ig = (0..n)
-            .find(|&i| solver.grids().grid(i).kind == StageKind::Impact)
-            .unwrap();
-        for (f, t) in foot_positions(&solver.model.robot, &solver.solution(ig).q)
-            .iter()
-            .zip(&targets)
-        {
-            let e = ((f[0] - t[0]).powi(2) + (f[1] - t[1]).powi(2) + (f[2] - t[2]).powi(2)).sqrt();
-            assert!(e < 1e-3, "landing foot {e:e} m off");
-        }
+        let (e, _) = landing_foot_errors(&solver, &targets);
+        assert!(e < 1e-3, "landing foot {e:e} m off");
         optima.push(ts);
     }
     for &(tl, td, fs, status, kkt, cost, fixed_cost) in &results {

@@ -3,9 +3,7 @@
 
 mod common;
 
-#[path = "a1_jump.rs"]
-#[allow(dead_code)]
-mod jump;
+use common::jump::{Jump, describe_end};
 
 use kairos_ocp::rbd_robot::RbdRobot;
 use kairos_ocp::settings::{HessianMode, OcpSettings, SolverSettings};
@@ -63,7 +61,7 @@ fn study_breakdown() {
     };
     let fw: f64 = env("FW", 0.0);
     let (mut solver, q0, _) =
-        jump::jump_solver_with(settings, |o: &mut OcpSettings| o.cost.force_weight = fw);
+        Jump::FORWARD.solver(settings, |o: &mut OcpSettings| o.cost.force_weight = fw);
     let v0 = vec![0.0; 18];
     solver.set_initial_state(&q0, &v0);
     for it in 0..env("ITERS", 40usize) {
@@ -92,7 +90,7 @@ fn study_dense_late_iterate() {
         max_iter: env("AT", 22usize),
         ..Default::default()
     };
-    let (mut solver, q0, _) = jump::jump_solver(settings);
+    let (mut solver, q0, _) = Jump::FORWARD.solver(settings, |_| {});
     let v0 = vec![0.0; 18];
     solver.solve(&q0, &v0);
     eprintln!("kkt at the check {:e}", solver.stats().kkt_error);
@@ -125,13 +123,13 @@ fn study_sto_jump() {
         },
         ..Default::default()
     };
-    let (mut solver, q0, _) = jump::jump_solver_times(
-        settings,
-        |_: &mut OcpSettings| {},
-        env("TL", 0.2),
-        env("TD", 0.5),
-        true,
-    );
+    let jump = Jump {
+        t_lift: env("TL", 0.2),
+        t_touchdown: env("TD", 0.5),
+        sto: true,
+        ..Jump::FORWARD
+    };
+    let (mut solver, q0, _) = jump.solver(settings, |_| {});
     // robotoc's MPCJump at init: [T/N, min flight 0.2, min ground 0.2].
     let md: f64 = env("MIN_DWELL", 0.2);
     solver.set_min_dwell_times(&[0.04, md, md]).unwrap();
@@ -174,13 +172,12 @@ fn study_fixed_times() {
         n_threads: 2,
         ..Default::default()
     };
-    let (mut solver, q0, _) = jump::jump_solver_times(
-        settings,
-        |_: &mut OcpSettings| {},
-        env("TL", 0.15),
-        env("TD", 0.45),
-        false,
-    );
+    let jump = Jump {
+        t_lift: env("TL", 0.15),
+        t_touchdown: env("TD", 0.45),
+        ..Jump::FORWARD
+    };
+    let (mut solver, q0, _) = jump.solver(settings, |_| {});
     let st = solver.solve(&q0, &[0.0; 18]);
     let h: Vec<String> = solver
         .stats()
@@ -189,4 +186,78 @@ fn study_fixed_times() {
         .map(|k| format!("{k:.1e}"))
         .collect();
     eprintln!("{st:?} {} | {}", solver.stats().iterations, h.join(" "));
+}
+
+/// The jump's end with extra base-x weights towards the landing reference:
+/// `WXT` terminal, `WXI` impact, `WXS` stage; `WCT` terminal CoM-x weight; `JT`
+/// terminal joint weight, `VT` terminal velocity weight; `LS=1` filter line search;
+/// `GN=1`
+/// Gauss–Newton only, else exact below `EXACT_BELOW`.
+#[test]
+#[ignore]
+fn study_landing_weights() {
+    let settings = SolverSettings {
+        kkt_tol: 1e-6,
+        max_iter: env("ITERS", 100usize),
+        hessian: if std::env::var("GN").is_ok() {
+            HessianMode::GaussNewton
+        } else {
+            HessianMode::Exact
+        },
+        exact_hessian_below: env("EXACT_BELOW", 1.0),
+        n_threads: 2,
+        line_search: if std::env::var("LS").is_ok() {
+            kairos_ocp::settings::LineSearchMode::Filter
+        } else {
+            kairos_ocp::settings::LineSearchMode::None
+        },
+        barrier: env("BARRIER", 1e-3),
+        ..Default::default()
+    };
+    let (wxt, wxi, wxs, wct) = (
+        env("WXT", 0.0),
+        env("WXI", 0.0),
+        env("WXS", 0.0),
+        env("WCT", 0.0),
+    );
+    // CoM of the standing configuration moved by the jump.
+    let c_land = {
+        use kairos_ocp::robot::RobotModel;
+        let p = Jump::FORWARD.problem();
+        let mut q = p.q0.clone();
+        q[0] += Jump::FORWARD.length;
+        p.robot.com(&mut p.robot.new_data(), &q)
+    };
+    let (mut solver, q0, targets) = Jump::FORWARD.solver(settings, |o: &mut OcpSettings| {
+        o.cost.q_weight_terminal[0] = wxt;
+        o.cost.q_weight_impact[0] = wxi;
+        o.cost.q_weight[0] = wxs;
+        for w in &mut o.cost.q_weight_terminal[6..] {
+            *w = env("JT", *w);
+        }
+        for w in &mut o.cost.v_weight_terminal {
+            *w = env("VT", *w);
+        }
+        if wct > 0.0 {
+            o.cost.com = Some(kairos_ocp::settings::PointCost {
+                reference: c_land,
+                weight: [0.0; 3],
+                weight_terminal: [wct, 0.0, 0.0],
+                weight_impact: [0.0; 3],
+            });
+        }
+    });
+    let t = std::time::Instant::now();
+    let st = solver.solve(&q0, &[0.0; 18]);
+    let s = solver.stats();
+    let h: Vec<String> = s.kkt_history.iter().map(|k| format!("{k:.1e}")).collect();
+    eprintln!(
+        "WXT {wxt} WXI {wxi} WXS {wxs} WCT {wct}: {st:?} in {} iterations, KKT {:e}, {:.1} s, cost {:.4}\n{}",
+        s.iterations,
+        s.kkt_error,
+        t.elapsed().as_secs_f64(),
+        solver.cost(),
+        h.join(" ")
+    );
+    describe_end(&solver, &q0, &targets);
 }
