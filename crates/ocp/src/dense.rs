@@ -93,7 +93,7 @@ impl DMat {
         }
     }
     pub fn copy_from(&mut self, o: &DMat) {
-        self.reshape(o.r, o.c);
+        self.reshape_uninit(o.r, o.c);
         let n = o.r * o.c;
         self.data[..n].copy_from_slice(&o.data[..n]);
     }

@@ -288,6 +288,43 @@ impl LqGrid {
         zc(self.sc.phit.as_mut());
         zc(self.sc.res.as_mut());
     }
+
+    /// [`Self::clear`] of only the terms a stage evaluation does not overwrite
+    /// whole: the u blocks when the grid has no inputs, the dynamics without a
+    /// successor, the STO terms when they are off, and the switching rows.
+    pub fn clear_unwritten(&mut self, inputs: bool, dynamics: bool, sto: bool) {
+        fn z(m: MatMut<'_, f64>) {
+            let mut m = m;
+            m.fill(0.0);
+        }
+        fn zc(c: ColMut<'_, f64>) {
+            let mut c = c;
+            c.fill(0.0);
+        }
+        if !inputs {
+            z(self.qxu.as_mut());
+            z(self.quu.as_mut());
+            zc(self.lu.as_mut());
+            z(self.b.as_mut());
+            zc(self.sto.hu.as_mut());
+        }
+        if !dynamics {
+            z(self.a.as_mut());
+            z(self.b.as_mut());
+            zc(self.defect.as_mut());
+        }
+        if !sto {
+            self.sto.h = 0.0;
+            self.sto.qtt = 0.0;
+            zc(self.sto.hx.as_mut());
+            zc(self.sto.hu.as_mut());
+            zc(self.sto.ft.as_mut());
+        }
+        z(self.sc.phix.as_mut());
+        z(self.sc.phiu.as_mut());
+        zc(self.sc.phit.as_mut());
+        zc(self.sc.res.as_mut());
+    }
 }
 
 /// Terms in the duration `D_k` of one phase (e.g. the condensed minimum-dwell-time barrier,

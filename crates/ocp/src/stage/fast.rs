@@ -32,8 +32,6 @@ pub struct FastData {
     tv: Vec<f64>,
     qp: Vec<f64>,
     idx: Vec<usize>,
-    /// Column ranges of each inequality row.
-    segs: Vec<[(usize, usize); 2]>,
     kin: [ContactKinematics; MAX_CONTACTS],
     /// ny × ny accumulator of the condensed Hessian.
     hyy: DMat,
@@ -64,7 +62,6 @@ impl FastData {
             tv: vec![0.0; nv],
             qp: vec![0.0; nq],
             idx: vec![0; nz_max],
-            segs: vec![[(0, 0); 2]; 6 * nu + 5 * (nf_max / 3)],
             kin: [ContactKinematics::default(); MAX_CONTACTS],
             hyy: DMat::with_capacity(ny, ny),
             chol: vec![0.0; nv * nv],
@@ -435,6 +432,7 @@ impl<R: RobotModel> StageModel<R> {
         if dd.jac_pattern != Some(key) || dd.jac.rows() != m || dd.jac.cols() != nz {
             dd.jac.reshape(m, nz);
             dd.jac_pattern = Some(key);
+            self.ineq_cols(&l, &mut dd.ineq_cols);
         }
         let jac = &mut dd.jac;
         let fd = &mut dd.fast;
@@ -753,7 +751,8 @@ impl<R: RobotModel> StageModel<R> {
                 }
             }
             // afull: q rows = tq·jac_dyn_q (only the q and v columns are nonzero), v rows copied.
-            dd.afull.reshape(nx, nz);
+            dd.afull.reshape_uninit(nx, nz);
+            dd.afull.as_mut_slice()[..nv * nz].fill(0.0);
             for i in 0..nv {
                 let mut b = 0.0;
                 for k in 0..nv {
@@ -770,10 +769,7 @@ impl<R: RobotModel> StageModel<R> {
                 dd.defect[i] = b;
                 dd.defect[nv + i] = dd.r[rd + nv + i];
                 let (src, dst) = (rd + nv + i, nv + i);
-                for j in 0..nz {
-                    let x = dd.jac.at(src, j);
-                    *dd.afull.at_mut(dst, j) = x;
-                }
+                dd.afull.row_mut(dst).copy_from_slice(dd.jac.row(src));
             }
             for k in 0..nx {
                 ev.kkt_sq += dd.r[rd + k] * dd.r[rd + k];
@@ -816,7 +812,6 @@ impl<R: RobotModel> StageModel<R> {
         }
         // Inequalities: condensed barrier terms.
         let ri = l.row_ineq();
-        self.ineq_cols(&l, &mut dd.fast.segs);
         dd.v1[..nz].fill(0.0);
         for k in 0..l.n_ineq {
             let (sl, du) = (s.slack[k], s.dual[k]);
@@ -829,7 +824,7 @@ impl<R: RobotModel> StageModel<R> {
             ev.violation += res.abs();
             // Lagrangian part into g; the barrier condensation into v1 (added after g_kkt).
             let row = dd.jac.row(ri + k);
-            let n = nonzeros_in(row, &dd.fast.segs[k], &mut dd.fast.idx);
+            let n = nonzeros_in(row, &dd.ineq_cols[k], &mut dd.fast.idx);
             let idx = &dd.fast.idx[..n];
             axpy_idx(&mut dd.g[..nz], du, row, idx);
             outer_idx(&mut dd.h, row, du / sl, idx);
@@ -842,7 +837,8 @@ impl<R: RobotModel> StageModel<R> {
         ev.kkt_sq += dd.g_kkt[..nz].iter().map(|x| x * x).sum::<f64>();
 
         // Condense w: wy = −E_w⁻¹ E_y, w0 = −E_w⁻¹ E.
-        lq.clear();
+        // Everything else in `lq` is written whole below.
+        lq.clear_unwritten(l.nu > 0, l.has_dyn, dd.has_sto);
         let isa = Isa::detect();
         if nw > 0 {
             kkt_inverse(&dd.jac, ny, nv, nw - nv, &mut dd.fast, &mut dd.ewinv).map_err(|_| fail)?;

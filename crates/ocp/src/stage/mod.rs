@@ -260,6 +260,9 @@ pub struct StageData<D> {
     /// Layout and kind whose sparsity pattern the fast path last wrote into
     /// `jac` (`None` after any other writer): entries outside it are zero.
     pub(crate) jac_pattern: Option<(StageLayout, StageKind)>,
+    /// With `jac_pattern`: the column ranges of each inequality row of `jac`
+    /// (zero elsewhere), so that products with those rows skip the zeros.
+    pub(crate) ineq_cols: Vec<[(usize, usize); 2]>,
     /// ∂c_q/∂q' (for the transformation) and its negative inverse.
     pub tq: DMat,
     /// Inverse of ∂c_q/∂q of the previous grid's equation (Fn of grid i−1), for the multiplier.
@@ -397,6 +400,7 @@ impl<R: RobotModel> StageModel<R> {
             r: vec![0.0; m],
             jac: DMat::with_capacity(m, nz),
             jac_pattern: None,
+            ineq_cols: vec![[(0, 0); 2]; self.ng_max],
             tq: DMat::with_capacity(nv, nv),
             fn_prev: DMat::with_capacity(nv, nv),
             fn_prev_inv: DMat::with_capacity(nv, nv),
@@ -1371,8 +1375,18 @@ impl<R: RobotModel> StageModel<R> {
         let (mut ap, mut ad) = (1.0f64, 1.0f64);
         for k in 0..l.n_ineq {
             let mut jd = 0.0;
-            for j in 0..nz {
-                jd += dd.jac.at(ri + k, j) * dir.dz[j];
+            let row = dd.jac.row(ri + k);
+            if dd.jac_pattern.is_some() {
+                // Same sum without the structural zeros.
+                for &(a, b) in &dd.ineq_cols[k] {
+                    for j in a..b {
+                        jd += row[j] * dir.dz[j];
+                    }
+                }
+            } else {
+                for j in 0..nz {
+                    jd += row[j] * dir.dz[j];
+                }
             }
             let ds = -dd.ineq_res[k] - jd;
             let dz = -(dd.cmpl[k] + s.dual[k] * ds) / s.slack[k];
