@@ -72,6 +72,33 @@ impl Default for FailsafeSettings {
     }
 }
 
+/// Lockstep only (a1-sim lockstep): how the answer to a state is formed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LockstepSettings {
+    /// Answer each state with the command computed from the previous one (one-sample delay,
+    /// as the paper's and the in-process closed loop's simulation; real time has it anyway
+    /// because the update takes time). Off: the command of the state itself.
+    pub feedback_delay: bool,
+}
+
+impl Default for LockstepSettings {
+    fn default() -> Self {
+        Self {
+            feedback_delay: true,
+        }
+    }
+}
+
+/// Diagnosis only, never for the robot.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DiagSettings {
+    /// Lockstep: receive a1-sim's ground truth (`--truth-udp`, `TruthSample`) on this address
+    /// and control from it instead of the estimate (the state of the same tick).
+    pub truth_udp: Option<std::net::SocketAddr>,
+}
+
 /// The whole daemon configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -85,6 +112,10 @@ pub struct DaemonConfig {
     pub controller: ControllerKind,
     /// MPC settings file (kairos-mpc `MpcSettings` as TOML); `None` = its defaults.
     pub mpc_config: Option<PathBuf>,
+    /// Joint gains of the MPC's policy (overrides `mpc_config`): `none` = pure feed-forward
+    /// torque as the in-process closed loop; the Riccati gains on the one-sample-old q_des
+    /// made the stack's jump fall (docs/bench/daemon.md).
+    pub mpc_gains: kairos_mpc::policy::GainSource,
     /// Publish `mpc_status` every this many cycles (1 = every cycle).
     pub status_every: u32,
     /// Lockstep / idle: how long one wait for a state lasts before requests are polled (ms).
@@ -96,6 +127,8 @@ pub struct DaemonConfig {
     /// Fixed worker pool of the MPC's stage evaluation (kairos-ocp creates it before the
     /// control thread goes real time). Only `n_threads` is passed on so far.
     pub pool: PoolSettings,
+    pub lockstep: LockstepSettings,
+    pub diag: DiagSettings,
     pub ipc: IpcSettings,
 }
 
@@ -107,12 +140,15 @@ impl Default for DaemonConfig {
             rate_hz: 400.0,
             controller: ControllerKind::Stand,
             mpc_config: None,
+            mpc_gains: kairos_mpc::policy::GainSource::None,
             status_every: 1,
             wait_ms: 10.0,
             stand: StandSettings::default(),
             failsafe: FailsafeSettings::default(),
             rt: RtSettings::default(),
             pool: PoolSettings::default(),
+            lockstep: LockstepSettings::default(),
+            diag: DiagSettings::default(),
             ipc: IpcSettings::default(),
         }
     }
@@ -232,6 +268,9 @@ impl DaemonConfig {
         }
         if let Err(e) = self.pool.validate() {
             return invalid("pool", &e.to_string());
+        }
+        if self.diag.truth_udp.is_some() && self.mode != LoopMode::Lockstep {
+            return invalid("diag.truth_udp", "lockstep only");
         }
         if let Err(e) = self.ipc.validate() {
             return invalid("ipc", &e.to_string());

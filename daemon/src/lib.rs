@@ -9,6 +9,7 @@
 
 pub mod config;
 pub mod controller;
+pub mod diag;
 pub mod mpc;
 pub mod notify;
 pub mod run;

@@ -42,6 +42,15 @@ struct Args {
     /// Fail start-up when a real-time step is refused (systemd then shows the failure).
     #[arg(long)]
     require_rt: bool,
+    /// Override `mpc_config` (kairos-mpc settings TOML).
+    #[arg(long)]
+    mpc_config: Option<PathBuf>,
+    /// Override `lockstep.feedback_delay`.
+    #[arg(long)]
+    feedback_delay: Option<bool>,
+    /// Diagnosis: set `diag.truth_udp` (control from a1-sim's ground truth, lockstep).
+    #[arg(long)]
+    truth_udp: Option<std::net::SocketAddr>,
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -86,6 +95,15 @@ fn load(args: &Args) -> Result<DaemonConfig, String> {
     }
     if args.require_rt {
         cfg.rt.require_rt = true;
+    }
+    if let Some(p) = &args.mpc_config {
+        cfg.mpc_config = Some(p.clone());
+    }
+    if let Some(d) = args.feedback_delay {
+        cfg.lockstep.feedback_delay = d;
+    }
+    if args.truth_udp.is_some() {
+        cfg.diag.truth_udp = args.truth_udp;
     }
     // Our handler sets STOP; iceoryx2's would replace it.
     cfg.ipc.handle_signals = false;

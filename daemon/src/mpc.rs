@@ -33,6 +33,10 @@ pub fn mpc_settings(cfg: &DaemonConfig) -> Result<MpcSettings, String> {
     s.stand_joints = cfg.stand.pose;
     s.sample_period = 1.0 / cfg.rate_hz;
     s.n_threads = cfg.pool.n_threads;
+    s.gains = cfg.mpc_gains;
+    // The OCP's worker pool: pinning and SCHED_FIFO of the workers ([pool]).
+    s.solver.worker_cores = cfg.pool.worker_cores.clone();
+    s.solver.fifo_priority = cfg.pool.fifo_priority;
     s.validate().map_err(|e| e.to_string())?;
     Ok(s)
 }
@@ -45,6 +49,21 @@ pub fn factory(
     let s = mpc_settings(cfg)?;
     let sto = s.sto;
     let mpc = JumpMpc::new(model, s).map_err(|e| e.to_string())?;
+    let workers: Vec<String> = mpc
+        .worker_reports()
+        .iter()
+        .map(|r| {
+            format!(
+                "core {:?} pin {:?} fifo {:?} {:?}",
+                r.core, r.pin, r.fifo_priority, r.fifo
+            )
+        })
+        .collect();
+    eprintln!(
+        "kairosd: MPC stage pool: {} thread(s); workers: [{}]",
+        cfg.pool.n_threads,
+        workers.join("; ")
+    );
     Ok(Box::new(MpcController {
         mpc,
         requested: 0,

@@ -10,7 +10,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
-use kairos_ipc::{Bus, IpcError, JointCommand, MpcStatus, RobotState};
+use kairos_ipc::{Bus, CommandMode, IpcError, JointCommand, MpcStatus, RobotState};
 use kairos_rt::{PeriodicTimer, RtError};
 
 use crate::config::{ConfigError, ControllerKind, DaemonConfig, LoopMode};
@@ -120,6 +120,18 @@ pub fn run(
     let mut status = MpcStatus::default();
     match cfg.mode {
         LoopMode::Lockstep => {
+            let mut truth = match cfg.diag.truth_udp {
+                Some(a) => {
+                    eprintln!("kairosd: DIAGNOSIS: controlling from a1-sim ground truth ({a})");
+                    Some(
+                        crate::diag::TruthSource::bind(a)
+                            .map_err(|e| DaemonError::Mpc(format!("diag.truth_udp {a}: {e}")))?,
+                    )
+                }
+                None => None,
+            };
+            // The command computed from the previous state (feedback_delay).
+            let mut pending: Option<JointCommand> = None;
             while !stop.load(Ordering::Relaxed) {
                 heartbeat.fetch_add(1, Ordering::Relaxed);
                 let now = latest.map_or(0, |s| s.stamp_ns);
@@ -134,11 +146,31 @@ pub fn run(
                     }
                     continue;
                 };
-                let s = StateView::from_sample(&rs);
+                let mut s = StateView::from_sample(&rs);
+                if let Some(tr) = truth.as_mut() {
+                    tr.substitute(&mut s, Duration::from_millis(200))
+                        .map_err(|e| DaemonError::Mpc(format!("diag.truth_udp: {e}")))?;
+                }
                 latest = Some(s);
                 let out = sup.step(s.stamp_ns, Some(&s));
+                let fresh = to_command(&out, Some(&s));
+                let answer = if cfg.lockstep.feedback_delay {
+                    let prev = pending.replace(fresh).unwrap_or(fresh);
+                    // Damping is never delayed.
+                    if fresh.mode == CommandMode::Damping as u8 {
+                        fresh
+                    } else {
+                        JointCommand {
+                            source_stamp_ns: s.stamp_ns,
+                            source_seq: s.seq,
+                            ..prev
+                        }
+                    }
+                } else {
+                    fresh
+                };
                 // Stamped with the state's time: the bridge takes it as the answer to it.
-                commands.publish(&to_command(&out, Some(&s)), s.stamp_ns)?;
+                commands.publish(&answer, s.stamp_ns)?;
                 cycle += 1;
                 if cycle % cfg.status_every as u64 == 0 {
                     status = sup.status(s.stamp_ns);

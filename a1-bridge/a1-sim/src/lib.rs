@@ -185,6 +185,7 @@ pub struct SimRobot {
     /// Control period in physics steps (may be fractional) and periods simulated so far.
     period_in_steps: f64,
     period_index: u64,
+    imu_window: usize,
     cmd: MotorCommand,
     /// Commanded mode byte per SDK slot, echoed in the state.
     mode_sdk: [u8; NJ],
@@ -212,6 +213,7 @@ impl SimRobot {
             steps_per_period: cfg.steps_per_period(),
             period_in_steps: cfg.period_in_steps(),
             period_index: 0,
+            imu_window: cfg.steps_per_period(),
             cmd: MotorCommand::zero_torque(),
             mode_sdk: [0; NJ],
             counters: Counters::default(),
@@ -305,12 +307,31 @@ impl SimRobot {
         self.counters.periods += 1;
         let k = self.period_index;
         self.period_index += 1;
+        let n = self.period_steps(k);
+        self.set_imu_window(n);
+        self.sim.step(n)
+    }
+
+    /// Physics steps of control period `k`.
+    pub fn period_steps(&self, k: u64) -> usize {
         let start = if k == 0 {
             0
         } else {
             self.period_end_step(k - 1)
         };
-        self.sim.step((self.period_end_step(k) - start) as usize)
+        (self.period_end_step(k) - start) as usize
+    }
+
+    /// The IMU averages over exactly the steps of the period that ends with the next LowState,
+    /// so its accelerometer integrates to the velocity change between two LowStates also when
+    /// the steps alternate (the estimator's dt comes from the tick).
+    fn set_imu_window(&mut self, n: usize) {
+        if n != self.imu_window {
+            self.imu_window = n;
+            self.sim
+                .set_imu_average_steps(n)
+                .expect("1..=steps_per_period is a valid window");
+        }
     }
 
     /// Simulated time, s.
@@ -569,6 +590,8 @@ pub fn run_realtime(
         }
         k += 1;
         if k == robot.period_end_step(robot.counters.periods) {
+            let n = robot.period_steps(robot.counters.periods);
+            robot.set_imu_window(n);
             robot.counters.periods += 1;
             if let Some(dst) = client {
                 robot.encode_state(&mut tx);
