@@ -169,6 +169,8 @@ pub struct JumpOutcome {
     pub landing_error: f64,
     pub min_height_after: f64,
     pub max_tilt_after_deg: f64,
+    /// [`RunLog::max_dwell_violation`] (s): ≤ 0 when eq. 16 held at every sample.
+    pub max_dwell_violation: f64,
     pub success: bool,
 }
 
@@ -214,6 +216,7 @@ pub fn judge(log: &RunLog, hold: f64, tol: f64) -> JumpOutcome {
         landing_error,
         min_height_after: min_h,
         max_tilt_after_deg: tilt,
+        max_dwell_violation: log.max_dwell_violation(),
         success,
     }
 }

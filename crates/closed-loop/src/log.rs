@@ -50,6 +50,10 @@ pub struct RunLog {
     pub records: Vec<Record>,
     pub targets: Vec<JumpTarget>,
     pub request_time: f64,
+    /// Horizon T and the part of it in which an event counts as inside (the
+    /// MPC's T − T/(2N)), for the eq. 16 check.
+    pub horizon: f64,
+    pub horizon_inside: f64,
     /// Why the run stopped early.
     pub error: Option<String>,
 }
@@ -60,6 +64,8 @@ impl RunLog {
             records: Vec::with_capacity((rs.duration / rs.mpc.sample_period) as usize + 1),
             targets: Vec::new(),
             request_time: f64::INFINITY,
+            horizon: rs.mpc.horizon,
+            horizon_inside: rs.mpc.horizon - 0.5 * rs.mpc.horizon / rs.mpc.n_grids as f64,
             error: None,
         }
     }
@@ -92,6 +98,25 @@ impl RunLog {
             r.foot_fz[i] = forces[i][2];
         }
         self.records.push(r);
+    }
+
+    /// Largest excess of the last predicted event inside the horizon over its
+    /// eq. 16 bound t + T − Δ_last (s); ≤ 0 when the bound held at every sample.
+    pub fn max_dwell_violation(&self) -> f64 {
+        let mut worst = f64::NEG_INFINITY;
+        for r in &self.records {
+            if !matches!(r.phase, MpcPhase::Jumping { .. }) || !r.dwell_last.is_finite() {
+                continue;
+            }
+            let inside = r.switching_times[..r.n_switching]
+                .iter()
+                .take_while(|&&te| te < r.t + self.horizon_inside)
+                .last();
+            if let Some(&te) = inside {
+                worst = worst.max(te - (r.t + self.horizon - r.dwell_last));
+            }
+        }
+        worst
     }
 
     /// Update wall-time percentile (0..=1) in seconds.

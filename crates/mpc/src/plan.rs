@@ -31,6 +31,9 @@ pub struct JumpPlan {
     pattern: JumpPattern,
     /// Time at which each remaining event first lay inside the horizon (NaN: not yet).
     entered: Vec<f64>,
+    /// Room behind each event at its entry: entry time + T − event time.
+    room: Vec<f64>,
+    horizon: f64,
 }
 
 impl JumpPlan {
@@ -41,6 +44,8 @@ impl JumpPlan {
             popped: 0,
             pattern: JumpPattern::default(),
             entered: Vec::with_capacity(2 * max_jumps),
+            room: Vec::with_capacity(2 * max_jumps),
+            horizon: 0.0,
         }
     }
 
@@ -63,6 +68,8 @@ impl JumpPlan {
     pub fn start(&mut self, t: f64, horizon: f64, p: &JumpPattern) {
         self.events.clear();
         self.entered.clear();
+        self.room.clear();
+        self.horizon = horizon;
         self.popped = 0;
         self.pattern = p.clone();
         let mut lift = t + horizon - p.ground_time - p.flying_time;
@@ -80,15 +87,23 @@ impl JumpPlan {
             });
             self.entered.push(f64::NAN);
             self.entered.push(f64::NAN);
+            self.room.push(f64::NAN);
+            self.room.push(f64::NAN);
             lift = td + p.ground_time;
         }
         self.mark_entered(t, horizon);
     }
 
     fn mark_entered(&mut self, t: f64, horizon: f64) {
-        for (e, ent) in self.events.iter().zip(self.entered.iter_mut()) {
+        for ((e, ent), room) in self
+            .events
+            .iter()
+            .zip(&mut self.entered)
+            .zip(&mut self.room)
+        {
             if ent.is_nan() && e.time < t + horizon {
                 *ent = t;
+                *room = t + self.horizon - e.time;
             }
         }
     }
@@ -100,6 +115,7 @@ impl JumpPlan {
             if e.time + EVENT_EPS < t + dt {
                 self.events.remove(0);
                 self.entered.remove(0);
+                self.room.remove(0);
                 self.popped += 1;
                 n += 1;
             } else {
@@ -127,21 +143,23 @@ impl JumpPlan {
     /// event stays after the next sample); a flight gets `min_flying_time`; a
     /// ground phase `min_ground_time`, and the LAST phase's bound grows by the time
     /// since its start event entered the horizon — one sampling period per update
-    /// (paper eq. 16), so the receding horizon cannot keep pushing it later.
+    /// (paper eq. 16), so the receding horizon cannot keep pushing it later. The
+    /// last phase starts from the smaller of its nominal minimum and the room
+    /// it had when its event entered: an event entering at the horizon end
+    /// (a later jump) is then feasible at entry and stays where it entered.
     pub fn min_dwell_times(&mut self, t: f64, dt: f64, horizon: f64, out: &mut [f64]) -> usize {
         let n = self.n_in_horizon(t, horizon);
         out[0] = dt;
         for k in 1..=n {
             let ev = &self.events[k - 1];
-            out[k] = match ev.kind {
+            let nominal = match ev.kind {
                 EventType::LiftOff => self.pattern.min_flying_time,
-                EventType::TouchDown => {
-                    let mut m = self.pattern.min_ground_time;
-                    if k == n {
-                        m += t - self.entered[k - 1];
-                    }
-                    m
-                }
+                EventType::TouchDown => self.pattern.min_ground_time,
+            };
+            out[k] = if k == n {
+                nominal.min(self.room[k - 1]).max(0.0) + (t - self.entered[k - 1])
+            } else {
+                nominal
             };
         }
         n + 1
@@ -216,17 +234,25 @@ mod tests {
         let mut plan = JumpPlan::with_capacity(2);
         plan.start(0.0, T, &p);
         let mut out = [0.0; 8];
-        // Second lift-off (0.8) enters the horizon right after t = 0.
+        // Second lift-off (0.8) enters the horizon at t = 0.01 with 0.01 s of room
+        // behind it: the new last phase (flight) starts from that room, not from
+        // min_flying_time, which it could not satisfy.
         let n = plan.min_dwell_times(0.01, DT, T, &mut out);
         assert_eq!(n, 4);
         assert_eq!(out[2], p.min_ground_time, "between jumps: fixed bound");
-        assert_eq!(out[3], p.min_flying_time);
-        // Second touch-down (1.1) enters at t > 0.3: the new last phase starts growing then.
+        assert!((out[3] - 0.01).abs() < 1e-12, "{out:?}");
+        // Grows with the horizon: the latest lift-off stays at 0.8 (where it entered).
+        let n = plan.min_dwell_times(0.11, DT, T, &mut out);
+        assert_eq!(n, 4);
+        assert!((0.11 + T - out[3] - 0.8).abs() < 1e-12, "{out:?}");
+        // Second touch-down (1.1) enters at t = 0.31: the flight is no longer last
+        // (nominal bound), the landing phase starts from its room and grows.
         let n = plan.min_dwell_times(0.31, DT, T, &mut out);
         assert_eq!(n, 5);
-        assert_eq!(out[4], p.min_ground_time);
+        assert_eq!(out[3], p.min_flying_time);
+        assert!((out[4] - 0.01).abs() < 1e-12, "{out:?}");
         let n = plan.min_dwell_times(0.41, DT, T, &mut out);
         assert_eq!(n, 5);
-        assert!((out[4] - p.min_ground_time - 0.1).abs() < 1e-12);
+        assert!((out[4] - 0.01 - 0.1).abs() < 1e-12);
     }
 }

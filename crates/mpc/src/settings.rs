@@ -133,6 +133,8 @@ impl Default for MpcSettings {
                     kkt_threshold: 10.0,
                     ..Default::default()
                 },
+                // eq. 16 must hold at every sample, not only at convergence.
+                dwell_slack_reset: true,
                 ..Default::default()
             },
         }

@@ -217,11 +217,9 @@ fn update_allocates_nothing_after_warm_up() {
     assert_eq!(COUNT.load(Ordering::Relaxed), 0, "allocations in update");
 }
 
-/// KNOWN FAILURE (8 allocations): when an event pops, the number of phases in the
-/// horizon changes and `OcpSolver::set_structure` rebuilds its `DwellTimes`
-/// (kairos-ocp). `cargo test -p kairos-mpc --test mpc event_pop -- --ignored`
+/// The update that pops an event changes the number of phases (dwell rows
+/// shift within their reserved capacity).
 #[test]
-#[ignore]
 fn event_pop_update_allocates_nothing() {
     let mut mpc = JumpMpc::new(model(), settings()).unwrap();
     let q = stand_q(&mpc);
@@ -238,6 +236,60 @@ fn event_pop_update_allocates_nothing() {
         0,
         "allocations in the update that pops an event"
     );
+}
+
+/// Warm start (open loop, the measured state held at the stand): slacks and
+/// duals travel with the remapped solution (only the first grids, whose
+/// joint-limit rows depend on the grid index, and grids of another inequality
+/// layout start over), dwell rows are kept, the eq. 16 bound on the touch-down
+/// holds at every update and the KKT error comes down. Re-initializing every
+/// sample (the old behaviour) lets the touch-down pass the bound.
+#[test]
+fn warm_start_keeps_the_interior_point_and_eq16() {
+    let run = |warm: bool| {
+        let mut mpc = JumpMpc::new(
+            model(),
+            MpcSettings {
+                warm_start_ipm: warm,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let q = stand_q(&mpc);
+        let v = vec![0.0; 18];
+        mpc.init(0.0, &q, &v).unwrap();
+        mpc.request_jump(0.0, &JumpPattern::forward(0.6)).unwrap();
+        let mut t = 0.0;
+        let (mut kkt, mut excess) = (Vec::new(), f64::NEG_INFINITY);
+        for _ in 0..20 {
+            t += 0.0025;
+            if mpc.update(t, &q, &v).is_err() {
+                break;
+            }
+            kkt.push(mpc.info().kkt_error);
+            // Latest touch-down allowed by eq. 16: t + T − Δ_last (= 0.6).
+            let latest = t + 0.8 - mpc.min_dwell_times().last().unwrap();
+            assert!((latest - 0.6).abs() < 1e-9);
+            excess = excess.max(mpc.solver().switching_times()[1] - latest);
+            if warm {
+                let r = mpc.warm_start_report();
+                assert!(r.reinitialized_grids <= 2, "{r:?}");
+                assert_eq!(r.reinitialized_dwell, 0, "{r:?}");
+                assert_eq!(r.repaired, 0, "{r:?}");
+            }
+        }
+        (kkt, excess)
+    };
+    let (warm, warm_excess) = run(true);
+    let (cold, cold_excess) = run(false);
+    eprintln!("warm: excess {warm_excess:.2e} s, KKT {warm:.2?}");
+    eprintln!("cold: excess {cold_excess:.2e} s, KKT {cold:.2?}");
+    assert_eq!(warm.len(), 20, "every warm update solves");
+    assert!(
+        warm_excess <= 0.0,
+        "touch-down past eq. 16 by {warm_excess} s"
+    );
+    assert!(*warm.last().unwrap() < 10.0, "{warm:?}");
 }
 
 /// Convergence of the initial (frozen-time) jump solve; a study, prints only.

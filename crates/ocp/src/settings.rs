@@ -156,6 +156,10 @@ pub struct SolverSettings {
     /// default off). Its KKT threshold is compared with the KKT error without
     /// the switching-time rows.
     pub sto_reg: crate::sto::StoRegSettings,
+    /// After every step (and `mpc_warm_ipm`), set the slack of each feasible
+    /// dwell-time row to its value (`s = g`): the minimum dwell times then hold
+    /// at every iterate once they hold (default off; the MPC turns it on).
+    pub dwell_slack_reset: bool,
 }
 
 impl Default for SolverSettings {
@@ -183,6 +187,7 @@ impl Default for SolverSettings {
             max_dts: 0.1,
             min_dwell: 1.5e-8,
             sto_reg: crate::sto::StoRegSettings::default(),
+            dwell_slack_reset: false,
         }
     }
 }

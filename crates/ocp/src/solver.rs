@@ -725,6 +725,11 @@ where
                 .respread(&self.cs)
                 .map_err(|_| SolveStatus::NumericalError)?;
             self.sync_times();
+            if self.settings.dwell_slack_reset {
+                // Feasible dwell rows are linear in the times: s = g keeps them
+                // feasible by construction (fraction-to-boundary on s then bounds g).
+                let _ = self.dwell.reset_feasible_slacks(&self.times);
+            }
         }
         Ok(())
     }
@@ -1054,6 +1059,9 @@ where
         }
         self.sync_times();
         rep.reinitialized_dwell = self.dwell.repair(&self.times, mu).unwrap_or(usize::MAX);
+        if self.settings.dwell_slack_reset {
+            let _ = self.dwell.reset_feasible_slacks(&self.times);
+        }
         self.filter.clear();
         rep
     }

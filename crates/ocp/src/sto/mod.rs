@@ -245,6 +245,24 @@ impl DwellTimes {
         Ok(n)
     }
 
+    /// Evaluates and sets `s = g` on every row with `g > 0` (a feasible row
+    /// then has no primal residual and stays feasible under fraction-to-boundary
+    /// steps, the rows being linear in the times); returns the number of
+    /// infeasible rows (`g ≤ 0`), which keep their slack.
+    pub fn reset_feasible_slacks(&mut self, times: &SwitchingTimes) -> Result<usize, StoError> {
+        self.evaluate(times)?;
+        let b = &mut self.ipm;
+        let mut bad = 0;
+        for k in 0..b.s.len() {
+            if b.g[k] > 0.0 {
+                b.s[k] = b.g[k];
+            } else {
+                bad += 1;
+            }
+        }
+        Ok(bad)
+    }
+
     fn check(&self, times: &SwitchingTimes) -> Result<(), StoError> {
         if self.min_dwell.len() != times.num_events() + 1 {
             return Err(StoError::Length {
