@@ -101,6 +101,7 @@ pub struct Stack {
     pub dir: PathBuf,
     daemon_args: Vec<String>,
     realtime: bool,
+    lockstep_rate: String,
     daemon_config: PathBuf,
     // Last field: released after Drop has stopped the processes.
     _serial: std::sync::MutexGuard<'static, ()>,
@@ -133,6 +134,9 @@ pub struct StackOptions {
     pub realtime: bool,
     /// kairosd configuration text instead of configs/daemon.toml.
     pub daemon_config: Option<String>,
+    /// Lockstep: control rate of a1-sim and kairosd (Hz). The jump runs at the MPC's 400 Hz
+    /// (a1-sim alternates 3 and 2 physics steps, as the in-process closed loop).
+    pub lockstep_rate_hz: f64,
 }
 
 impl Default for StackOptions {
@@ -143,6 +147,7 @@ impl Default for StackOptions {
             command_wait_ms: 300.0,
             realtime: false,
             daemon_config: None,
+            lockstep_rate_hz: 500.0,
         }
     }
 }
@@ -184,7 +189,16 @@ impl Stack {
 
         let mut sim = Command::new(bin("a1-sim"))
             .current_dir(&root)
-            .args(["--bind", "127.0.0.1:0", "--rate", "500"])
+            .args(["--bind", "127.0.0.1:0"])
+            .args([
+                "--rate",
+                &if opt.realtime {
+                    500.0
+                } else {
+                    opt.lockstep_rate_hz
+                }
+                .to_string(),
+            ])
             .args(["--mode", if opt.realtime { "realtime" } else { "lockstep" }])
             .args(["--truth-udp", &truth_addr.to_string()])
             .stdout(Stdio::piped())
@@ -206,8 +220,11 @@ impl Stack {
         let bridge_text = if opt.realtime {
             "mode = \"realtime\"\nrate_hz = 500.0\n".to_string()
         } else {
+            // The jump's push-off and landing exceed the SDK's default power budget (500 W);
+            // 1000 W is the SDK's largest (factor 10).
             format!(
-                "mode = \"lockstep\"\n[lockstep]\ncommand_wait_ms = {}\nmax_command_age_ms = 0.0\n",
+                "mode = \"lockstep\"\n[lockstep]\ncommand_wait_ms = {}\nmax_command_age_ms = 0.0\n\
+                 [safety]\npower_limit_w = 1000.0\n",
                 opt.command_wait_ms
             )
         };
@@ -227,10 +244,18 @@ impl Stack {
         let est_cfg = dir.join("estimator.toml");
         std::fs::write(
             &est_cfg,
+            // The simulated sensors are exact and the accelerometer does not saturate: raw joint
+            // velocities and every accelerometer reading (the A1's: 50 Hz dq low-pass, 16 g).
             format!(
-                "urdf = \"{}\"\n[estimator]\ndt = 0.002\n[ipc]\niox_prefix = \"{}\"\n",
+                "urdf = \"{}\"\n[ipc]\niox_prefix = \"{}\"\n[estimator]\ndt = {}\ndq_lpf_hz = 0.0\n\
+                 [estimator.saturation]\naccel_range = 0.0\n",
                 root.join("configs/a1/a1.urdf").display(),
-                ipc.iox_prefix
+                ipc.iox_prefix,
+                1.0 / if opt.realtime {
+                    500.0
+                } else {
+                    opt.lockstep_rate_hz
+                }
             ),
         )
         .unwrap();
@@ -264,6 +289,7 @@ impl Stack {
             dir,
             daemon_args: opt.daemon_args,
             realtime: opt.realtime,
+            lockstep_rate: opt.lockstep_rate_hz.to_string(),
             daemon_config,
             _serial: serial,
         };
@@ -281,7 +307,7 @@ impl Stack {
             .args(if self.realtime {
                 ["--mode", "realtime", "--rate", "400"]
             } else {
-                ["--mode", "lockstep", "--rate", "500"]
+                ["--mode", "lockstep", "--rate", &self.lockstep_rate]
             })
             .args(["--iox-prefix", &self.ipc.iox_prefix])
             .args(&self.daemon_args)

@@ -222,15 +222,16 @@ fn malformed_datagrams_at_the_bridge_change_nothing() {
 }
 
 #[test]
-#[ignore = "needs a jumping MPC: kairosd --controller mpc (kairos-mpc does not jump reliably yet)"]
 fn jump_forward_0_6_m_lands_upright_within_0_1_m() {
     let stack = Stack::start(StackOptions {
         tag: "jump",
         daemon_args: vec!["--controller".into(), "mpc".into()],
+        lockstep_rate_hz: 400.0,
         ..Default::default()
     });
     let t = stand(&stack);
-    let start = stack.wait_sim_time(t + 0.5, WALL);
+    // The stand ramp ends with the base still moving: settle under the standing MPC.
+    let start = stack.wait_sim_time(t + 1.0, WALL);
     stack.client_ok(&["jump", "--length", "0.6", "--wait", "300"]);
     let s = stack.truth_now().unwrap();
     let end = stack.wait_sim_time(s.t + 1.0, WALL);
@@ -242,9 +243,22 @@ fn jump_forward_0_6_m_lands_upright_within_0_1_m() {
         "landed {dx:.3} m forward, {dy:.3} m left: error {err:.3} m"
     );
     let after = stack.truth_between(s.t, end.t);
-    assert!(after.iter().all(|x| x.q[2] > 0.15 && x.tilt_deg() < 30.0));
+    let min_h = after.iter().map(|x| x.q[2]).fold(f64::INFINITY, f64::min);
+    let tilt = after.iter().map(|x| x.tilt_deg()).fold(0.0, f64::max);
+    assert!(
+        min_h > 0.15 && tilt < 30.0,
+        "after landing: min height {min_h:.3} m, max tilt {tilt:.1} deg"
+    );
     let status = stack.client_ok(&["status"]);
-    assert!(status.contains("deadline misses 0"), "{status}");
-    eprintln!("{status}");
+    // Still under the MPC: no failsafe took over. (Deadline misses are counted, not asserted:
+    // in lockstep an update may take longer than the period, docs/bench/daemon.md.)
+    assert!(
+        status.contains("mode Standing") && status.contains("failsafe None"),
+        "{status}"
+    );
+    eprintln!(
+        "loopback jump: {dx:.3} m forward, {dy:.3} m left, landing error {err:.3} m; after \
+         landing min height {min_h:.3} m, max tilt {tilt:.1} deg\n{status}"
+    );
     stack.stop();
 }
