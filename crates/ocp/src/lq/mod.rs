@@ -320,10 +320,13 @@ impl LqGrid {
             zc(self.sto.hu.as_mut());
             zc(self.sto.ft.as_mut());
         }
-        z(self.sc.phix.as_mut());
-        z(self.sc.phiu.as_mut());
-        zc(self.sc.phit.as_mut());
-        zc(self.sc.res.as_mut());
+        if self.nc > 0 {
+            // Rows beyond `nc` are never read; only these were written since.
+            z(self.sc.phix.as_mut());
+            z(self.sc.phiu.as_mut());
+            zc(self.sc.phit.as_mut());
+            zc(self.sc.res.as_mut());
+        }
     }
 }
 

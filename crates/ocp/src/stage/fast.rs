@@ -10,7 +10,7 @@
 
 use super::{StageData, StageEval, StageFailure, StageLayout, StageModel, StageSolution, axpy};
 use crate::contact::{ContactSequence, MAX_CONTACTS};
-use crate::dense::{DMat, Singular, invert, mul_rows};
+use crate::dense::{Block, DMat, Singular, invert, mul_rows};
 use crate::grid::{GridInfo, StageKind};
 use crate::lq::LqGrid;
 use crate::riccati::Isa;
@@ -223,76 +223,51 @@ fn kkt_inverse(
             mi[j * nv + i] = s;
         }
     }
-    out.reshape(nv + nf, nv + nf);
+    out.reshape_uninit(nv + nf, nv + nf);
     if nf == 0 {
         for i in 0..nv {
             out.row_mut(i).copy_from_slice(&mi[i * nv..(i + 1) * nv]);
         }
         return Ok(());
     }
-    // P = M⁻¹ J_fᵀ (nv × nf): J_fᵀ[k][c] = −jac(k, ny + nv + c).
-    let (pm, qm) = (&mut fd.pm, &mut fd.qm);
-    pm[..nv * nf].fill(0.0);
-    for k in 0..nv {
-        let jr = &jac.row(k)[ny + nv..ny + nv + nf];
-        for i in 0..nv {
-            let m = mi[i * nv + k];
-            let dst = &mut pm[i * nf..(i + 1) * nf];
-            for (d, x) in dst.iter_mut().zip(jr) {
-                *d -= m * x;
-            }
+    // Dense products by the SIMD kernels (nv × nf blocks, nf ≤ 12).
+    let isa = Isa::detect();
+    fn blk(data: &[f64], rows: usize, cols: usize) -> Block<'_> {
+        Block {
+            data,
+            rows,
+            cols,
+            ld: cols,
         }
     }
+    let minv = blk(&fd.minv[..nv * nv], nv, nv);
+    // P = M⁻¹ J_fᵀ (nv × nf), J_fᵀ = −(E_w rows 0..nv, force columns).
+    let jft = jac.block(0, ny + nv, nv, nf);
+    mul_rows(isa, &mut fd.pm, nf, None, minv, jft, -1.0, false);
     // Q = J_c M⁻¹ (nf × nv), S = J_c P (nf × nf).
-    qm[..nf * nv].fill(0.0);
-    fd.sm.reshape(nf, nf);
-    for c in 0..nf {
-        let jc = &jac.row(nv + c)[ny..ny + nv];
-        let dst = &mut qm[c * nv..(c + 1) * nv];
-        for k in 0..nv {
-            let x = jc[k];
-            if x != 0.0 {
-                for (d, m) in dst.iter_mut().zip(&mi[k * nv..(k + 1) * nv]) {
-                    *d += x * m;
-                }
-                let sr = fd.sm.row_mut(c);
-                for (d, p) in sr.iter_mut().zip(&pm[k * nf..(k + 1) * nf]) {
-                    *d += x * p;
-                }
-            }
-        }
-    }
+    let jc = jac.block(nv, ny, nf, nv);
+    mul_rows(isa, &mut fd.qm, nv, None, jc, minv, 1.0, false);
+    fd.sm.reshape_uninit(nf, nf);
+    let p = blk(&fd.pm[..nv * nf], nv, nf);
+    mul_rows(isa, fd.sm.as_mut_slice(), nf, None, jc, p, 1.0, false);
     invert(&mut fd.sm, &mut fd.sw)?;
-    // Lower blocks [−S⁻¹Q, S⁻¹] (kept in `bot` for the upper ones).
     let nw = nv + nf;
-    let bot = &mut fd.bot;
-    bot[..nf * nw].fill(0.0);
+    let o = out.as_mut_slice();
+    let si = fd.sm.block(0, 0, nf, nf);
+    // Lower blocks [−S⁻¹Q, S⁻¹].
+    let q = blk(&fd.qm[..nf * nv], nf, nv);
+    mul_rows(isa, &mut o[nv * nw..], nw, None, si, q, -1.0, false);
     for c in 0..nf {
-        let sr = fd.sm.row(c);
-        let dst = &mut bot[c * nw..(c + 1) * nw];
-        for (e, &x) in sr.iter().enumerate() {
-            dst[nv + e] = x;
-            if x != 0.0 {
-                for (d, q) in dst[..nv].iter_mut().zip(&qm[e * nv..(e + 1) * nv]) {
-                    *d -= x * q;
-                }
-            }
-        }
-        out.row_mut(nv + c).copy_from_slice(dst);
+        o[(nv + c) * nw + nv..(nv + c + 1) * nw].copy_from_slice(fd.sm.row(c));
     }
-    // Upper blocks [M⁻¹ + P·(−S⁻¹Q), P S⁻¹].
-    for i in 0..nv {
-        let dst = out.row_mut(i);
-        dst[..nv].copy_from_slice(&mi[i * nv..(i + 1) * nv]);
-        for c in 0..nf {
-            let p = pm[i * nf + c];
-            if p != 0.0 {
-                for (d, b) in dst.iter_mut().zip(&bot[c * nw..(c + 1) * nw]) {
-                    *d += p * b;
-                }
-            }
-        }
+    // Upper blocks [M⁻¹ + P·(−S⁻¹Q), P S⁻¹] (the lower-left block copied out first).
+    let bot = &mut fd.bot[..nf * nv];
+    for c in 0..nf {
+        bot[c * nv..(c + 1) * nv].copy_from_slice(&o[(nv + c) * nw..(nv + c) * nw + nv]);
     }
+    let bl = blk(bot, nf, nv);
+    mul_rows(isa, o, nw, Some(minv), p, bl, 1.0, false);
+    mul_rows(isa, &mut o[nv..], nw, None, p, si, 1.0, false);
     Ok(())
 }
 
