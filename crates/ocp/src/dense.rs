@@ -152,7 +152,7 @@ pub struct Block<'a> {
 
 impl<'a> Block<'a> {
     /// The same memory read column-major: the transpose (`cols × rows`).
-    fn t(self) -> faer::MatRef<'a, f64> {
+    pub fn t(self) -> faer::MatRef<'a, f64> {
         let n = if self.rows == 0 {
             0
         } else {

@@ -14,6 +14,7 @@ use crate::dense::{Block, DMat, Singular, invert, mul_rows};
 use crate::grid::{GridInfo, StageKind};
 use crate::lq::LqGrid;
 use crate::riccati::Isa;
+use crate::riccati::kernels::transpose_into;
 use crate::robot::{ContactKinematics, EqLinearization, RobotModel};
 use crate::settings::HessianMode;
 
@@ -45,6 +46,8 @@ pub struct FastData {
     sw: DMat,
     /// wyᵀ (ny × nw).
     wyt: DMat,
+    /// [A B] row-major (nx × ny).
+    ab: DMat,
     blk: DMat,
     blkw: DMat,
 }
@@ -72,6 +75,7 @@ impl FastData {
             sm: DMat::with_capacity(nf_max, nf_max),
             sw: DMat::with_capacity(nf_max, nf_max),
             wyt: DMat::with_capacity(ny, nv + nf_max),
+            ab: DMat::with_capacity(2 * nv, ny),
             blk: DMat::with_capacity(6, 6),
             blkw: DMat::with_capacity(6, 6),
         }
@@ -98,6 +102,14 @@ impl<D> FastScratch<D> {
         std::mem::swap(&mut self.m1, &mut dd.m1);
         std::mem::swap(&mut self.m3, &mut dd.m3);
     }
+}
+
+/// A faer column as a slice.
+fn col_major(c: &mut faer::Col<f64>) -> &mut [f64] {
+    c.as_mut()
+        .try_as_col_major_mut()
+        .expect("contiguous column")
+        .as_slice_mut()
 }
 
 /// Column indices of the nonzeros of `row` within the column ranges `segs`
@@ -893,42 +905,38 @@ impl<R: RobotModel> StageModel<R> {
                 col(&mut lq.quu, j - nx).copy_from_slice(&hr[nx..ny]);
             }
         }
-        for i in 0..ny {
-            let mut a = dd.v2[i];
-            for k in 0..nw {
-                a += dd.wy.at(k, i) * dd.v2[ny + k];
-            }
-            if i < nx {
-                lq.lx[i] = a;
-            } else {
-                lq.lu[i - nx] = a;
-            }
+        // l_y = v2_y + wyᵀ v2_w (row by row of wy: contiguous).
+        let ly = &mut dd.v1[..ny];
+        ly.copy_from_slice(&dd.v2[..ny]);
+        for k in 0..nw {
+            axpy(ly, dd.v2[ny + k], dd.wy.row(k));
         }
-        // Condensed dynamics [A B] = afull·T, defect += afull_w·w0.
+        col_major(&mut lq.lx).copy_from_slice(&ly[..nx]);
+        if ny > nx {
+            col_major(&mut lq.lu).copy_from_slice(&ly[nx..]);
+        }
+        // Condensed dynamics [A B] = afull·T (afull_w is sparse: dt on the a
+        // columns of the v rows), defect += afull_w·w0; transposed into A, B.
         if l.has_dyn {
+            let ab = &mut dd.fast.ab;
+            ab.reshape_uninit(nx, ny);
             for i in 0..nx {
+                let (ar, dst) = (dd.afull.row(i), ab.row_mut(i));
+                dst.copy_from_slice(&ar[..ny]);
                 let mut b = dd.defect[i];
-                for j in 0..ny {
-                    dd.v1[j] = dd.afull.at(i, j);
-                }
                 for k in 0..nw {
-                    let ak = dd.afull.at(i, ny + k);
+                    let ak = ar[ny + k];
                     if ak != 0.0 {
                         b += ak * dd.w0[k];
-                        let src = dd.wy.row(k);
-                        for j in 0..ny {
-                            dd.v1[j] += ak * src[j];
-                        }
-                    }
-                }
-                for j in 0..ny {
-                    if j < nx {
-                        lq.a[(i, j)] = dd.v1[j];
-                    } else {
-                        lq.b[(i, j - nx)] = dd.v1[j];
+                        axpy(dst, ak, dd.wy.row(k));
                     }
                 }
                 lq.defect[i] = b;
+            }
+            let abt = ab.block(0, 0, nx, ny).t();
+            transpose_into(isa, lq.a.as_mut(), abt.subrows(0, nx));
+            if ny > nx {
+                transpose_into(isa, lq.b.as_mut(), abt.subrows(nx, ny - nx));
             }
         }
         dd.has_cross = false;
