@@ -4,29 +4,12 @@
 
 mod common;
 
-use common::*;
-use kairos_ocp::contact::ContactSequence;
-use kairos_ocp::grid::StageKind;
-use kairos_ocp::settings::{CostSettings, HessianMode, OcpSettings, SolverSettings};
+use common::jump::{Jump, assert_inequalities_hold, landing_foot_errors};
+use kairos_ocp::settings::{HessianMode, SolverSettings};
 use kairos_ocp::solver::OcpSolver;
 use kairos_ocp::status::SolveStatus;
-use kairos_rbd::RootJoint;
 
 fn hop_solver() -> (OcpSolver<kairos_ocp::rbd_robot::RbdRobot>, Vec<f64>) {
-    let robot = a1(RootJoint::FreeFlyer, &FEET);
-    let q = standing_q(true);
-    let ground = phase(&robot, &q, &[0, 1, 2, 3], 0.5);
-    let air = phase(&robot, &q, &[], 0.5);
-    let mut cs = ContactSequence::new(4, ground, 4).unwrap();
-    cs.push_back(air, 0.1, false).unwrap();
-    cs.push_back(ground, 0.25, false).unwrap();
-    let mut ocp = OcpSettings {
-        horizon: 0.4,
-        n_grids: 10,
-        cost: CostSettings::a1_jump(q.clone()),
-        ..Default::default()
-    };
-    ocp.constraints.impulse_friction_cone = false;
     let settings = SolverSettings {
         kkt_tol: 1e-6,
         max_iter: 60,
@@ -34,7 +17,12 @@ fn hop_solver() -> (OcpSolver<kairos_ocp::rbd_robot::RbdRobot>, Vec<f64>) {
         n_threads: 2,
         ..Default::default()
     };
-    (OcpSolver::new(robot, ocp, settings, cs, &q).unwrap(), q)
+    let (solver, q, _) = Jump {
+        n_grids: 10,
+        ..Jump::short(0.0)
+    }
+    .solver(settings, |_| {});
+    (solver, q)
 }
 
 #[test]
@@ -49,23 +37,12 @@ fn a1_hop_in_place_converges() {
     );
     assert_eq!(status, SolveStatus::Solved);
     assert!(st.kkt_error < 1e-6);
-    // Inequalities hold, feet land where they stood.
-    let n = solver.n_grids();
-    for i in 0..n {
-        let d = solver.stage_data(i);
-        for k in 0..d.layout.n_ineq {
-            assert!(d.r[d.layout.row_ineq() + k] <= 1e-6, "grid {i} row {k}");
-        }
-    }
-    let ig = (0..n)
-        .find(|&i| solver.grids().grid(i).kind == StageKind::Impact)
-        .unwrap();
-    let feet = foot_positions(&solver.model.robot, &solver.solution(ig).q);
-    let start = foot_positions(&solver.model.robot, &q);
-    for (f, t) in feet.iter().zip(&start) {
-        let e = ((f[0] - t[0]).powi(2) + (f[1] - t[1]).powi(2) + (f[2] - t[2]).powi(2)).sqrt();
-        assert!(e < 1e-3, "landing foot {e:e} m off");
-    }
+    // Inequalities hold (also recomputed from the primal variables), feet land
+    // where they stood.
+    assert!(assert_inequalities_hold(&solver) > 0);
+    let start = common::foot_positions(&solver.model.robot, &q);
+    let (e, _) = landing_foot_errors(&solver, &start);
+    assert!(e < 1e-3, "landing foot {e:e} m off");
 }
 
 /// Mesh refinement after convergence: phases whose step exceeds 0.03 s get

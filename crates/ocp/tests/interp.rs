@@ -12,39 +12,11 @@ use kairos_ocp::rbd_robot::RbdRobot;
 use kairos_ocp::robot::RobotModel;
 use kairos_ocp::stage::StageSolution;
 use kairos_rbd::{Model, RootJoint};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use kairos_testing::{CountingAlloc, count_allocations};
 
-/// Counts this thread's allocations (tests run in parallel threads).
-struct Counting;
-thread_local! {
-    static ALLOCS: Cell<usize> = const { Cell::new(0) };
-}
-
-fn allocs() -> usize {
-    ALLOCS.with(|c| c.get())
-}
-
-fn count() {
-    let _ = ALLOCS.try_with(|c| c.set(c.get() + 1));
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        count();
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        count();
-        unsafe { System.realloc(p, l, n) }
-    }
-}
-
+// Counts per thread: the tests of this binary run in parallel threads.
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static ALLOC: CountingAlloc = CountingAlloc;
 
 const URDF: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/a1/a1.urdf");
 const FEET: [&str; 4] = ["FL_foot", "RL_foot", "FR_foot", "RR_foot"];
@@ -355,10 +327,11 @@ fn interp_mpc_shift_is_exact_for_linear_trajectories() {
     let mut fl = vec![false; new.len()];
     it.interpolate(&c.robot, &old, &old_sol, &new, &mut again, 0, &mut fl)
         .unwrap();
-    let before = allocs();
-    it.interpolate(&c.robot, &old, &old_sol, &new, &mut again, 0, &mut fl)
-        .unwrap();
-    assert_eq!(allocs(), before, "interpolate allocates");
+    let n = count_allocations(|| {
+        it.interpolate(&c.robot, &old, &old_sol, &new, &mut again, 0, &mut fl)
+            .unwrap();
+    });
+    assert_eq!(n, 0, "interpolate allocates");
     assert_eq!(fl, flags);
     // slacks inside the old horizon are the linear values (same layout in each phase)
     let j = new.len() / 2;
@@ -505,15 +478,12 @@ fn interp_vector_space_and_errors() {
     let mut flags = [false; 3];
     let mut it = Interpolator::new(2, 2, InterpSettings::default()).unwrap();
     let sp = VectorSpace(2);
-    // the counter sees this thread's allocations
-    let b0 = allocs();
-    let probe = std::hint::black_box(vec![1u8; 16]);
-    assert!(allocs() > b0 && probe.len() == 16);
-    let before = allocs();
-    let rep = it
-        .interpolate(&sp, &old, &old_sol, &new, &mut out, 0, &mut flags)
-        .unwrap();
-    assert_eq!(allocs(), before, "interpolate allocates");
+    // (count_allocations itself checks that the counting allocator is installed)
+    let (n, rep) = kairos_testing::alloc::count_allocations_with(|| {
+        it.interpolate(&sp, &old, &old_sol, &new, &mut out, 0, &mut flags)
+            .unwrap()
+    });
+    assert_eq!(n, 0, "interpolate allocates");
     assert_eq!(out[0].q, vec![0.25, 0.5]);
     assert!((out[1].u[0] - 2.25).abs() < 1e-15);
     // terminal at 1.25: state extrapolated, slacks held (never extrapolated below zero)

@@ -123,7 +123,7 @@ pub fn landing_foot_errors(solver: &OcpSolver<RbdRobot>, targets: &[[f64; 3]]) -
 }
 
 /// Asserts that the iterate satisfies its inequalities: slacks and duals
-/// positive, and, recomputed from the primal variables, the URDF joint position,
+/// positive, residuals g ≤ 1e-6, and, recomputed from the primal variables, the URDF joint position,
 /// velocity and torque limits and the friction cones ‖f_xy‖ ≤ μ f_z (world
 /// axes) on every grid whose layout carries them. Returns the number of cone
 /// checks made.
@@ -142,6 +142,11 @@ pub fn assert_inequalities_hold(solver: &OcpSolver<RbdRobot>) -> usize {
         let l = &sd.layout;
         for k in 0..l.n_ineq {
             assert!(s.slack[k] > 0.0 && s.dual[k] > 0.0, "grid {i} row {k}");
+            let g = sd.r[l.row_ineq() + k];
+            assert!(
+                g <= 1e-6,
+                "inequality violated at grid {i} row {k}: g = {g:e}"
+            );
         }
         for j in 0..nu {
             let (q, v) = (s.q[7 + j], s.v[6 + j]);
