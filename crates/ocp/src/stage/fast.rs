@@ -830,9 +830,19 @@ impl<R: RobotModel> StageModel<R> {
         if nw > 0 {
             kkt_inverse(&dd.jac, ny, nv, nw - nv, &mut dd.fast, &mut dd.ewinv).map_err(|_| fail)?;
             dd.wy.reshape_uninit(nw, ny);
-            let ey = dd.jac.block(0, 0, nw, ny);
+            // E_u is −I on the actuated rows of the inverse dynamics (and zero
+            // elsewhere), so wy_u is a copy of those columns of E_w⁻¹.
+            let ex = dd.jac.block(0, 0, nw, nx);
             let ew = dd.ewinv.block(0, 0, nw, nw);
-            mul_rows(isa, dd.wy.as_mut_slice(), ny, None, ew, ey, -1.0, false);
+            mul_rows(isa, dd.wy.as_mut_slice(), ny, None, ew, ex, -1.0, false);
+            let nu = l.nu;
+            debug_assert!((0..nw).all(|k| {
+                (0..nu).all(|j| dd.jac.at(k, nx + j) == if k + nu == nv + j { -1.0 } else { 0.0 })
+            }));
+            for i in 0..nw {
+                let (src, dst) = (&dd.ewinv.row(i)[nv - nu..nv], dd.wy.row_mut(i));
+                dst[nx..].copy_from_slice(src);
+            }
             for i in 0..nw {
                 let er = dd.ewinv.row(i);
                 let mut a = 0.0;
@@ -847,9 +857,25 @@ impl<R: RobotModel> StageModel<R> {
         // m1 = H·T (nz × ny), T = [I; wy]; v2 = g + H·[0; w0].
         dd.m1.reshape_uninit(nz, ny);
         if nw > 0 {
-            let (hy, hw) = (dd.h.block(0, 0, nz, ny), dd.h.block(0, ny, nz, nw));
+            // Rows of H with a w part: q and w always; v and u only with
+            // multiplier curvature (checked: the product skips them otherwise).
             let wy = dd.wy.block(0, 0, nw, ny);
-            mul_rows(isa, dd.m1.as_mut_slice(), ny, Some(hy), hw, wy, 1.0, false);
+            let vu_free = (nv..ny).all(|i| dd.h.row(i)[ny..nz].iter().all(|&x| x == 0.0));
+            let spans: &[(usize, usize)] = if vu_free {
+                &[(0, nv), (ny, nz)]
+            } else {
+                &[(0, nz)]
+            };
+            if vu_free {
+                for i in nv..ny {
+                    dd.m1.row_mut(i).copy_from_slice(&dd.h.row(i)[..ny]);
+                }
+            }
+            for &(a, b) in spans {
+                let (hy, hw) = (dd.h.block(a, 0, b - a, ny), dd.h.block(a, ny, b - a, nw));
+                let c = &mut dd.m1.as_mut_slice()[a * ny..];
+                mul_rows(isa, c, ny, Some(hy), hw, wy, 1.0, false);
+            }
         } else {
             for i in 0..nz {
                 dd.m1.row_mut(i).copy_from_slice(&dd.h.row(i)[..ny]);
