@@ -14,6 +14,7 @@ use kairos_ocp::settings::{ContactSettings, CostSettings, OcpSettings};
 use kairos_ocp::solver::{OcpSolver, SetupError, WarmStartReport};
 use kairos_ocp::stage::{StageLayout, StageSolution};
 use kairos_ocp::status::SolveStatus;
+use kairos_ocp::sto::QuadraticStoCost;
 use std::time::Instant;
 
 /// Where the controller is in its plan.
@@ -216,7 +217,13 @@ impl JumpMpc {
         }
         let cap_events = 2 * settings.max_jumps as usize;
         let cs = ContactSequence::new(4, ground, cap_events)?;
-        let solver = OcpSolver::new(robot, ocp, settings.solver_settings(), cs, &q)?;
+        let mut solver = OcpSolver::new(robot, ocp, settings.solver_settings(), cs, &q)?;
+        if settings.sto_time_weight > 0.0 {
+            *solver.mpc_sto_cost_mut() = Some(QuadraticStoCost {
+                weight: Vec::with_capacity(4),
+                reference: Vec::with_capacity(4),
+            });
+        }
         let cap = kairos_ocp::grid::TimeDiscretization::capacity_for(settings.n_grids, 4);
         let m = &solver.model;
         let prev = (0..cap)
@@ -417,6 +424,10 @@ impl JumpMpc {
         if sto {
             self.push_plan_events(true)?;
             self.solver.mpc_discretize(t)?;
+            // Dwell rows from the plan's bounds (the solve above had none).
+            self.dwell_bounds(t);
+            self.solver
+                .set_min_dwell_times(&self.dwell[..self.n_dwell])?;
         }
         self.last_t = t;
         Ok(())
@@ -480,20 +491,14 @@ impl JumpMpc {
                 .mpc_contact_sequence_mut()
                 .set_positions(0, &feet);
         }
-        // 3. Minimum dwell times (eq. 16).
-        let eff_h =
-            self.settings.horizon - 0.5 * self.settings.horizon / self.settings.n_grids as f64;
-        self.n_dwell = self.plan.min_dwell_times(t, dt, eff_h, &mut self.dwell);
-        // 4. Shift the horizon, warm start from the previous solution.
+        // 3. Shift the horizon, warm start from the previous solution.
         self.save_previous();
         self.solver.mpc_discretize(t)?;
         self.refresh_tags();
         self.remap();
-        let np = self.solver.grids().n_phases();
-        for k in self.n_dwell..np.min(self.dwell.len()) {
-            self.dwell[k] = self.plan.pattern().min_ground_time;
-        }
-        self.n_dwell = np.min(self.dwell.len());
+        // 4. Minimum dwell times (eq. 16), STO cost towards the scheduled times.
+        self.dwell_bounds(t);
+        self.sto_cost_reference();
         if self.settings.warm_start_ipm {
             // Slacks and duals travel with the remapped solution; the dwell rows
             // keep theirs (their constraint values move with eq. 16).
@@ -541,6 +546,34 @@ impl JumpMpc {
         self.last_v.copy_from_slice(v);
         self.info.solve_time_s = t_start.elapsed().as_secs_f64();
         Ok(&self.policy)
+    }
+
+    /// References of the STO cost: the scheduled times of the events in the horizon.
+    fn sto_cost_reference(&mut self) {
+        let w = self.settings.sto_time_weight;
+        let ne = self.solver.grids().n_events();
+        let sched = self.plan.scheduled_times();
+        if let Some(c) = self.solver.mpc_sto_cost_mut() {
+            c.weight.clear();
+            c.reference.clear();
+            for e in 0..ne.min(sched.len()).min(c.weight.capacity()) {
+                c.weight.push(w);
+                c.reference.push(sched[e]);
+            }
+        }
+    }
+
+    /// Minimum dwell times of the solver's phases at `t` (plan, eq. 16) into `self.dwell`.
+    fn dwell_bounds(&mut self, t: f64) {
+        let dt = self.settings.sample_period;
+        let eff_h =
+            self.settings.horizon - 0.5 * self.settings.horizon / self.settings.n_grids as f64;
+        self.n_dwell = self.plan.min_dwell_times(t, dt, eff_h, &mut self.dwell);
+        let np = self.solver.grids().n_phases();
+        for k in self.n_dwell..np.min(self.dwell.len()) {
+            self.dwell[k] = self.plan.pattern().min_ground_time;
+        }
+        self.n_dwell = np.min(self.dwell.len());
     }
 
     /// Projects the optimized event times in the horizon onto the minimum dwell

@@ -33,6 +33,8 @@ pub struct JumpPlan {
     entered: Vec<f64>,
     /// Room behind each event at its entry: entry time + T − event time.
     room: Vec<f64>,
+    /// Each remaining event's time as scheduled by `start` (STO cost reference).
+    scheduled: Vec<f64>,
     horizon: f64,
 }
 
@@ -45,6 +47,7 @@ impl JumpPlan {
             pattern: JumpPattern::default(),
             entered: Vec::with_capacity(2 * max_jumps),
             room: Vec::with_capacity(2 * max_jumps),
+            scheduled: Vec::with_capacity(2 * max_jumps),
             horizon: 0.0,
         }
     }
@@ -69,6 +72,7 @@ impl JumpPlan {
         self.events.clear();
         self.entered.clear();
         self.room.clear();
+        self.scheduled.clear();
         self.horizon = horizon;
         self.popped = 0;
         self.pattern = p.clone();
@@ -89,6 +93,8 @@ impl JumpPlan {
             self.entered.push(f64::NAN);
             self.room.push(f64::NAN);
             self.room.push(f64::NAN);
+            self.scheduled.push(lift);
+            self.scheduled.push(td);
             lift = td + p.ground_time;
         }
         self.mark_entered(t, horizon);
@@ -116,6 +122,7 @@ impl JumpPlan {
                 self.events.remove(0);
                 self.entered.remove(0);
                 self.room.remove(0);
+                self.scheduled.remove(0);
                 self.popped += 1;
                 n += 1;
             } else {
@@ -134,6 +141,11 @@ impl JumpPlan {
             .count()
     }
 
+    /// Event times as scheduled at `start` (before any STO move).
+    pub fn scheduled_times(&self) -> &[f64] {
+        &self.scheduled
+    }
+
     pub fn set_time(&mut self, e: usize, time: f64) {
         self.events[e].time = time;
     }
@@ -145,21 +157,26 @@ impl JumpPlan {
     /// since its start event entered the horizon — one sampling period per update
     /// (paper eq. 16), so the receding horizon cannot keep pushing it later. The
     /// last phase starts from the smaller of its nominal minimum and the room
-    /// it had when its event entered: an event entering at the horizon end
-    /// (a later jump) is then feasible at entry and stays where it entered.
+    /// it had when its event entered, less one sample: an event entering at the
+    /// horizon end (a later jump) is then feasible at entry and stays within a
+    /// sample of where it entered. Every bound is at most the pattern's
+    /// duration less one sample (strictly feasible start).
     pub fn min_dwell_times(&mut self, t: f64, dt: f64, horizon: f64, out: &mut [f64]) -> usize {
         let n = self.n_in_horizon(t, horizon);
         out[0] = dt;
         for k in 1..=n {
             let ev = &self.events[k - 1];
+            // Strictly inside the planned durations (one sample of margin): an
+            // interior point needs a strictly feasible start.
+            let p = &self.pattern;
             let nominal = match ev.kind {
-                EventType::LiftOff => self.pattern.min_flying_time,
-                EventType::TouchDown => self.pattern.min_ground_time,
+                EventType::LiftOff => p.min_flying_time.min(p.flying_time - dt),
+                EventType::TouchDown => p.min_ground_time.min(p.ground_time - dt),
             };
             out[k] = if k == n {
-                nominal.min(self.room[k - 1]).max(0.0) + (t - self.entered[k - 1])
+                nominal.min(self.room[k - 1] - dt).max(0.0) + (t - self.entered[k - 1])
             } else {
-                nominal
+                nominal.max(0.0)
             };
         }
         n + 1
@@ -204,6 +221,24 @@ mod tests {
     }
 
     #[test]
+    fn bounds_stay_strictly_inside_the_planned_durations() {
+        // A guess whose ground and flight equal their minima (the study's grid).
+        let p = JumpPattern {
+            flying_time: 0.2,
+            ground_time: 0.15,
+            min_flying_time: 0.2,
+            min_ground_time: 0.15,
+            ..Default::default()
+        };
+        let mut plan = JumpPlan::with_capacity(1);
+        plan.start(0.0, T, &p);
+        let mut out = [0.0; 8];
+        assert_eq!(plan.min_dwell_times(0.0, DT, T, &mut out), 3);
+        assert!((out[1] - (0.2 - DT)).abs() < 1e-12, "{out:?}");
+        assert!((out[2] - (0.15 - DT)).abs() < 1e-12, "{out:?}");
+    }
+
+    #[test]
     fn last_phase_dwell_grows_one_sample_per_update() {
         let p = JumpPattern::default();
         let mut plan = JumpPlan::with_capacity(1);
@@ -240,19 +275,20 @@ mod tests {
         let n = plan.min_dwell_times(0.01, DT, T, &mut out);
         assert_eq!(n, 4);
         assert_eq!(out[2], p.min_ground_time, "between jumps: fixed bound");
-        assert!((out[3] - 0.01).abs() < 1e-12, "{out:?}");
-        // Grows with the horizon: the latest lift-off stays at 0.8 (where it entered).
+        assert!((out[3] - (0.01 - DT)).abs() < 1e-12, "{out:?}");
+        // Grows with the horizon: the latest lift-off stays one sample after 0.8
+        // (where it entered).
         let n = plan.min_dwell_times(0.11, DT, T, &mut out);
         assert_eq!(n, 4);
-        assert!((0.11 + T - out[3] - 0.8).abs() < 1e-12, "{out:?}");
+        assert!((0.11 + T - out[3] - 0.8 - DT).abs() < 1e-12, "{out:?}");
         // Second touch-down (1.1) enters at t = 0.31: the flight is no longer last
         // (nominal bound), the landing phase starts from its room and grows.
         let n = plan.min_dwell_times(0.31, DT, T, &mut out);
         assert_eq!(n, 5);
         assert_eq!(out[3], p.min_flying_time);
-        assert!((out[4] - 0.01).abs() < 1e-12, "{out:?}");
+        assert!((out[4] - (0.01 - DT)).abs() < 1e-12, "{out:?}");
         let n = plan.min_dwell_times(0.41, DT, T, &mut out);
         assert_eq!(n, 5);
-        assert!((out[4] - 0.01 - 0.1).abs() < 1e-12);
+        assert!((out[4] - (0.01 - DT) - 0.1).abs() < 1e-12);
     }
 }

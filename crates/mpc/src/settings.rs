@@ -74,6 +74,10 @@ pub struct MpcSettings {
     /// Restart the §III-C regularization rule (`solver.sto_reg`) at every
     /// update (default off: robotoc's MPC runs its updates without it).
     pub sto_reg_per_update: bool,
+    /// Weight of the STO cost ½·w·(t_e − t_e,scheduled)² on every optimized
+    /// event, towards the times the pattern scheduled at the request (default 0:
+    /// none).
+    pub sto_time_weight: f64,
     /// Everything else of the OCP solver (Hessian mode, STO regularization, ...);
     /// `max_iter`, `barrier`, `n_threads`, `fd_step` are taken from the fields above.
     pub solver: SolverSettings,
@@ -125,6 +129,7 @@ impl Default for MpcSettings {
             project_switching_times: false,
             warm_start_ipm: true,
             sto_reg_per_update: false,
+            sto_time_weight: 0.0,
             // robotoc's MPC updates run without the §III-C penalty (its
             // initial solve freezes the times by construction here).
             solver: SolverSettings {
@@ -135,6 +140,7 @@ impl Default for MpcSettings {
                 },
                 // eq. 16 must hold at every sample, not only at convergence.
                 dwell_slack_reset: true,
+                sto_freeze_on_failure: true,
                 ..Default::default()
             },
         }
@@ -167,6 +173,7 @@ impl MpcSettings {
             ("kd_max", self.kd_max),
             ("fixed_kp", self.fixed_kp),
             ("fixed_kd", self.fixed_kd),
+            ("sto_time_weight", self.sto_time_weight),
         ] {
             if !(v >= 0.0 && v.is_finite()) {
                 return bad(f, v, "must be >= 0 and finite");

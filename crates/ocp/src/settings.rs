@@ -160,6 +160,10 @@ pub struct SolverSettings {
     /// dwell-time row to its value (`s = g`): the minimum dwell times then hold
     /// at every iterate once they hold (default off; the MPC turns it on).
     pub dwell_slack_reset: bool,
+    /// When the Riccati pass with free switching times finds an indefinite
+    /// reduced Hessian, retry it with the §III-C penalty (`sto_reg.value`) for
+    /// that step instead of failing (default off; the MPC turns it on).
+    pub sto_freeze_on_failure: bool,
 }
 
 impl Default for SolverSettings {
@@ -188,6 +192,7 @@ impl Default for SolverSettings {
             min_dwell: 1.5e-8,
             sto_reg: crate::sto::StoRegSettings::default(),
             dwell_slack_reset: false,
+            sto_freeze_on_failure: false,
         }
     }
 }

@@ -99,6 +99,8 @@ pub struct OcpSolver<R: RobotModel> {
     last_kkt_trajectory: f64,
     /// The §III-C penalty has been switched off since the last (re)initialization.
     sto_released: bool,
+    /// Steps taken with frozen times after an indefinite STO Riccati pass.
+    sto_frozen_steps: usize,
     /// Mesh refinement: grid points of the old mesh, interpolation scratch.
     old_points: Vec<GridPoint>,
     new_points: Vec<GridPoint>,
@@ -192,6 +194,7 @@ where
             kkt_trajectory: f64::INFINITY,
             last_kkt_trajectory: f64::INFINITY,
             sto_released: false,
+            sto_frozen_steps: 0,
             old_points: Vec::with_capacity(cap),
             new_points: Vec::with_capacity(cap),
             needs_init: Vec::with_capacity(cap),
@@ -624,6 +627,18 @@ where
         };
         match self.riccati.solve(&self.lq, reg, &mut self.lqsol) {
             Ok(st) if st.is_solved() => Ok(()),
+            _ if reg == 0.0 && self.settings.sto_freeze_on_failure && self.sto_enabled() => {
+                // An indefinite reduced Hessian with the times free: the iterate
+                // is far from a minimum (§III-C); this step keeps the times.
+                self.sto_frozen_steps += 1;
+                match self
+                    .riccati
+                    .solve(&self.lq, self.settings.sto_reg.value, &mut self.lqsol)
+                {
+                    Ok(st) if st.is_solved() => Ok(()),
+                    _ => Err(SolveStatus::NumericalError),
+                }
+            }
             _ => Err(SolveStatus::NumericalError),
         }
     }
@@ -1004,6 +1019,18 @@ where
     pub fn mpc_reset_sto_reg(&mut self) {
         self.inner_iter = 0;
         self.sto_released = false;
+    }
+
+    /// Steps (since construction) that froze the switching times because the
+    /// Riccati pass with free times was indefinite (`sto_freeze_on_failure`).
+    pub fn sto_frozen_steps(&self) -> usize {
+        self.sto_frozen_steps
+    }
+
+    /// The STO cost for in-place edits (weights and references per event of
+    /// the horizon; no allocation within the capacity the caller reserved).
+    pub fn mpc_sto_cost_mut(&mut self) -> &mut Option<QuadraticStoCost> {
+        &mut self.sto_cost
     }
 
     /// The §III-C switching-time regularization of the following iterations.
