@@ -12,8 +12,8 @@ use std::time::{Duration, Instant};
 use clap::{Parser, Subcommand};
 use kairos_client::{Table, format_status, jump_summary, log_header, plot_log, write_row};
 use kairos_ipc::{
-    Bus, ClientReply, ClientRequest, IpcError, IpcSettings, JointCommand, MpcMode, MpcStatus,
-    ReplyCode, RequestClient, RequestKind, RobotState,
+    Bus, ClientReply, ClientRequest, Failsafe, IpcError, IpcSettings, JointCommand, MpcMode,
+    MpcStatus, ReplyCode, RequestClient, RequestKind, RobotState,
 };
 
 #[derive(Parser)]
@@ -195,7 +195,10 @@ impl Conn {
                 return Ok(st);
             }
             let mode = MpcMode::from_u8(st.mode);
-            if matches!(mode, Some(MpcMode::Damping) | Some(MpcMode::Idle)) {
+            // A fallback to the stand controller abandons whatever was under way.
+            if matches!(mode, Some(MpcMode::Damping) | Some(MpcMode::Idle))
+                || st.failsafe == Failsafe::StandFallback as u8
+            {
                 return Err(Fail::Refused(format!(
                     "gave up waiting for {what}: daemon is {mode:?}: {}",
                     st.message()
