@@ -268,6 +268,17 @@ pub fn gemv(y: &mut [f64], beta: f64, alpha: f64, a: &DMat, ta: bool, x: &[f64])
     }
 }
 
+/// Row `p` (shared) and row `r ≠ p` (mutable) of a row-major `n`-column matrix.
+fn row_pair(data: &mut [f64], n: usize, p: usize, r: usize) -> (&[f64], &mut [f64]) {
+    if p < r {
+        let (x, y) = data.split_at_mut(r * n);
+        (&x[p * n..(p + 1) * n], &mut y[..n])
+    } else {
+        let (x, y) = data.split_at_mut(p * n);
+        (&y[..n], &mut x[r * n..(r + 1) * n])
+    }
+}
+
 /// In-place inverse by Gauss–Jordan elimination with partial pivoting; `work`
 /// must have capacity for the same shape. Sizes here are small (≤ ~40).
 pub fn invert(a: &mut DMat, work: &mut DMat) -> Result<(), Singular> {
@@ -306,10 +317,14 @@ pub fn invert(a: &mut DMat, work: &mut DMat) -> Result<(), Singular> {
             if r != col {
                 let f = a.at(r, col);
                 if f != 0.0 {
-                    for j in 0..n {
-                        let (ac, wc) = (a.at(col, j), work.at(col, j));
-                        *a.at_mut(r, j) -= f * ac;
-                        *work.at_mut(r, j) -= f * wc;
+                    // Row slices (no per-entry bounds checks); same arithmetic.
+                    let (pa, ra) = row_pair(&mut a.data, n, col, r);
+                    for (x, y) in ra.iter_mut().zip(pa) {
+                        *x -= f * y;
+                    }
+                    let (pw, rw) = row_pair(&mut work.data, n, col, r);
+                    for (x, y) in rw.iter_mut().zip(pw) {
+                        *x -= f * y;
                     }
                 }
             }
