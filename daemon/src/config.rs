@@ -116,6 +116,10 @@ pub struct DaemonConfig {
     /// torque as the in-process closed loop; the Riccati gains on the one-sample-old q_des
     /// made the stack's jump fall (docs/bench/daemon.md).
     pub mpc_gains: kairos_mpc::policy::GainSource,
+    /// Real time: a jump starts this long (ms) after the request; its initial solve runs
+    /// meanwhile on a helper thread while the standing MPC keeps commanding. A preparation
+    /// that is not done by then drops the jump. (Lockstep solves it in the request.)
+    pub jump_lead_ms: f64,
     /// Publish `mpc_status` every this many cycles (1 = every cycle).
     pub status_every: u32,
     /// Lockstep / idle: how long one wait for a state lasts before requests are polled (ms).
@@ -141,6 +145,7 @@ impl Default for DaemonConfig {
             controller: ControllerKind::Stand,
             mpc_config: None,
             mpc_gains: kairos_mpc::policy::GainSource::None,
+            jump_lead_ms: 3000.0,
             status_every: 1,
             wait_ms: 10.0,
             stand: StandSettings::default(),
@@ -237,6 +242,9 @@ impl DaemonConfig {
     pub fn validate(&self) -> Result<(), ConfigError> {
         if !(self.rate_hz >= 50.0 && self.rate_hz <= 2000.0) {
             return invalid("rate_hz", "must be in [50, 2000] Hz");
+        }
+        if !(self.jump_lead_ms >= 100.0 && self.jump_lead_ms <= 60_000.0) {
+            return invalid("jump_lead_ms", "must be in [100, 60000] ms");
         }
         if self.status_every == 0 {
             return invalid("status_every", "must be at least 1");

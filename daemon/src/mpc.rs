@@ -1,9 +1,11 @@
 //! The MPC-STO (kairos-mpc `JumpMpc`) behind the daemon's `Controller` trait.
 
+use std::sync::mpsc;
+
 use kairos_ipc::MpcMode;
 use kairos_mpc::{JumpMpc, JumpPattern, MpcError, MpcPhase, MpcSettings};
 
-use crate::config::{DaemonConfig, resolve};
+use crate::config::{DaemonConfig, LoopMode, resolve};
 use crate::controller::{
     ControlError, ControlInfo, Controller, JumpRequest, MAX_TS, Policy, StateView,
 };
@@ -16,7 +18,32 @@ pub struct MpcController {
     mpc: JumpMpc,
     requested: u32,
     sto: bool,
+    /// Real time: jumps are prepared off the control thread (`None` in lockstep, which waits).
+    prep: Option<Prep>,
 }
+
+/// The initial solve of a jump (1–2 s) runs on a SCHED_OTHER helper thread with a spare
+/// `JumpMpc`, planned for the state at the request `lead_s` ahead (the robot stands still
+/// meanwhile under the standing MPC); the prepared MPC replaces the standing one at the first
+/// sample at or after that time, the old one becomes the spare.
+struct Prep {
+    spare: Option<JumpMpc>,
+    lead_s: f64,
+    job: Option<Job>,
+}
+
+type Prepared = (JumpMpc, Result<(), MpcError>);
+
+struct Job {
+    t_start: f64,
+    count: u32,
+    sto: bool,
+    rx: mpsc::Receiver<Prepared>,
+    ready: Option<JumpMpc>,
+}
+
+/// How late (s) a prepared jump may still start.
+const LATE_S: f64 = 0.01;
 
 /// Reads `mpc_config` (or the defaults) and aligns it with the daemon: stand pose, sampling
 /// period (`rate_hz`), stage threads (`[pool] n_threads`).
@@ -46,8 +73,26 @@ pub fn factory(
     cfg: &DaemonConfig,
     model: kairos_rbd::Model,
 ) -> Result<Box<dyn Controller>, String> {
+    Ok(Box::new(MpcController::new(cfg, model)?))
+}
+
+impl MpcController {
+    pub fn new(cfg: &DaemonConfig, model: kairos_rbd::Model) -> Result<Self, String> {
+        new_controller(cfg, model)
+    }
+}
+
+fn new_controller(cfg: &DaemonConfig, model: kairos_rbd::Model) -> Result<MpcController, String> {
     let s = mpc_settings(cfg)?;
     let sto = s.sto;
+    let prep = match cfg.mode {
+        LoopMode::Realtime => Some(Prep {
+            spare: Some(JumpMpc::new(model.clone(), s.clone()).map_err(|e| e.to_string())?),
+            lead_s: cfg.jump_lead_ms * 1e-3,
+            job: None,
+        }),
+        LoopMode::Lockstep => None,
+    };
     let mpc = JumpMpc::new(model, s).map_err(|e| e.to_string())?;
     let workers: Vec<String> = mpc
         .worker_reports()
@@ -64,11 +109,12 @@ pub fn factory(
         cfg.pool.n_threads,
         workers.join("; ")
     );
-    Ok(Box::new(MpcController {
+    Ok(MpcController {
         mpc,
         requested: 0,
         sto,
-    }))
+        prep,
+    })
 }
 
 fn map_err(e: &MpcError) -> ControlError {
@@ -122,6 +168,7 @@ impl Controller for MpcController {
     }
 
     fn update(&mut self, s: &StateView, out: &mut Policy) -> Result<ControlInfo, ControlError> {
+        self.poll_prepared(s.t);
         let p = match self.mpc.update(s.t, &s.q, &s.v) {
             Ok(p) => *p,
             Err(e) => return Err(map_err(&e)),
@@ -164,6 +211,9 @@ impl Controller for MpcController {
     }
 
     fn request_jump(&mut self, s: &StateView, j: &JumpRequest) -> Result<(), ControlError> {
+        if self.prep.is_some() {
+            return self.prepare_jump(s, j);
+        }
         let pattern = JumpPattern {
             forward: j.forward,
             lateral: j.lateral,
@@ -179,5 +229,149 @@ impl Controller for MpcController {
         self.requested = j.count;
         self.sto = j.sto;
         Ok(())
+    }
+}
+
+fn pattern_of(j: &JumpRequest) -> JumpPattern {
+    JumpPattern {
+        forward: j.forward,
+        lateral: j.lateral,
+        yaw: j.yaw,
+        count: j.count,
+        sto: j.sto,
+        ..JumpPattern::default()
+    }
+}
+
+impl MpcController {
+    /// Real time: starts the jump's initial solve on a helper thread.
+    fn prepare_jump(&mut self, s: &StateView, j: &JumpRequest) -> Result<(), ControlError> {
+        let busy = ControlError::NotReady {
+            controller: NAME,
+            reason: "a jump is being prepared",
+        };
+        if matches!(self.mpc.info().phase, MpcPhase::Jumping { .. }) {
+            return Err(map_err(&MpcError::Busy(self.mpc.info().phase)));
+        }
+        let prep = self.prep.as_mut().expect("real-time mode");
+        if prep.job.is_some() {
+            return Err(busy);
+        }
+        let Some(mut spare) = prep.spare.take() else {
+            return Err(busy);
+        };
+        let pattern = pattern_of(j);
+        let t_start = s.t + prep.lead_s;
+        let (q, v) = (s.q, s.v);
+        let (tx, rx) = mpsc::channel();
+        let spawned = std::thread::Builder::new()
+            .name("kairosd-jump-prep".into())
+            .spawn(move || {
+                // Not real time: the control thread it was spawned from may be SCHED_FIFO.
+                let param = libc::sched_param { sched_priority: 0 };
+                // SAFETY: plain syscall on the calling thread with a valid parameter.
+                unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+                let r = spare
+                    .init(t_start, &q, &v)
+                    .and_then(|()| spare.request_jump(t_start, &pattern));
+                let _ = tx.send((spare, r));
+            });
+        if spawned.is_err() {
+            return Err(ControlError::NotReady {
+                controller: NAME,
+                reason: "could not start the jump preparation thread",
+            });
+        }
+        prep.job = Some(Job {
+            t_start,
+            count: j.count,
+            sto: j.sto,
+            rx,
+            ready: None,
+        });
+        tracing::info!(t_start, "jump preparation started");
+        Ok(())
+    }
+
+    /// Swaps a prepared jump in at its start time (or drops it when late or failed).
+    fn poll_prepared(&mut self, t: f64) {
+        let Some(prep) = self.prep.as_mut() else {
+            return;
+        };
+        let Some(job) = prep.job.as_mut() else {
+            return;
+        };
+        if job.ready.is_none() {
+            match job.rx.try_recv() {
+                Ok((m, Ok(()))) => job.ready = Some(m),
+                Ok((m, Err(e))) => {
+                    tracing::warn!(error = %e, "jump preparation failed; standing on");
+                    prep.spare = Some(m);
+                    prep.job = None;
+                    return;
+                }
+                Err(mpsc::TryRecvError::Empty) => {
+                    if t > job.t_start + LATE_S {
+                        tracing::warn!(
+                            late_s = t - job.t_start,
+                            "jump preparation still running at its start time"
+                        );
+                    }
+                    return;
+                }
+                Err(mpsc::TryRecvError::Disconnected) => {
+                    tracing::warn!("jump preparation thread died");
+                    prep.job = None;
+                    return;
+                }
+            }
+        }
+        // The prepared MPC's clock starts at t_start: it refuses earlier times.
+        if t < job.t_start {
+            return;
+        }
+        let job = prep.job.take().expect("checked");
+        let mut m = job.ready.expect("checked");
+        if t > job.t_start + LATE_S {
+            tracing::warn!(
+                late_s = t - job.t_start,
+                "jump prepared too late for its plan; dropped, standing on"
+            );
+            prep.spare = Some(m);
+            return;
+        }
+        std::mem::swap(&mut self.mpc, &mut m);
+        prep.spare = Some(m);
+        self.requested = job.count;
+        self.sto = job.sto;
+    }
+
+    /// A prepared jump is waiting for its start time or still being solved.
+    pub fn preparing(&self) -> bool {
+        self.prep.as_ref().is_some_and(|p| p.job.is_some())
+    }
+
+    /// Start time of the jump being prepared and whether its solve is done (polls the
+    /// helper; the swap itself happens in `update`).
+    pub fn prepared(&mut self) -> Option<(f64, bool)> {
+        let job = self.prep.as_mut()?.job.as_mut()?;
+        if job.ready.is_none()
+            && let Ok((m, r)) = job.rx.try_recv()
+        {
+            if r.is_ok() {
+                job.ready = Some(m);
+            } else {
+                let t = job.t_start;
+                let prep = self.prep.as_mut().expect("checked");
+                prep.spare = Some(m);
+                prep.job = None;
+                return Some((t, false));
+            }
+        }
+        Some((job.t_start, job.ready.is_some()))
+    }
+
+    pub fn phase(&self) -> MpcPhase {
+        self.mpc.info().phase
     }
 }
