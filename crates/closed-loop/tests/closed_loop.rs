@@ -1,6 +1,8 @@
-//! Issue 5 closed-loop tests (lockstep, deterministic). The jump runs take about
-//! a minute each on the shared 2-core machine and are #[ignore]d; run them with
-//! `cargo test -p kairos-closed-loop --test closed_loop -- --ignored`.
+//! Issue 5 closed-loop tests (lockstep, deterministic; MPC-STO unless said).
+//! Each jump run takes 15-30 s (test profile, shared 2-core machine). Every STO
+//! run also checks the eq. 16 bound at every sample. The lateral jump fails
+//! with 2 iterations per sample and is #[ignore]d:
+//! `cargo test -p kairos-closed-loop --test closed_loop lateral -- --ignored`.
 
 use kairos_closed_loop::{JumpOutcome, RunSettings, judge, run};
 use kairos_mpc::JumpPattern;
@@ -16,6 +18,12 @@ fn jump(p: JumpPattern, duration: f64, guess: Option<(f64, f64)>) -> JumpOutcome
     let log = run(&rs).expect("closed loop runs");
     let o = judge(&log, 1.0, 0.1);
     eprintln!("{o:?}");
+    // eq. 16: the last event in the horizon never passes t + T − Δ_last.
+    assert!(
+        o.max_dwell_violation <= 1e-6,
+        "eq. 16 bound passed by {} s",
+        o.max_dwell_violation
+    );
     o
 }
 
@@ -44,15 +52,15 @@ fn standing_two_seconds_holds_the_base_within_1cm() {
     assert!(worst < 0.01, "base moved {worst} m");
 }
 
-/// `cargo test -p kairos-closed-loop --test closed_loop forward -- --ignored`
 #[test]
-#[ignore]
 fn forward_sto_jump_lands_0_6m_ahead_upright() {
     let o = jump(JumpPattern::forward(0.6), 2.3, None);
     assert!(o.success, "{o:?}");
     assert!((o.travel[0] - 0.6).abs() <= 0.05, "travel {:?}", o.travel);
 }
 
+/// KNOWN FAILURE with 2 iterations per sample (lands on the left feet and rolls
+/// over; succeeds with `--iterations 3`).
 /// `cargo test -p kairos-closed-loop --test closed_loop lateral -- --ignored`
 #[test]
 #[ignore]
@@ -61,17 +69,13 @@ fn lateral_0_4m_jump_succeeds() {
     assert!(o.success, "{o:?}");
 }
 
-/// `cargo test -p kairos-closed-loop --test closed_loop back -- --ignored`
 #[test]
-#[ignore]
 fn back_0_3m_jump_succeeds() {
     let o = jump(JumpPattern::back(0.3), 2.3, None);
     assert!(o.success, "{o:?}");
 }
 
-/// `cargo test -p kairos-closed-loop --test closed_loop yaw -- --ignored`
 #[test]
-#[ignore]
 fn yaw_30deg_jump_succeeds() {
     let o = jump(JumpPattern::rotation(0.1, 30f64.to_radians()), 2.3, None);
     assert!(o.success, "{o:?}");
@@ -82,9 +86,7 @@ fn yaw_30deg_jump_succeeds() {
     );
 }
 
-/// `cargo test -p kairos-closed-loop --test closed_loop two_successive -- --ignored`
 #[test]
-#[ignore]
 fn two_successive_forward_jumps_succeed() {
     let p = JumpPattern {
         count: 2,
@@ -95,9 +97,7 @@ fn two_successive_forward_jumps_succeed() {
     assert!((o.travel[0] - 0.6).abs() <= 0.1, "travel {:?}", o.travel);
 }
 
-/// `cargo test -p kairos-closed-loop --test closed_loop far_off -- --ignored`
 #[test]
-#[ignore]
 fn far_off_guess_sto_succeeds() {
     let o = jump(JumpPattern::forward(0.6), 2.3, Some((0.35, 0.65)));
     assert!(o.success, "{o:?}");

@@ -297,13 +297,13 @@ fn warm_start_keeps_the_interior_point_and_eq16() {
 #[test]
 #[ignore]
 fn initial_solve_study() {
-    for (iters, exact) in [(50, false), (100, false), (50, true)] {
+    for (iters, exact) in [(50, false), (100, false), (50, true), (100, true)] {
         let mut s = MpcSettings {
             init_iterations: iters,
             ..Default::default()
         };
         if exact {
-            s.solver.hessian = kairos_ocp::settings::HessianMode::Exact;
+            s.init_hessian = kairos_ocp::settings::HessianMode::Exact;
         }
         let mut mpc = JumpMpc::new(model(), s).unwrap();
         let q = stand_q(&mpc);
