@@ -60,7 +60,9 @@ fn thread_cpu() -> f64 {
     ts.tv_sec as f64 + 1e-9 * ts.tv_nsec as f64
 }
 
-fn cpu_median(reps: usize, mut f: impl FnMut()) -> f64 {
+/// Median and 10th percentile of the thread-CPU time of `f` (the low
+/// percentile is less inflated by cache and core sharing on a busy machine).
+fn cpu_median(reps: usize, mut f: impl FnMut()) -> (f64, f64) {
     let mut t: Vec<f64> = (0..reps)
         .map(|_| {
             let t0 = thread_cpu();
@@ -69,7 +71,7 @@ fn cpu_median(reps: usize, mut f: impl FnMut()) -> f64 {
         })
         .collect();
     t.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    t[reps / 2]
+    (t[reps / 2], t[reps / 10])
 }
 
 fn bench(c: &mut Criterion) {
@@ -82,9 +84,11 @@ fn bench(c: &mut Criterion) {
             black_box(s.evaluate().unwrap());
         });
         eprintln!(
-            "thread-CPU median, 1 thread, sto {sto}: newton_iteration {:.3} ms, evaluation {:.3} ms",
-            1e3 * it,
-            1e3 * ev
+            "thread-CPU median (p10), 1 thread, sto {sto}: newton_iteration {:.3} ms ({:.3}), evaluation {:.3} ms ({:.3})",
+            1e3 * it.0,
+            1e3 * it.1,
+            1e3 * ev.0,
+            1e3 * ev.1
         );
     }
     for threads in [1, 2] {
