@@ -32,6 +32,8 @@ fn ends_standing(ocp: &mut OcpSettings) {
 /// Solves the forward jump (exact Hessian below KKT 1, 2 threads) and asserts
 /// what issue #3 asks of every solve: converged to KKT < 1e-6 within 100
 /// iterations, inequalities hold, landing feet within 1 mm of their targets.
+/// Gauss–Newton alone reaches KKT ~0.5 and then oscillates between 0.3 and 8
+/// for either cost (the multiplier curvature it drops is large here).
 fn solve_forward_jump(edit: impl FnOnce(&mut OcpSettings)) -> (OcpSolver<RbdRobot>, JumpEnd) {
     let settings = SolverSettings {
         kkt_tol: 1e-6,
@@ -68,9 +70,6 @@ fn solve_forward_jump(edit: impl FnOnce(&mut OcpSettings)) -> (OcpSolver<RbdRobo
     (solver, end)
 }
 
-// Gauss–Newton alone stalls near KKT ~0.2 and then oscillates (the multiplier
-// curvature it drops is large here); the exact Hessian below KKT 1 converges
-// quadratically.
 /// robotoc's cost (§6.2, also the MPC's): the base x is unweighted and the
 /// optimum lands crouched (base ~14 cm low) with the legs reaching forward,
 /// 0.564 m ahead. Asserted: a forward jump that ends inside the landing support.
