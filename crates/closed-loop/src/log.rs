@@ -18,6 +18,8 @@ pub struct Record {
     pub switching_times: [f64; MAX_SWITCHES],
     pub n_switching: usize,
     pub solve_time_s: f64,
+    /// Of which in the Newton iterations.
+    pub iteration_time_s: f64,
     /// Normal force per foot (simulator order FL, FR, RL, RR).
     pub foot_fz: [f64; 4],
     /// Minimum dwell time of the last phase in the horizon (eq. 16 bound).
@@ -89,6 +91,7 @@ impl RunLog {
             switching_times: info.switching_times,
             n_switching: info.n_switching_times,
             solve_time_s: info.solve_time_s,
+            iteration_time_s: info.iteration_time_s,
             foot_fz: [0.0; 4],
             dwell_last,
         };
@@ -119,6 +122,17 @@ impl RunLog {
         worst
     }
 
+    /// Mean share of the update wall time spent outside the Newton iterations
+    /// (updates after the first; the request's initial solve is not an update).
+    pub fn overhead_share(&self) -> f64 {
+        let (mut all, mut it) = (0.0, 0.0);
+        for r in self.records.iter().skip(1) {
+            all += r.solve_time_s;
+            it += r.iteration_time_s;
+        }
+        if all > 0.0 { 1.0 - it / all } else { f64::NAN }
+    }
+
     /// Update wall-time percentile (0..=1) in seconds.
     pub fn solve_time_percentile(&self, p: f64) -> f64 {
         let mut v: Vec<f64> = self.records.iter().map(|r| r.solve_time_s).collect();
@@ -138,7 +152,7 @@ impl RunLog {
         for k in 0..MAX_SWITCHES {
             write!(f, ",ts{k}")?;
         }
-        writeln!(f, ",fz_FL,fz_FR,fz_RL,fz_RR,dwell_last")?;
+        writeln!(f, ",fz_FL,fz_FR,fz_RL,fz_RR,dwell_last,iteration_time_s")?;
         for r in &self.records {
             write!(f, "{:.4}", r.t)?;
             for x in &r.q[..7] {
@@ -168,7 +182,7 @@ impl RunLog {
             for x in &r.foot_fz {
                 write!(f, ",{x:.2}")?;
             }
-            writeln!(f, ",{:.4}", r.dwell_last)?;
+            writeln!(f, ",{:.4},{:.6}", r.dwell_last, r.iteration_time_s)?;
         }
         f.flush()
     }

@@ -41,6 +41,8 @@ pub struct MpcInfo {
     pub n_switching_times: usize,
     /// Wall time of the update.
     pub solve_time_s: f64,
+    /// Wall time of its Newton iterations (the rest is the update's overhead).
+    pub iteration_time_s: f64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -517,6 +519,7 @@ impl JumpMpc {
         self.solver.set_initial_state(q, v);
         let mut kkt = f64::NAN;
         let mut iters = 0;
+        let t_iter = Instant::now();
         for _ in 0..self.settings.newton_iterations {
             match self.solver.iterate() {
                 Ok(k) => {
@@ -526,6 +529,7 @@ impl JumpMpc {
                 Err(status) => return Err(MpcError::Solver { t, status }),
             }
         }
+        self.info.iteration_time_s = t_iter.elapsed().as_secs_f64();
         // 6. Keep the moved switching times inside the dwell bounds (2 iterations do not
         //    always restore a violated bound; eq. 16 must hold absolutely).
         if self.settings.project_switching_times {

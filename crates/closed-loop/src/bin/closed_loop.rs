@@ -141,14 +141,15 @@ fn main() {
     }
     let end = log.records.last().unwrap();
     println!(
-        "simulated {:.2} s in {:.1} s wall; final base ({:.3}, {:.3}, {:.3}); update p50 {:.3} ms p99 {:.3} ms",
+        "simulated {:.2} s in {:.1} s wall; final base ({:.3}, {:.3}, {:.3}); update p50 {:.3} ms p99 {:.3} ms, {:.1}% outside the iterations",
         end.t,
         t0.elapsed().as_secs_f64(),
         end.q[0],
         end.q[1],
         end.q[2],
         log.solve_time_percentile(0.5) * 1e3,
-        log.solve_time_percentile(0.99) * 1e3
+        log.solve_time_percentile(0.99) * 1e3,
+        100.0 * log.overhead_share()
     );
     if rs.jump.is_some() {
         let o = judge(&log, 1.0, 0.1);
