@@ -310,3 +310,78 @@ fn fast_equals_fd_exact_hessian_with_switching_times() {
     };
     compare(c, false, true, HessianMode::Exact, 17);
 }
+
+/// The fast path keeps state in the stage data (the Jacobian's and the
+/// Gauss–Newton Hessian's zero patterns, zeroed only on a new pattern): a grid
+/// evaluated on data last used at another iterate — by the fast path in either
+/// Hessian mode or by the FD path — gives bit-identical results to fresh data.
+#[test]
+fn fast_on_reused_stage_data_equals_fresh_data() {
+    let c = ConstraintSettings {
+        joint_position: true,
+        joint_velocity: true,
+        joint_torque: true,
+        friction_cone: true,
+        impulse_friction_cone: true,
+    };
+    let mut solver = jump(c, true, true);
+    let n = solver.n_grids();
+    let mut rng = Lcg(23);
+    let mut sols: Vec<StageSolution> = (0..n).map(|i| solver.solution(i).clone()).collect();
+    let mut other = sols.clone();
+    for s in sols.iter_mut().chain(other.iter_mut()) {
+        randomize(s, &solver.model.robot, &mut rng);
+    }
+    let cs = solver.contact_sequence().clone();
+    let grids: Vec<_> = (0..n).map(|i| *solver.grids().grid(i)).collect();
+    let lqs: Vec<LqGrid> = solver.lq().grids[..n].to_vec();
+    fn nbr<'a>(
+        v: &'a [StageSolution],
+        i: usize,
+        terminal: bool,
+    ) -> (Option<&'a StageSolution>, Option<&'a StageSolution>) {
+        let next = if terminal { None } else { v.get(i + 1) };
+        (if i > 0 { v.get(i - 1) } else { None }, next)
+    }
+    for before in [HessianMode::GaussNewton, HessianMode::Exact] {
+        for fd_before in [false, true] {
+            for i in 0..n {
+                let g = grids[i];
+                let m = &mut solver.model;
+                m.hessian = HessianMode::GaussNewton;
+                let (p, nx) = nbr(&sols, i, g.kind == StageKind::Terminal);
+                let (mut fresh, mut lf) = (m.new_data(), lqs[i].clone());
+                m.eval_fast(&mut fresh, &g, &cs, p, &sols[i], nx, &mut lf)
+                    .unwrap();
+                let (mut used, mut lu) = (m.new_data(), lqs[i].clone());
+                m.hessian = before;
+                let (po, no) = nbr(&other, i, g.kind == StageKind::Terminal);
+                if fd_before {
+                    m.eval(&mut used, &g, &cs, po, &other[i], no, &mut lu)
+                        .unwrap();
+                } else {
+                    m.eval_fast(&mut used, &g, &cs, po, &other[i], no, &mut lu)
+                        .unwrap();
+                }
+                m.hessian = HessianMode::GaussNewton;
+                m.eval_fast(&mut used, &g, &cs, p, &sols[i], nx, &mut lu)
+                    .unwrap();
+                let ctx = format!("grid {i} ({:?}) after {before:?}, fd {fd_before}", g.kind);
+                for (name, a, b) in [
+                    ("jac", dmat(&fresh.jac), dmat(&used.jac)),
+                    ("h", dmat(&fresh.h), dmat(&used.h)),
+                    ("h_gn", dmat(&fresh.h_gn), dmat(&used.h_gn)),
+                    ("wy", dmat(&fresh.wy), dmat(&used.wy)),
+                    ("ewinv", dmat(&fresh.ewinv), dmat(&used.ewinv)),
+                    ("afull", dmat(&fresh.afull), dmat(&used.afull)),
+                    ("g", fresh.g.clone(), used.g.clone()),
+                ] {
+                    assert!(a == b, "{ctx}: {name} differs");
+                }
+                for ((name, a), (_, b)) in lq_vec(&lf).into_iter().zip(lq_vec(&lu)) {
+                    assert!(a == b, "{ctx}: LqGrid.{name} differs");
+                }
+            }
+        }
+    }
+}

@@ -104,6 +104,19 @@ impl<D> FastScratch<D> {
     }
 }
 
+/// Blocks (rows r0..r1, columns c0..c1) that hold the off-diagonal entries of
+/// the Gauss–Newton Hessian: every cost and inequality row touches the q block
+/// and the force (impulse) columns, or one column (a diagonal entry).
+fn gn_blocks(nv: usize, ny: usize, nz: usize) -> [(usize, usize, usize, usize); 4] {
+    let cf = (ny + nv).min(nz);
+    [
+        (0, nv, 0, nv),
+        (0, nv, cf, nz),
+        (cf, nz, 0, nv),
+        (cf, nz, cf, nz),
+    ]
+}
+
 /// A faer column as a slice.
 fn col_major(c: &mut faer::Col<f64>) -> &mut [f64] {
     c.as_mut()
@@ -684,8 +697,30 @@ impl<R: RobotModel> StageModel<R> {
         let fail = StageFailure { grid: g.index };
         let mut ev = StageEval::default();
 
-        // Gauss–Newton Hessian and Lagrangian gradient in z.
-        dd.h.reshape(nz, nz);
+        // Gauss–Newton Hessian and Lagrangian gradient in z. Its entries lie
+        // in the GN pattern (see `gn_blocks`): after a GN evaluation with the
+        // same layout only those blocks are zeroed and copied to `h_gn`.
+        let gn = self.hessian == HessianMode::GaussNewton;
+        let key = (l, g.kind);
+        let same = gn
+            && dd.h_pattern == Some(key)
+            && dd.h.rows() == nz
+            && dd.h.cols() == nz
+            && dd.h_gn.rows() == nz
+            && dd.h_gn.cols() == nz;
+        let blocks = gn_blocks(nv, ny, nz);
+        if same {
+            for &(r0, r1, c0, c1) in &blocks {
+                for i in r0..r1 {
+                    dd.h.row_mut(i)[c0..c1].fill(0.0);
+                }
+            }
+            for i in 0..nz {
+                *dd.h.at_mut(i, i) = 0.0;
+            }
+        } else {
+            dd.h.reshape(nz, nz);
+        }
         dd.g[..nz].fill(0.0);
         let rc = l.row_cost();
         for k in 0..l.n_cost {
@@ -715,7 +750,29 @@ impl<R: RobotModel> StageModel<R> {
                 *dd.h.at_mut(j, j) += self.hessian_reg;
             }
         }
-        dd.h_gn.copy_from(&dd.h);
+        debug_assert!(
+            !gn || (0..nz).all(|i| (0..nz).all(|j| {
+                i == j
+                    || dd.h.at(i, j) == 0.0
+                    || blocks
+                        .iter()
+                        .any(|b| (b.0..b.1).contains(&i) && (b.2..b.3).contains(&j))
+            })),
+            "GN Hessian entry outside the pattern"
+        );
+        if same {
+            for &(r0, r1, c0, c1) in &blocks {
+                for i in r0..r1 {
+                    dd.h_gn.row_mut(i)[c0..c1].copy_from_slice(&dd.h.row(i)[c0..c1]);
+                }
+            }
+            for i in 0..nz {
+                *dd.h_gn.at_mut(i, i) = dd.h.at(i, i);
+            }
+        } else {
+            dd.h_gn.copy_from(&dd.h);
+        }
+        dd.h_pattern = gn.then_some(key);
         for k in 0..nw {
             axpy(&mut dd.g[..nz], s.nu_eq[k], dd.jac.row(k));
             ev.kkt_sq += dd.r[k] * dd.r[k];
@@ -817,6 +874,16 @@ impl<R: RobotModel> StageModel<R> {
             outer_idx(&mut dd.h, row, du / sl, idx);
             axpy_idx(&mut dd.v1[..nz], (du * res - cm) / sl, row, idx);
         }
+        debug_assert!(
+            !gn || (0..nz).all(|i| (0..nz).all(|j| {
+                i == j
+                    || dd.h.at(i, j) == 0.0
+                    || blocks
+                        .iter()
+                        .any(|b| (b.0..b.1).contains(&i) && (b.2..b.3).contains(&j))
+            })),
+            "GN Hessian entry outside the pattern"
+        );
         dd.g_kkt[..nz].copy_from_slice(&dd.g[..nz]);
         for j in 0..nz {
             dd.g[j] += dd.v1[j];

@@ -263,6 +263,9 @@ pub struct StageData<D> {
     /// With `jac_pattern`: the column ranges of each inequality row of `jac`
     /// (zero elsewhere), so that products with those rows skip the zeros.
     pub(crate) ineq_cols: Vec<[(usize, usize); 2]>,
+    /// Layout and kind of the last Gauss–Newton fast evaluation (`None` after
+    /// any other writer): `h` and `h_gn` are zero outside the GN pattern then.
+    pub(crate) h_pattern: Option<(StageLayout, StageKind)>,
     /// ∂c_q/∂q' (for the transformation) and its negative inverse.
     pub tq: DMat,
     /// Inverse of ∂c_q/∂q of the previous grid's equation (Fn of grid i−1), for the multiplier.
@@ -401,6 +404,7 @@ impl<R: RobotModel> StageModel<R> {
             jac: DMat::with_capacity(m, nz),
             jac_pattern: None,
             ineq_cols: vec![[(0, 0); 2]; self.ng_max],
+            h_pattern: None,
             tq: DMat::with_capacity(nv, nv),
             fn_prev: DMat::with_capacity(nv, nv),
             fn_prev_inv: DMat::with_capacity(nv, nv),
@@ -842,6 +846,7 @@ impl<R: RobotModel> StageModel<R> {
 
         // Gauss–Newton Hessian and Lagrangian gradient in z.
         dd.h.reshape(nz, nz);
+        dd.h_pattern = None;
         dd.g[..nz].fill(0.0);
         dd.g_kkt[..nz].fill(0.0);
         let rc = l.row_cost();
