@@ -923,7 +923,36 @@ impl<R: RobotModel> StageModel<R> {
         }
         // m1 = H·T (nz × ny), T = [I; wy]; v2 = g + H·[0; w0].
         dd.m1.reshape_uninit(nz, ny);
-        if nw > 0 {
+        let nf = nw.saturating_sub(nv);
+        if nw > 0 && gn {
+            // GN pattern (`gn_blocks`): the w part of H is H_qf and H_ff in the
+            // q and force rows and the diagonal in the a (δv) rows.
+            let cf = ny + nv;
+            for i in 0..nz {
+                dd.m1.row_mut(i).copy_from_slice(&dd.h.row(i)[..ny]);
+            }
+            for k in 0..nv {
+                let d = dd.h.at(ny + k, ny + k);
+                let (src, dst) = (dd.wy.row(k), dd.m1.row_mut(ny + k));
+                for (x, y) in dst.iter_mut().zip(src) {
+                    *x += d * y;
+                }
+            }
+            if nf > 0 {
+                let wyf = dd.wy.block(nv, 0, nf, ny);
+                for (a, b) in [(0, nv), (cf, nz)] {
+                    let hf = dd.h.block(a, cf, b - a, nf);
+                    let c = &mut dd.m1.as_mut_slice()[a * ny..];
+                    let c0 = Block {
+                        data: &dd.h.as_slice()[a * nz..],
+                        rows: b - a,
+                        cols: ny,
+                        ld: nz,
+                    };
+                    mul_rows(isa, c, ny, Some(c0), hf, wyf, 1.0, false);
+                }
+            }
+        } else if nw > 0 {
             // Rows of H with a w part: q and w always; v and u only with
             // multiplier curvature (checked: the product skips them otherwise).
             let wy = dd.wy.block(0, 0, nw, ny);
