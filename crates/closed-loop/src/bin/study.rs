@@ -38,6 +38,13 @@ struct Args {
     after: f64,
     #[arg(long, default_value = "docs/study")]
     out: PathBuf,
+    /// Controllers to run: sto, fixed or both.
+    #[arg(long, value_delimiter = ',', default_value = "sto,fixed")]
+    controllers: Vec<String>,
+    /// MPC settings as JSON for every run (missing fields: defaults), e.g.
+    /// '{"warm_start_ipm":false}' for session 2's re-initializing interior point.
+    #[arg(long)]
+    mpc_json: Option<String>,
 }
 
 fn lin(v: &[f64]) -> Vec<f64> {
@@ -78,8 +85,13 @@ fn main() {
     .unwrap();
     writeln!(
         md,
-        "Regenerate: `cargo run -p kairos-closed-loop --bin kairos-sto-study -- --jumps {} --out {}`\n",
+        "Regenerate: `cargo run --release -p kairos-closed-loop --bin kairos-sto-study -- --jumps {} --controllers {}{} --out {}`\n",
         a.jumps.join(","),
+        a.controllers.join(","),
+        a.mpc_json
+            .as_ref()
+            .map(|j| format!(" --mpc-json '{j}'"))
+            .unwrap_or_default(),
         a.out.display()
     )
     .unwrap();
@@ -87,6 +99,16 @@ fn main() {
     let t_start = std::time::Instant::now();
     let header = md.clone();
     let ctrls = [true, false];
+    let run_ctrl = [
+        a.controllers.iter().any(|c| c == "sto"),
+        a.controllers.iter().any(|c| c == "fixed"),
+    ];
+    let mpc: Option<kairos_mpc::MpcSettings> = a.mpc_json.as_ref().map(|j| {
+        serde_json::from_str(j).unwrap_or_else(|e| {
+            eprintln!("--mpc-json: {e}");
+            std::process::exit(2);
+        })
+    });
     // Every (jump type, cell, controller) as one job; STO and fixed of a cell are adjacent so a
     // partial run compares like with like. The tables are rewritten after every run.
     let (nl, nt) = (lifts.len(), tds.len());
@@ -108,6 +130,9 @@ fn main() {
         let mut md = header.clone();
         for (j, kind) in a.jumps.iter().enumerate() {
             for (si, &sto) in ctrls.iter().enumerate() {
+                if !run_ctrl[si] {
+                    continue;
+                }
                 let name = if sto { "MPC-STO" } else { "fixed-time MPC" };
                 let mut n_ok = 0;
                 let mut n_run = 0;
@@ -200,18 +225,23 @@ fn main() {
                     }
                     let (j, r, c, si) = jobs[k];
                     let (lift, td, sto, kind) = (lifts[c], tds[r], ctrls[si], &a.jumps[j]);
-                    if td - lift < a.min_flight - 1e-9 {
+                    if td - lift < a.min_flight - 1e-9 || !run_ctrl[si] {
                         continue;
                     }
                     let mut p = pattern(kind);
                     p.sto = sto;
-                    let rs = RunSettings {
+                    let mut rs = RunSettings {
                         jump: Some(p),
                         guess: Some((lift, td)),
                         jump_at: 0.1,
                         duration: 0.1 + td + a.after,
                         ..Default::default()
                     };
+                    if let Some(m) = &mpc {
+                        let gains = rs.mpc.gains;
+                        rs.mpc = m.clone();
+                        rs.mpc.gains = gains;
+                    }
                     let (log, err) = run_logged(&rs);
                     let o = judge(&log, 1.0, 0.1);
                     let note = match &err {
