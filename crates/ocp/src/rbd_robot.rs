@@ -159,6 +159,20 @@ impl RobotModel for RbdRobot {
             k.acceleration = acc.lin.0;
         }
     }
+    fn contact_placements(
+        &self,
+        d: &mut RbdData,
+        q: &[f64],
+        mask: ContactMask,
+        out: &mut [ContactKinematics],
+    ) {
+        forward_kinematics(&self.model, &mut d.data, q);
+        for c in mask.iter() {
+            let m = update_frame_placement(&self.model, &mut d.data, self.contact_frames[c]);
+            out[c].position = m.trans.0;
+            out[c].rotation = m.rot.0;
+        }
+    }
     fn frame_position(&self, d: &mut RbdData, q: &[f64], frame: usize) -> [f64; 3] {
         forward_kinematics(&self.model, &mut d.data, q);
         update_frame_placement(&self.model, &mut d.data, frame)

@@ -65,6 +65,21 @@ pub trait RobotModel: Sync {
         mask: ContactMask,
         out: &mut [ContactKinematics],
     );
+    /// Positions and rotations of the contacts in `mask` at q (the other
+    /// fields untouched): [`Self::contact_kinematics`] at rest by default;
+    /// models override it with position-only kinematics.
+    fn contact_placements(
+        &self,
+        d: &mut Self::Data,
+        q: &[f64],
+        mask: ContactMask,
+        out: &mut [ContactKinematics],
+    ) {
+        let z = [0.0; 64];
+        let nv = self.nv();
+        assert!(nv <= z.len(), "contact_placements default: nv {nv} > 64");
+        self.contact_kinematics(d, q, &z[..nv], &z[..nv], mask, out);
+    }
     /// World position of a model frame (by index).
     fn frame_position(&self, d: &mut Self::Data, q: &[f64], frame: usize) -> [f64; 3];
     /// Centre of mass in the world frame.

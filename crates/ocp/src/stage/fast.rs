@@ -1246,14 +1246,8 @@ impl<R: RobotModel> StageModel<R> {
             dd.tmp_v[j] = (dt1 + dt2) * dd.pv[j] + dt1 * dt2 * acc[j];
         }
         self.robot.integrate(&dd.pq, &dd.tmp_v, &mut dd.tmp_q);
-        self.robot.contact_kinematics(
-            &mut dd.robot,
-            &dd.tmp_q,
-            &self.zeros,
-            &self.zeros,
-            l.switch_mask,
-            &mut dd.kin,
-        );
+        self.robot
+            .contact_placements(&mut dd.robot, &dd.tmp_q, l.switch_mask, &mut dd.kin);
         let mut out = [0.0; 3 * MAX_CONTACTS];
         for (i, c) in l.switch_mask.iter().enumerate() {
             let target = cs.touchdown_position(e, c);
