@@ -180,7 +180,14 @@ fn run(cfg: BridgeConfig) -> Result<(), String> {
         "a1-bridge: {mode:?} on {local} <-> robot {robot}; rt fully applied: {}",
         rt.fully_real_time()
     );
+    let notifier =
+        kairos_rt::notify::Notifier::from_env(stop).map_err(|e| format!("NOTIFY_SOCKET: {e}"))?;
+    bridge.set_heartbeat(notifier.heartbeat());
+    notifier.send(&format!(
+        "READY=1\nSTATUS={mode:?} on {local} <-> robot {robot}"
+    ));
     bridge.run(stop).map_err(|e| format!("loop: {e}"))?;
+    notifier.send("STOPPING=1");
     let s = bridge.stats();
     eprintln!(
         "a1-bridge: stopped. rx ok {} crc {} length {} header {} wrong-source {}; tx {}; \

@@ -185,6 +185,8 @@ pub struct Bridge<S, C> {
     last_rx_ns: u64,
     /// The newest valid state and its published stamp, republished when the link is lost.
     last_state: Option<(u64, ModelLowState)>,
+    /// Advanced once per loop iteration (the systemd watchdog pings only while it moves).
+    heartbeat: Option<std::sync::Arc<std::sync::atomic::AtomicU64>>,
 }
 
 impl<S: StateSink, C: CommandSource> Bridge<S, C> {
@@ -209,6 +211,7 @@ impl<S: StateSink, C: CommandSource> Bridge<S, C> {
             link_state: LinkState::Unknown,
             last_rx_ns: 0,
             last_state: None,
+            heartbeat: None,
         }
     }
 
@@ -327,11 +330,23 @@ impl<S: StateSink, C: CommandSource> Bridge<S, C> {
         }
     }
 
+    /// Shares the loop's heartbeat with a watchdog ([`kairos_rt::notify::Notifier`]).
+    pub fn set_heartbeat(&mut self, hb: std::sync::Arc<std::sync::atomic::AtomicU64>) {
+        self.heartbeat = Some(hb);
+    }
+
+    fn beat(&self) {
+        if let Some(h) = &self.heartbeat {
+            h.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
     fn run_realtime(&mut self, stop: &AtomicBool) -> io::Result<()> {
         let period = self.cfg.period_ns();
         let link_timeout = (self.cfg.link_timeout_ms * 1e6) as u64;
         let mut next = monotonic_ns();
         while !stop.load(Ordering::Relaxed) {
+            self.beat();
             // Receive (and publish) until the send deadline.
             loop {
                 let now = monotonic_ns();
@@ -365,6 +380,7 @@ impl<S: StateSink, C: CommandSource> Bridge<S, C> {
         self.send();
         let mut last_sent = monotonic_ns();
         while !stop.load(Ordering::Relaxed) {
+            self.beat();
             match self.receive(poll, false)? {
                 Some(stamp) => {
                     let cmd = self.wait_for_command(stamp, stop);

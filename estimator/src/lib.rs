@@ -151,6 +151,17 @@ pub fn run(
     stop: &AtomicBool,
     max_samples: Option<u64>,
 ) -> Result<RunStats, ProcessError> {
+    run_with(cfg, stop, max_samples, None)
+}
+
+/// [`run`] with systemd: `READY=1` once the ports are open, one heartbeat per loop iteration
+/// (the watchdog pings only while it advances).
+pub fn run_with(
+    cfg: &ProcessConfig,
+    stop: &AtomicBool,
+    max_samples: Option<u64>,
+    notifier: Option<&kairos_rt::notify::Notifier>,
+) -> Result<RunStats, ProcessError> {
     let legs = RbdLegs::from_urdf_file(&cfg.urdf)?;
     let mut est = Estimator::new(cfg.estimator.clone(), legs)?;
     let bus = Bus::new("estimator", &cfg.ipc)?;
@@ -159,7 +170,13 @@ pub fn run(
     let mut writer = StateWriter::default();
     let mut stats = RunStats::default();
     let wait = Duration::from_millis(cfg.wait_ms.max(1));
+    if let Some(n) = notifier {
+        n.send("READY=1\nSTATUS=waiting for low_state");
+    }
     while !stop.load(Ordering::Relaxed) {
+        if let Some(n) = notifier {
+            n.beat();
+        }
         if max_samples.is_some_and(|m| stats.samples >= m) {
             break;
         }

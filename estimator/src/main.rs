@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::Parser;
-use kairos_estimator::{ProcessConfig, run};
+use kairos_estimator::{ProcessConfig, run_with};
 
 #[derive(Parser)]
 #[command(about = "Contact-aided invariant EKF: low_state in, robot_state out")]
@@ -44,7 +44,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         libc::signal(libc::SIGINT, handler);
         libc::signal(libc::SIGTERM, handler);
     }
-    let stats = run(&cfg, &STOP, None)?;
+    let notifier = kairos_rt::notify::Notifier::from_env(&STOP)?;
+    let stats = run_with(&cfg, &STOP, None, Some(&notifier))?;
+    notifier.send("STOPPING=1");
     tracing::info!(samples = stats.samples, "estimator stopped");
     Ok(())
 }

@@ -66,15 +66,22 @@ fn units_pass_systemd_analyze_verify() {
         "systemd-analyze verify warnings:\n{}",
         ours.join("\n")
     );
-    let daemon = std::fs::read_to_string(src.join("kairos-daemon.service")).unwrap();
-    for key in [
-        "Type=notify",
-        "WatchdogSec=",
-        "LimitRTPRIO=",
-        "LimitMEMLOCK=infinity",
-        "CPUAffinity=",
-        "Restart=",
+    for unit in [
+        "kairos-daemon.service",
+        "kairos-bridge.service",
+        "kairos-estimator.service",
     ] {
-        assert!(daemon.contains(key), "kairos-daemon.service lacks {key}");
+        let text = std::fs::read_to_string(src.join(unit)).unwrap();
+        for key in [
+            "Type=notify",
+            "NotifyAccess=main",
+            "WatchdogSec=",
+            "LimitRTPRIO=",
+            "LimitMEMLOCK=infinity",
+            "CPUAffinity=",
+            "Restart=",
+        ] {
+            assert!(text.contains(key), "{unit} lacks {key}");
+        }
     }
 }
