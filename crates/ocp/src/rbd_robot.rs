@@ -471,10 +471,15 @@ impl RbdRobot {
     }
 }
 
-/// Copies a matrix into a row-major slice.
+/// Copies a matrix into a row-major slice (a transpose of column-major data).
 fn copy_rm(m: faer::MatRef<'_, f64>, out: &mut [f64]) {
-    let nc = m.ncols();
-    for i in 0..m.nrows() {
+    let (nr, nc) = (m.nrows(), m.ncols());
+    if m.row_stride() == 1 && m.col_stride() >= 0 && nr > 0 && nc > 0 {
+        let dst = faer::MatMut::from_column_major_slice_mut(&mut out[..nr * nc], nc, nr);
+        crate::riccati::kernels::transpose_into(crate::riccati::Isa::detect(), dst, m);
+        return;
+    }
+    for i in 0..nr {
         for j in 0..nc {
             out[i * nc + j] = m[(i, j)];
         }

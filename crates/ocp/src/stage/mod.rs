@@ -1341,8 +1341,8 @@ impl<R: RobotModel> StageModel<R> {
         // dw = wy·dy + w0
         for k in 0..nw {
             let mut a = dd.w0[k];
-            for j in 0..ny {
-                a += dd.wy.at(k, j) * dir.dz[j];
+            for (w, d) in dd.wy.row(k)[..ny].iter().zip(&dir.dz[..ny]) {
+                a += w * d;
             }
             dir.dz[ny + k] = a;
         }
@@ -1350,8 +1350,8 @@ impl<R: RobotModel> StageModel<R> {
         if nw > 0 {
             for k in 0..nw {
                 let mut a = dd.g[ny + k];
-                for j in 0..nz {
-                    a += dd.h.at(ny + k, j) * dir.dz[j];
+                for (h, d) in dd.h.row(ny + k)[..nz].iter().zip(&dir.dz[..nz]) {
+                    a += h * d;
                 }
                 if let Some(dl) = dlam_next {
                     for i in 0..dl.len() {
