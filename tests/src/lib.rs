@@ -7,10 +7,9 @@
 //! `cargo build -p kairos-a1-sim -p kairos-a1-bridge -p kairos-estimator -p kairos-daemon -p kairos-client`
 //! (`scripts/test` does).
 
-use std::io::{BufRead, BufReader};
 use std::net::{SocketAddr, UdpSocket};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::path::PathBuf;
+use std::process::{Command, Output, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -25,10 +24,9 @@ pub const BINARIES: [&str; 5] = [
     "kairos",
 ];
 
-/// The repository root.
-pub fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
+use kairos_testing::loopback::{SimOptions, SimProcess, spawn_a1_sim};
+pub use kairos_testing::loopback::{free_udp_port, repo_root};
+use kairos_testing::process::ChildGuard;
 
 /// Where the stack's binaries are.
 pub fn bin_dir() -> PathBuf {
@@ -90,10 +88,10 @@ impl Truth {
 /// A running stack.
 pub struct Stack {
     pub ipc: IpcSettings,
-    pub sim: Child,
-    pub bridge: Child,
-    pub estimator: Child,
-    pub daemon: Option<Child>,
+    pub sim: ChildGuard,
+    pub bridge: ChildGuard,
+    pub estimator: ChildGuard,
+    pub daemon: Option<ChildGuard>,
     pub bridge_addr: SocketAddr,
     pub truth: Arc<Mutex<Vec<Truth>>>,
     truth_stop: Arc<AtomicBool>,
@@ -112,14 +110,6 @@ static N: AtomicU64 = AtomicU64::new(0);
 /// One stack at a time per test binary: five processes per stack already fill 2 cores, and
 /// several stacks starting together made the lockstep timing checks flaky.
 static SERIAL: Mutex<()> = Mutex::new(());
-
-fn free_udp_port() -> u16 {
-    UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 /// Options of a stack.
 #[derive(Debug, Clone)]
@@ -187,34 +177,22 @@ impl Stack {
             })
         };
 
-        let mut sim = Command::new(bin("a1-sim"))
-            .current_dir(&root)
-            .args(["--bind", "127.0.0.1:0"])
-            .args([
-                "--rate",
-                &if opt.realtime {
+        let SimProcess {
+            child: sim,
+            addr: sim_addr,
+        } = spawn_a1_sim(
+            &bin("a1-sim"),
+            &SimOptions {
+                mode: if opt.realtime { "realtime" } else { "lockstep" },
+                rate_hz: if opt.realtime {
                     500.0
                 } else {
                     opt.lockstep_rate_hz
-                }
-                .to_string(),
-            ])
-            .args(["--mode", if opt.realtime { "realtime" } else { "lockstep" }])
-            .args(["--truth-udp", &truth_addr.to_string()])
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("spawn a1-sim");
-        let mut line = String::new();
-        BufReader::new(sim.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let sim_addr: SocketAddr = line
-            .split_whitespace()
-            .nth(3)
-            .unwrap_or_else(|| panic!("a1-sim banner: {line:?}"))
-            .parse()
-            .unwrap();
+                },
+                truth_udp: Some(truth_addr),
+                ..Default::default()
+            },
+        );
 
         let bridge_cfg = dir.join("bridge.toml");
         let bridge_text = if opt.realtime {
@@ -230,16 +208,17 @@ impl Stack {
         };
         std::fs::write(&bridge_cfg, bridge_text).unwrap();
         let bridge_addr: SocketAddr = format!("127.0.0.1:{}", free_udp_port()).parse().unwrap();
-        let bridge = Command::new(bin("a1-bridge"))
-            .current_dir(&root)
-            .arg("--config")
-            .arg(&bridge_cfg)
-            .args(["--local", &bridge_addr.to_string()])
-            .args(["--robot", &sim_addr.to_string()])
-            .args(["--iox-prefix", &ipc.iox_prefix])
-            .stderr(std::fs::File::create(dir.join("bridge.log")).unwrap())
-            .spawn()
-            .expect("spawn a1-bridge");
+        let bridge = ChildGuard::spawn(
+            "a1-bridge",
+            Command::new(bin("a1-bridge"))
+                .current_dir(&root)
+                .arg("--config")
+                .arg(&bridge_cfg)
+                .args(["--local", &bridge_addr.to_string()])
+                .args(["--robot", &sim_addr.to_string()])
+                .args(["--iox-prefix", &ipc.iox_prefix])
+                .stderr(std::fs::File::create(dir.join("bridge.log")).unwrap()),
+        );
 
         let est_cfg = dir.join("estimator.toml");
         std::fs::write(
@@ -259,14 +238,15 @@ impl Stack {
             ),
         )
         .unwrap();
-        let estimator = Command::new(bin("kairos-estimator"))
-            .current_dir(&root)
-            .arg("--config")
-            .arg(&est_cfg)
-            .env("RUST_LOG", "warn")
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("spawn kairos-estimator");
+        let estimator = ChildGuard::spawn(
+            "kairos-estimator",
+            Command::new(bin("kairos-estimator"))
+                .current_dir(&root)
+                .arg("--config")
+                .arg(&est_cfg)
+                .env("RUST_LOG", "warn")
+                .stderr(Stdio::inherit()),
+        );
 
         let daemon_config = match &opt.daemon_config {
             Some(text) => {
@@ -300,20 +280,21 @@ impl Stack {
     /// Starts (or restarts) kairosd and waits until it answers `status`.
     pub fn start_daemon(&mut self) {
         let root = repo_root();
-        let child = Command::new(bin("kairosd"))
-            .current_dir(&root)
-            .arg("--config")
-            .arg(&self.daemon_config)
-            .args(if self.realtime {
-                ["--mode", "realtime", "--rate", "400"]
-            } else {
-                ["--mode", "lockstep", "--rate", &self.lockstep_rate]
-            })
-            .args(["--iox-prefix", &self.ipc.iox_prefix])
-            .args(&self.daemon_args)
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("spawn kairosd");
+        let child = ChildGuard::spawn(
+            "kairosd",
+            Command::new(bin("kairosd"))
+                .current_dir(&root)
+                .arg("--config")
+                .arg(&self.daemon_config)
+                .args(if self.realtime {
+                    ["--mode", "realtime", "--rate", "400"]
+                } else {
+                    ["--mode", "lockstep", "--rate", &self.lockstep_rate]
+                })
+                .args(["--iox-prefix", &self.ipc.iox_prefix])
+                .args(&self.daemon_args)
+                .stderr(Stdio::inherit()),
+        );
         self.daemon = Some(child);
         let t0 = Instant::now();
         loop {
@@ -331,8 +312,7 @@ impl Stack {
     /// SIGKILLs kairosd (no cleanup, no goodbye).
     pub fn kill_daemon(&mut self) {
         let mut d = self.daemon.take().expect("daemon running");
-        d.kill().unwrap();
-        d.wait().unwrap();
+        d.kill();
     }
 
     /// Runs the client with this stack's prefix.
@@ -394,18 +374,11 @@ impl Stack {
     /// Stops everything (SIGTERM, then SIGKILL), cleans up iceoryx2 files of the prefix.
     /// Returns the bridge's stderr (its final counters).
     pub fn stop(mut self) -> String {
-        fn term(c: &mut Child) {
-            // SAFETY: plain kill(2) on our own child.
-            unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
-            let t0 = Instant::now();
-            while t0.elapsed() < Duration::from_secs(5) {
-                if c.try_wait().ok().flatten().is_some() {
-                    return;
-                }
-                std::thread::sleep(Duration::from_millis(20));
+        fn term(c: &mut ChildGuard) {
+            c.sigterm();
+            if c.wait_timeout(Duration::from_secs(5)).is_none() {
+                c.kill();
             }
-            let _ = c.kill();
-            let _ = c.wait();
         }
         if let Some(mut d) = self.daemon.take() {
             term(&mut d);
@@ -428,16 +401,8 @@ impl Stack {
 impl Drop for Stack {
     // A failed assertion must not leave the processes running.
     fn drop(&mut self) {
-        let mut kids: Vec<&mut Child> = vec![&mut self.sim, &mut self.bridge, &mut self.estimator];
-        if let Some(d) = self.daemon.as_mut() {
-            kids.push(d);
-        }
-        for c in kids {
-            if c.try_wait().ok().flatten().is_none() {
-                let _ = c.kill();
-                let _ = c.wait();
-            }
-        }
+        // ChildGuard kills on drop; the daemon first, as `stop` does.
+        self.daemon.take();
         self.truth_stop.store(true, Ordering::Relaxed);
     }
 }
