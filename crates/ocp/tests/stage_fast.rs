@@ -335,11 +335,11 @@ fn fast_on_reused_stage_data_equals_fresh_data() {
     let cs = solver.contact_sequence().clone();
     let grids: Vec<_> = (0..n).map(|i| *solver.grids().grid(i)).collect();
     let lqs: Vec<LqGrid> = solver.lq().grids[..n].to_vec();
-    fn nbr<'a>(
-        v: &'a [StageSolution],
+    fn nbr(
+        v: &[StageSolution],
         i: usize,
         terminal: bool,
-    ) -> (Option<&'a StageSolution>, Option<&'a StageSolution>) {
+    ) -> (Option<&StageSolution>, Option<&StageSolution>) {
         let next = if terminal { None } else { v.get(i + 1) };
         (if i > 0 { v.get(i - 1) } else { None }, next)
     }

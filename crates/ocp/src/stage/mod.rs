@@ -1384,13 +1384,13 @@ impl<R: RobotModel> StageModel<R> {
             if dd.jac_pattern.is_some() {
                 // Same sum without the structural zeros.
                 for &(a, b) in &dd.ineq_cols[k] {
-                    for j in a..b {
-                        jd += row[j] * dir.dz[j];
+                    for (x, d) in row[a..b].iter().zip(&dir.dz[a..b]) {
+                        jd += x * d;
                     }
                 }
             } else {
-                for j in 0..nz {
-                    jd += row[j] * dir.dz[j];
+                for (x, d) in row[..nz].iter().zip(&dir.dz[..nz]) {
+                    jd += x * d;
                 }
             }
             let ds = -dd.ineq_res[k] - jd;
