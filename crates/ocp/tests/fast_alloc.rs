@@ -1,7 +1,9 @@
 //! The fast stage evaluation allocates nothing after the stage data exist
-//! (counting global allocator): every grid kind of a jump with a switching
-//! constraint and free switching times (STO terms), all inequalities, frame
-//! and CoM costs; and whole solver iterations with `Evaluation::Fast`.
+//! (kairos-testing's per-thread counter: the solver runs on this thread, and
+//! libtest's own threads no longer count): every grid kind of a jump with a
+//! switching constraint and free switching times (STO terms), all
+//! inequalities, frame and CoM costs; and whole solver iterations with
+//! `Evaluation::Fast`.
 
 mod common;
 
@@ -13,26 +15,10 @@ use kairos_ocp::settings::{
 };
 use kairos_ocp::solver::OcpSolver;
 use kairos_rbd::RootJoint;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use kairos_testing::{CountingAlloc, count_allocations};
 
-struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Ordering::SeqCst);
-        unsafe { System.realloc(p, l, n) }
-    }
-}
 #[global_allocator]
-static A: Counting = Counting;
+static ALLOC: CountingAlloc = CountingAlloc;
 
 #[test]
 fn fast_evaluation_does_not_allocate() {
@@ -92,49 +78,45 @@ fn fast_evaluation_does_not_allocate() {
     let mut kinds = Vec::with_capacity(8);
     let mut switching = false;
     let mut sto = false;
-    let before = ALLOCS.load(Ordering::SeqCst);
-    for i in 0..n {
-        let g = *solver.grids().grid(i);
-        let next = if g.kind == StageKind::Terminal {
-            None
-        } else {
-            Some(solver.solution(i + 1))
-        };
-        let prev = if i > 0 {
-            Some(solver.solution(i - 1))
-        } else {
-            None
-        };
-        m.eval_fast(
-            &mut datas[i],
-            &g,
-            &cs,
-            prev,
-            solver.solution(i),
-            next,
-            &mut lqs[i],
-        )
-        .unwrap();
-        if !kinds.contains(&g.kind) {
-            kinds.push(g.kind);
+    let allocs = count_allocations(|| {
+        for i in 0..n {
+            let g = *solver.grids().grid(i);
+            let next = if g.kind == StageKind::Terminal {
+                None
+            } else {
+                Some(solver.solution(i + 1))
+            };
+            let prev = if i > 0 {
+                Some(solver.solution(i - 1))
+            } else {
+                None
+            };
+            m.eval_fast(
+                &mut datas[i],
+                &g,
+                &cs,
+                prev,
+                solver.solution(i),
+                next,
+                &mut lqs[i],
+            )
+            .unwrap();
+            if !kinds.contains(&g.kind) {
+                kinds.push(g.kind);
+            }
+            switching |= g.switching.is_some();
+            sto |= datas[i].has_sto;
         }
-        switching |= g.switching.is_some();
-        sto |= datas[i].has_sto;
-    }
-    let after = ALLOCS.load(Ordering::SeqCst);
-    assert_eq!(after - before, 0, "eval_fast allocated");
+    });
+    assert_eq!(allocs, 0, "eval_fast allocated");
     assert_eq!(kinds.len(), 4, "all grid kinds evaluated: {kinds:?}");
     assert!(switching, "a switching-constraint grid was evaluated");
     assert!(sto, "STO terms were evaluated");
 
     // Whole iterations through the solver.
-    let before = ALLOCS.load(Ordering::SeqCst);
-    solver.solve(&q, &v0);
-    solver.newton_direction().unwrap();
-    let after = ALLOCS.load(Ordering::SeqCst);
-    assert_eq!(
-        after - before,
-        0,
-        "solver iterations with the fast path allocated"
-    );
+    let allocs = count_allocations(|| {
+        solver.solve(&q, &v0);
+        solver.newton_direction().unwrap();
+    });
+    assert_eq!(allocs, 0, "solver iterations with the fast path allocated");
 }
