@@ -607,9 +607,15 @@ impl Sim {
 
     /// Changes the IMU averaging window (physics steps; see [`SimSettings::imu_average_steps`]).
     pub fn set_imu_average_steps(&mut self, n: usize) -> Result<(), SimError> {
-        let mut s = self.settings.clone();
-        s.imu_average_steps = n;
-        s.validate()?;
+        // Checked on its own (no settings clone: a1-sim calls this every period).
+        if !(1..=MAX_IMU_AVERAGE_STEPS).contains(&n) {
+            return Err(SettingsError::BadValue {
+                field: "imu_average_steps",
+                value: n as f64,
+                reason: "must be in 1..=64",
+            }
+            .into());
+        }
         self.settings.imu_average_steps = n;
         Ok(())
     }
