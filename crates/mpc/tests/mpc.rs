@@ -2,15 +2,21 @@
 
 use kairos_mpc::{JumpMpc, JumpPattern, MpcError, MpcPhase, MpcSettings};
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::cell::Cell;
 
 struct Counting;
-static COUNT: AtomicUsize = AtomicUsize::new(0);
-static ON: AtomicBool = AtomicBool::new(false);
+// Per thread: tests run in parallel, only the measuring thread counts (1 solver thread).
+thread_local! {
+    static ON: Cell<bool> = const { Cell::new(false) };
+    static COUNT: Cell<usize> = const { Cell::new(0) };
+}
+fn counting() -> bool {
+    ON.try_with(|c| c.get()).unwrap_or(false)
+}
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if ON.load(Ordering::Relaxed) {
-            COUNT.fetch_add(1, Ordering::Relaxed);
+        if counting() {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
         }
         unsafe { System.alloc(l) }
     }
@@ -18,8 +24,8 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        if ON.load(Ordering::Relaxed) {
-            COUNT.fetch_add(1, Ordering::Relaxed);
+        if counting() {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
         }
         unsafe { System.realloc(p, l, n) }
     }
@@ -207,14 +213,20 @@ fn update_allocates_nothing_after_warm_up() {
         t += 0.0025;
         mpc.update(t, &q, &v).unwrap();
     }
-    COUNT.store(0, Ordering::Relaxed);
-    ON.store(true, Ordering::Relaxed);
+    // The counter sees this thread's allocations.
+    ON.with(|c| c.set(true));
+    COUNT.with(|c| c.set(0));
+    drop(std::hint::black_box(Vec::<u8>::with_capacity(8)));
+    ON.with(|c| c.set(false));
+    assert_eq!(COUNT.with(|c| c.get()), 1);
+    COUNT.with(|c| c.set(0));
+    ON.with(|c| c.set(true));
     for _ in 0..5 {
         t += 0.0025;
         mpc.update(t, &q, &v).unwrap();
     }
-    ON.store(false, Ordering::Relaxed);
-    assert_eq!(COUNT.load(Ordering::Relaxed), 0, "allocations in update");
+    ON.with(|c| c.set(false));
+    assert_eq!(COUNT.with(|c| c.get()), 0, "allocations in update");
 }
 
 /// The update that pops an event changes the number of phases (dwell rows
@@ -227,12 +239,12 @@ fn event_pop_update_allocates_nothing() {
     mpc.init(0.0, &q, &v).unwrap();
     mpc.request_jump(0.0, &JumpPattern::forward(0.6)).unwrap();
     mpc.update(0.0025, &q, &v).unwrap();
-    COUNT.store(0, Ordering::Relaxed);
-    ON.store(true, Ordering::Relaxed);
+    COUNT.with(|c| c.set(0));
+    ON.with(|c| c.set(true));
     mpc.update(0.2, &q, &v).unwrap();
-    ON.store(false, Ordering::Relaxed);
+    ON.with(|c| c.set(false));
     assert_eq!(
-        COUNT.load(Ordering::Relaxed),
+        COUNT.with(|c| c.get()),
         0,
         "allocations in the update that pops an event"
     );
