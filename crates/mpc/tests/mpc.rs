@@ -1,37 +1,11 @@
 //! The jump MPC on the A1 model: standing solve, update, policy, errors, no allocation.
 
 use kairos_mpc::{JumpMpc, JumpPattern, MpcError, MpcPhase, MpcSettings};
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+use kairos_testing::{CountingAlloc, count_allocations};
 
-struct Counting;
-// Per thread: tests run in parallel, only the measuring thread counts (1 solver thread).
-thread_local! {
-    static ON: Cell<bool> = const { Cell::new(false) };
-    static COUNT: Cell<usize> = const { Cell::new(0) };
-}
-fn counting() -> bool {
-    ON.try_with(|c| c.get()).unwrap_or(false)
-}
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if counting() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        if counting() {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        }
-        unsafe { System.realloc(p, l, n) }
-    }
-}
+// Per thread: tests run in parallel; the MPC solves on the calling thread (1 solver thread).
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static ALLOC: CountingAlloc = CountingAlloc;
 
 const URDF: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/a1/a1.urdf");
 
@@ -213,20 +187,13 @@ fn update_allocates_nothing_after_warm_up() {
         t += 0.0025;
         mpc.update(t, &q, &v).unwrap();
     }
-    // The counter sees this thread's allocations.
-    ON.with(|c| c.set(true));
-    COUNT.with(|c| c.set(0));
-    drop(std::hint::black_box(Vec::<u8>::with_capacity(8)));
-    ON.with(|c| c.set(false));
-    assert_eq!(COUNT.with(|c| c.get()), 1);
-    COUNT.with(|c| c.set(0));
-    ON.with(|c| c.set(true));
-    for _ in 0..5 {
-        t += 0.0025;
-        mpc.update(t, &q, &v).unwrap();
-    }
-    ON.with(|c| c.set(false));
-    assert_eq!(COUNT.with(|c| c.get()), 0, "allocations in update");
+    let allocs = count_allocations(|| {
+        for _ in 0..5 {
+            t += 0.0025;
+            mpc.update(t, &q, &v).unwrap();
+        }
+    });
+    assert_eq!(allocs, 0, "allocations in update");
 }
 
 /// The update that pops an event changes the number of phases (dwell rows
@@ -239,15 +206,10 @@ fn event_pop_update_allocates_nothing() {
     mpc.init(0.0, &q, &v).unwrap();
     mpc.request_jump(0.0, &JumpPattern::forward(0.6)).unwrap();
     mpc.update(0.0025, &q, &v).unwrap();
-    COUNT.with(|c| c.set(0));
-    ON.with(|c| c.set(true));
-    mpc.update(0.2, &q, &v).unwrap();
-    ON.with(|c| c.set(false));
-    assert_eq!(
-        COUNT.with(|c| c.get()),
-        0,
-        "allocations in the update that pops an event"
-    );
+    let allocs = count_allocations(|| {
+        mpc.update(0.2, &q, &v).unwrap();
+    });
+    assert_eq!(allocs, 0, "allocations in the update that pops an event");
 }
 
 /// Warm start (open loop, the measured state held at the stand): slacks and
