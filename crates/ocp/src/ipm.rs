@@ -97,6 +97,21 @@ pub struct IpmBlock {
     pub dw: Vec<f64>,
 }
 
+impl IpmBlock {
+    /// Every per-row vector, for callers that resize or shift the rows.
+    pub fn rows_mut(&mut self) -> [&mut Vec<f64>; 7] {
+        [
+            &mut self.s,
+            &mut self.w,
+            &mut self.g,
+            &mut self.sigma,
+            &mut self.cond,
+            &mut self.ds,
+            &mut self.dw,
+        ]
+    }
+}
+
 /// Largest step in (0, 1] keeping `v + α dv ≥ (1−τ) v` for all rows.
 pub fn fraction_to_boundary(v: &[f64], dv: &[f64], tau: f64) -> f64 {
     let mut a = 1.0f64;

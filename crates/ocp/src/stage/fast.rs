@@ -107,6 +107,19 @@ impl<D> FastScratch<D> {
 /// Blocks (rows r0..r1, columns c0..c1) that hold the off-diagonal entries of
 /// the Gauss–Newton Hessian: every cost and inequality row touches the q block
 /// and the force (impulse) columns, or one column (a diagonal entry).
+/// Every off-diagonal nonzero of `h` lies in one of `blocks` (debug check of the GN pattern).
+fn within_pattern(h: &DMat, nz: usize, blocks: &[(usize, usize, usize, usize)]) -> bool {
+    (0..nz).all(|i| {
+        (0..nz).all(|j| {
+            i == j
+                || h.at(i, j) == 0.0
+                || blocks
+                    .iter()
+                    .any(|b| (b.0..b.1).contains(&i) && (b.2..b.3).contains(&j))
+        })
+    })
+}
+
 fn gn_blocks(nv: usize, ny: usize, nz: usize) -> [(usize, usize, usize, usize); 4] {
     let cf = (ny + nv).min(nz);
     [
@@ -751,13 +764,7 @@ impl<R: RobotModel> StageModel<R> {
             }
         }
         debug_assert!(
-            !gn || (0..nz).all(|i| (0..nz).all(|j| {
-                i == j
-                    || dd.h.at(i, j) == 0.0
-                    || blocks
-                        .iter()
-                        .any(|b| (b.0..b.1).contains(&i) && (b.2..b.3).contains(&j))
-            })),
+            !gn || within_pattern(&dd.h, nz, &blocks),
             "GN Hessian entry outside the pattern"
         );
         if same {
@@ -875,13 +882,7 @@ impl<R: RobotModel> StageModel<R> {
             axpy_idx(&mut dd.v1[..nz], (du * res - cm) / sl, row, idx);
         }
         debug_assert!(
-            !gn || (0..nz).all(|i| (0..nz).all(|j| {
-                i == j
-                    || dd.h.at(i, j) == 0.0
-                    || blocks
-                        .iter()
-                        .any(|b| (b.0..b.1).contains(&i) && (b.2..b.3).contains(&j))
-            })),
+            !gn || within_pattern(&dd.h, nz, &blocks),
             "GN Hessian entry outside the pattern"
         );
         dd.g_kkt[..nz].copy_from_slice(&dd.g[..nz]);

@@ -186,16 +186,7 @@ impl DwellTimes {
     /// (not interior: [`Self::repair`] initializes them).
     pub fn resize(&mut self, n: usize, min_dwell: f64) {
         self.min_dwell.resize(n, min_dwell);
-        let b = &mut self.ipm;
-        for v in [
-            &mut b.s,
-            &mut b.w,
-            &mut b.g,
-            &mut b.sigma,
-            &mut b.cond,
-            &mut b.ds,
-            &mut b.dw,
-        ] {
+        for v in self.ipm.rows_mut() {
             v.resize(n, 0.0);
         }
     }
@@ -206,16 +197,7 @@ impl DwellTimes {
             return;
         }
         self.min_dwell.remove(0);
-        let b = &mut self.ipm;
-        for v in [
-            &mut b.s,
-            &mut b.w,
-            &mut b.g,
-            &mut b.sigma,
-            &mut b.cond,
-            &mut b.ds,
-            &mut b.dw,
-        ] {
+        for v in self.ipm.rows_mut() {
             v.remove(0);
         }
     }
