@@ -6,28 +6,20 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use kairos_a1_bridge::link::ModelLowState;
-use kairos_a1_bridge::run::TickUnwrap;
+use kairos_a1_bridge::run::{BridgeStats, LinkState, TickUnwrap, low_state_sample};
 use kairos_a1_bridge::wire::{LOW_STATE_LEN, LowState as WireState};
 use kairos_a1_sim::{SimConfig, SimRobot};
 use kairos_estimator::{ProcessConfig, run};
-use kairos_ipc::{Bus, EstimatorStatus, IpcSettings, LinkStatus, LowState, RobotState};
+use kairos_ipc::{Bus, EstimatorStatus, IpcSettings, LowState, RobotState};
 use kairos_sim::{MotorCommand, NJ, NoiseSettings, STAND_JOINTS};
 
-/// The bridge's mapping of a decoded datagram onto `low_state` (a1-bridge's IpcSink).
+/// The bridge's own mapping of a decoded datagram onto `low_state`, link up.
 fn to_ipc(s: &ModelLowState, stamp_ns: u64) -> LowState {
-    let mut m = LowState {
-        tick: s.tick,
-        link: LinkStatus::Up as u8,
-        imu_quat_wxyz: s.quaternion,
-        gyro: s.gyroscope,
-        accel: s.accelerometer,
-        rpy: s.rpy,
-        q: s.q,
-        dq: s.dq,
-        ddq: s.ddq,
-        tau_est: s.tau_est,
-        ..LowState::default()
+    let stats = BridgeStats {
+        link_state: LinkState::Up,
+        ..BridgeStats::default()
     };
+    let mut m = low_state_sample(s, &stats);
     m.header.stamp_ns = stamp_ns;
     m
 }
