@@ -260,14 +260,7 @@ where
 
     /// Minimum dwell time per phase (STO; default `SolverSettings::min_dwell`).
     pub fn set_min_dwell_times(&mut self, min_dwell: &[f64]) -> Result<(), SetupError> {
-        if min_dwell.len() != self.td.n_phases() {
-            return Err(SetupError::Settings(SettingsError::BadLength {
-                field: "min_dwell",
-                len: min_dwell.len(),
-                expected: self.td.n_phases(),
-            }));
-        }
-        self.dwell.min_dwell.copy_from_slice(min_dwell);
+        self.mpc_set_min_dwell_times(min_dwell)?;
         let mu = self.model.barrier;
         let _ = self.dwell.init(&self.times, mu);
         Ok(())
