@@ -1,7 +1,8 @@
 //! Riccati backward + forward pass on A1-sized LQ data (nx = 36, nu = 12, 23 grids: 5-grid stance
 //! ending in a lift grid, 8-grid flight, impulse, 8-grid landing, terminal; a 12-row touch-down
 //! constraint two grids before the impulse), with fixed switching times, the touch-down time
-//! optimized, and both optimized.
+//! optimized, and both optimized; each with dense random `[A B]` and with the A1's
+//! configuration-row pattern (`*_a1_rows`).
 //! Measured twice: wall time, and thread CPU time (robust when the machine is shared).
 
 #[path = "../tests/riccati_common/mod.rs"]
@@ -11,7 +12,7 @@ use criterion::measurement::{Measurement, ValueFormatter};
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use kairos_ocp::lq::LqSolution;
 use kairos_ocp::riccati::{RiccatiSettings, RiccatiSolver};
-use riccati_common::{Spec, kinds, random_problem};
+use riccati_common::{Spec, impose_config_rows, kinds, random_problem};
 use std::hint::black_box;
 
 /// Thread CPU time in ns.
@@ -89,20 +90,27 @@ fn run<M: Measurement>(c: &mut Criterion<M>, group: &str) {
             sto_cost: false,
             seed: 21,
         };
-        let lq = random_problem(&spec);
-        assert_eq!(lq.num_grids(), 23);
-        let mut r = RiccatiSolver::new(&lq, RiccatiSettings::default()).unwrap();
-        let mut sol = LqSolution::new(&lq.dims);
-        assert!(r.solve(&lq, 0.0, &mut sol).unwrap().is_solved());
-        g.bench_function(name, |b| {
-            b.iter(|| {
-                let st = r.solve(black_box(&lq), 0.0, &mut sol).unwrap();
-                black_box((&st, &sol.dts));
-            })
-        });
-        g.bench_function(format!("{name}_backward_only"), |b| {
-            b.iter(|| black_box(r.backward(black_box(&lq), 0.0).unwrap()))
-        });
+        // dense random [A B], and the same with the A1's configuration rows (q' = q ⊕ v·dt:
+        // 6 × 6 base blocks and diagonals in A_qq and A_qv, B_q = 0)
+        for (suffix, base_block) in [("", None), ("_a1_rows", Some(6))] {
+            let mut lq = random_problem(&spec);
+            if let Some(nb) = base_block {
+                impose_config_rows(&mut lq, nb);
+            }
+            assert_eq!(lq.num_grids(), 23);
+            let mut r = RiccatiSolver::new(&lq, RiccatiSettings::default()).unwrap();
+            let mut sol = LqSolution::new(&lq.dims);
+            assert!(r.solve(&lq, 0.0, &mut sol).unwrap().is_solved());
+            g.bench_function(format!("{name}{suffix}"), |b| {
+                b.iter(|| {
+                    let st = r.solve(black_box(&lq), 0.0, &mut sol).unwrap();
+                    black_box((&st, &sol.dts));
+                })
+            });
+            g.bench_function(format!("{name}{suffix}_backward_only"), |b| {
+                b.iter(|| black_box(r.backward(black_box(&lq), 0.0).unwrap()))
+            });
+        }
     }
     g.finish();
 }

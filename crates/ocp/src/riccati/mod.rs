@@ -23,8 +23,10 @@
 //! curvature on that event.
 
 pub(crate) mod kernels;
+mod structure;
 use kernels::Init;
 pub use kernels::{Isa, SIMD_ENV};
+use structure::ConfigRows;
 
 use crate::lq::{EventLq, GridKind, LqError, LqGrid, LqProblem, LqSolution, PhaseLq};
 use faer::prelude::{Reborrow, ReborrowMut};
@@ -200,6 +202,10 @@ struct Work {
     r3t: Mat<f64>,
     m3: Mat<f64>,
     hk3: Mat<f64>,
+    /// Pattern of the q rows of `[A B]` of the current grid.
+    rows: ConfigRows,
+    /// Detect that pattern (else always the dense products).
+    exploit_rows: bool,
 }
 
 /// Riccati solver: factorization storage and scratch sized once.
@@ -316,6 +322,8 @@ impl RiccatiSolver {
             r3t: Mat::zeros(3, nc),
             m3: Mat::zeros(nc, 3),
             hk3: Mat::zeros(nx, 3),
+            rows: ConfigRows::new(nx),
+            exploit_rows: true,
         };
         Ok(Self {
             settings,
@@ -345,6 +353,13 @@ impl RiccatiSolver {
     /// the portable one.
     pub fn set_isa(&mut self, isa: Isa) {
         self.isa = if isa.supported() { isa } else { Isa::Portable };
+    }
+
+    /// Whether the backward pass skips the structural zeros of the configuration rows of the
+    /// state equation when a grid has them (default; `false`: dense products everywhere, the
+    /// oracle of the structured ones).
+    pub fn set_exploit_structure(&mut self, on: bool) {
+        self.w.exploit_rows = on;
     }
 
     /// Per-grid factorizations (valid after [`RiccatiSolver::backward`]).
@@ -716,25 +731,54 @@ fn step(
         !stob || sto,
         "an optimized phase-end event moves the phase duration"
     );
-    // [A B]ᵀ and Yᵀ = [A B]ᵀ P′
-    kernels::transpose_into(isa, w.abt.as_mut().subrows_mut(0, nx), a);
+    // Rows r0.. of [A B] go through the dense kernel: all, or only the v rows when the q rows
+    // have the pattern of `structure` (their part is added by `rows`).
+    let rows = w.exploit_rows && w.rows.detect(a, b);
+    let r0 = if rows { w.rows.dense_rows() } else { 0 };
+    let nd = nx - r0;
+    // [A B]ᵀ (those rows as columns; the rows of A's leading block too) and Yᵀ = [A B]ᵀ P′
+    let nb = if rows { w.rows.block() } else { 0 };
+    kernels::transpose_into(
+        isa,
+        w.abt.as_mut().submatrix_mut(0, 0, nx, nb),
+        a.subrows(0, nb),
+    );
+    kernels::transpose_into(
+        isa,
+        w.abt.as_mut().submatrix_mut(0, r0, nx, nd),
+        a.subrows(r0, nd),
+    );
     if nu > 0 {
-        kernels::transpose_into(isa, w.abt.as_mut().subrows_mut(nx, nu), b);
+        kernels::transpose_into(
+            isa,
+            w.abt.as_mut().submatrix_mut(nx, r0, nu, nd),
+            b.subrows(r0, nd),
+        );
     }
-    let abt = w.abt.as_ref().subrows(0, nab);
+    let abt = w.abt.as_ref().submatrix(0, r0, nab, nd);
     kernels::gemm(
         isa,
         w.yt.as_mut().subrows_mut(0, nab),
         Init::Zero,
         abt,
-        pn,
+        pn.subrows(r0, nd),
         1.0,
         false,
     );
+    if rows {
+        let at = w.abt.as_ref();
+        w.rows
+            .add_transposed_product(isa, at, w.yt.as_mut().subrows_mut(0, nx), pn);
+    }
     let yt = w.yt.as_ref().subrows(0, nab);
     // P = Qxx + AᵀP′A (lower)
     let qxx = Init::From(g.qxx.as_ref());
-    kernels::gemm(isa, f.v.P.as_mut(), qxx, yt.subrows(0, nx), a, 1.0, true);
+    let ytd = yt.submatrix(0, r0, nx, nd);
+    kernels::gemm(isa, f.v.P.as_mut(), qxx, ytd, a.subrows(r0, nd), 1.0, true);
+    if rows {
+        w.rows
+            .add_product(isa, f.v.P.as_mut(), yt.subrows(0, nx), true, a);
+    }
     // P′[d ft]; rhs = [pbs pf φ′] with pbs = P′d + s′, pf = P′ft + Ψ′
     let nv = 1 + sto as usize;
     w.vin.col_mut(0).copy_from(&g.defect);
@@ -768,10 +812,18 @@ fn step(
         w.t3.as_mut().submatrix_mut(0, 0, nab, ncol),
         Init::Zero,
         abt,
-        w.rhs.as_ref().subcols(0, ncol),
+        w.rhs.as_ref().submatrix(r0, 0, nd, ncol),
         1.0,
         false,
     );
+    if rows {
+        w.rows.add_transposed_product(
+            isa,
+            w.abt.as_ref(),
+            w.t3.as_mut().submatrix_mut(0, 0, nx, ncol),
+            w.rhs.as_ref().subcols(0, ncol),
+        );
+    }
     let pbs = w.rhs.as_ref().col(0);
     let pf = w.rhs.as_ref().col(1);
     let t3 = w.t3.as_ref();
@@ -803,7 +855,17 @@ fn step(
         let mut hg = w.hg.as_mut().subcols_mut(0, nu);
         kernels::copy_into(isa, hg.rb_mut().subrows_mut(0, nx), g.qxu_act());
         kernels::copy_into(isa, hg.rb_mut().subrows_mut(nx, nu), g.quu_act());
-        kernels::gemm(isa, hg.rb_mut(), Init::Acc, yt, b, 1.0, false);
+        // B's q rows are zero when `rows`
+        let ytd = yt.subcols(r0, nd);
+        kernels::gemm(
+            isa,
+            hg.rb_mut(),
+            Init::Acc,
+            ytd,
+            b.subrows(r0, nd),
+            1.0,
+            false,
+        );
         if !kernels::chol_lower(hg.rb_mut().subrows_mut(nx, nu)) {
             return Some(RiccatiStatus::HessianNotPd { grid });
         }

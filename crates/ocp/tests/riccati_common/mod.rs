@@ -186,3 +186,24 @@ pub fn rel_diff(lq: &LqProblem, a: &LqSolution, b: &LqSolution) -> f64 {
     }
     d / m.max(1.0)
 }
+
+/// Give the q rows (`0..nx/2`) of every `[A B]` the pattern of `q' = q ⊕ v·dt`: A_qq and A_qv
+/// a dense leading `nb × nb` block plus a diagonal, B_q zero (the other entries zeroed).
+pub fn impose_config_rows(lq: &mut LqProblem, nb: usize) {
+    let nv = lq.dims.nx / 2;
+    for g in lq.grids.iter_mut() {
+        for c in 0..lq.dims.nx {
+            let cc = c % nv;
+            for r in 0..nv {
+                if r != cc && !(r < nb && cc < nb) {
+                    g.a[(r, c)] = 0.0;
+                }
+            }
+        }
+        for c in 0..lq.dims.nu {
+            for r in 0..nv {
+                g.b[(r, c)] = 0.0;
+            }
+        }
+    }
+}
