@@ -60,8 +60,23 @@ fn thread_cpu() -> f64 {
     ts.tv_sec as f64 + 1e-9 * ts.tv_nsec as f64
 }
 
-/// Median and 10th percentile of the thread-CPU time of `f` (the low
-/// percentile is less inflated by cache and core sharing on a busy machine).
+/// Monotonic wall time in seconds.
+fn wall() -> f64 {
+    static START: std::sync::OnceLock<std::time::Instant> = std::sync::OnceLock::new();
+    START
+        .get_or_init(std::time::Instant::now)
+        .elapsed()
+        .as_secs_f64()
+}
+
+/// Median and 10th percentile (the low percentile is less inflated by cache
+/// and core sharing on a busy machine).
+fn median_p10(t: &mut [f64]) -> (f64, f64) {
+    t.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    (t[t.len() / 2], t[t.len() / 10])
+}
+
+/// [`median_p10`] of the thread-CPU time of `f`.
 fn cpu_median(reps: usize, mut f: impl FnMut()) -> (f64, f64) {
     let mut t: Vec<f64> = (0..reps)
         .map(|_| {
@@ -70,8 +85,7 @@ fn cpu_median(reps: usize, mut f: impl FnMut()) -> (f64, f64) {
             thread_cpu() - t0
         })
         .collect();
-    t.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    (t[reps / 2], t[reps / 10])
+    median_p10(&mut t)
 }
 
 fn bench(c: &mut Criterion) {
@@ -90,6 +104,35 @@ fn bench(c: &mut Criterion) {
             1e3 * ev.0,
             1e3 * ev.1
         );
+    }
+    // The parts of one iteration on their own, repeated on the same iterate: thread CPU on 1
+    // thread; wall time on 2 (the workers' share is not on the caller's clock), whose median
+    // a loaded machine inflates (the 10th percentile less so).
+    for threads in [1, 2] {
+        for sto in [false, true] {
+            let mut s = jump(threads, sto);
+            s.evaluate().unwrap();
+            let clock = if threads == 1 { thread_cpu } else { wall };
+            let (mut ric, mut exp) = (Vec::new(), Vec::new());
+            for _ in 0..300 {
+                let t0 = clock();
+                s.riccati_pass().unwrap();
+                let t1 = clock();
+                black_box(s.expand_pass());
+                let t2 = clock();
+                ric.push(t1 - t0);
+                exp.push(t2 - t1);
+            }
+            let (r, e) = (median_p10(&mut ric), median_p10(&mut exp));
+            eprintln!(
+                "{} median (p10), {threads} thread(s), sto {sto}: riccati {:.3} ms ({:.3}), expand {:.3} ms ({:.3})",
+                if threads == 1 { "thread-CPU" } else { "wall" },
+                1e3 * r.0,
+                1e3 * r.1,
+                1e3 * e.0,
+                1e3 * e.1
+            );
+        }
     }
     for threads in [1, 2] {
         let mut s = jump(threads, true);

@@ -816,6 +816,18 @@ where
         Ok((kkt, ap, ad))
     }
 
+    /// The Riccati pass of [`Self::newton_direction`] on the last evaluation (benches time
+    /// the parts of an iteration on their own).
+    pub fn riccati_pass(&mut self) -> Result<(), SolveStatus> {
+        self.riccati()
+    }
+
+    /// The expansion of [`Self::newton_direction`] after [`Self::riccati_pass`]; returns the
+    /// fraction-to-boundary steps (benches).
+    pub fn expand_pass(&mut self) -> (f64, f64) {
+        self.expand()
+    }
+
     /// Sets the measured initial state used by the next evaluation.
     pub fn set_initial_state(&mut self, q: &[f64], v: &[f64]) {
         self.q0.copy_from_slice(q);
