@@ -24,6 +24,8 @@ pub struct Record {
     pub foot_fz: [f64; 4],
     /// Minimum dwell time of the last phase in the horizon (eq. 16 bound).
     pub dwell_last: f64,
+    /// The update was retried from a cold interior point (`MpcInfo::retry_cause`).
+    pub retried: bool,
 }
 
 impl Record {
@@ -94,6 +96,7 @@ impl RunLog {
             iteration_time_s: info.iteration_time_s,
             foot_fz: [0.0; 4],
             dwell_last,
+            retried: info.retry_cause.is_some(),
         };
         r.q.copy_from_slice(q);
         r.v.copy_from_slice(v);
@@ -120,6 +123,11 @@ impl RunLog {
             }
         }
         worst
+    }
+
+    /// Updates that were retried after a solver failure.
+    pub fn retried_updates(&self) -> usize {
+        self.records.iter().filter(|r| r.retried).count()
     }
 
     /// Mean share of the update wall time spent outside the Newton iterations
@@ -152,7 +160,10 @@ impl RunLog {
         for k in 0..MAX_SWITCHES {
             write!(f, ",ts{k}")?;
         }
-        writeln!(f, ",fz_FL,fz_FR,fz_RL,fz_RR,dwell_last,iteration_time_s")?;
+        writeln!(
+            f,
+            ",fz_FL,fz_FR,fz_RL,fz_RR,dwell_last,iteration_time_s,retried"
+        )?;
         for r in &self.records {
             write!(f, "{:.4}", r.t)?;
             for x in &r.q[..7] {
@@ -182,7 +193,11 @@ impl RunLog {
             for x in &r.foot_fz {
                 write!(f, ",{x:.2}")?;
             }
-            writeln!(f, ",{:.4},{:.6}", r.dwell_last, r.iteration_time_s)?;
+            writeln!(
+                f,
+                ",{:.4},{:.6},{}",
+                r.dwell_last, r.iteration_time_s, r.retried as u8
+            )?;
         }
         f.flush()
     }

@@ -4,7 +4,7 @@ use crate::pattern::{JumpPattern, PatternError};
 use crate::plan::{EventType, JumpPlan};
 use crate::planner::{JumpTarget, plan_jumps};
 use crate::policy::{GainSource, Policy, gains_from_riccati};
-use crate::settings::{MpcSettings, MpcSettingsError};
+use crate::settings::{FailureRetry, MpcSettings, MpcSettingsError};
 use crate::{MAX_SWITCHES, NJ};
 use kairos_ocp::contact::{ContactMask, ContactPhase, ContactSequence};
 use kairos_ocp::grid::StageKind;
@@ -43,6 +43,10 @@ pub struct MpcInfo {
     pub solve_time_s: f64,
     /// Wall time of its Newton iterations (the rest is the update's overhead).
     pub iteration_time_s: f64,
+    /// Why this update was retried (`MpcSettings::failure_retry`); None: not retried.
+    pub retry_cause: Option<SolveStatus>,
+    /// Retried updates since `init`.
+    pub retries: u32,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -275,6 +279,11 @@ impl JumpMpc {
     pub fn solver(&self) -> &OcpSolver<RbdRobot> {
         &self.solver
     }
+    /// The solver for in-place edits of its iterate (tests: inject a bad warm
+    /// start); the horizon itself belongs to the MPC.
+    pub fn solver_mut(&mut self) -> &mut OcpSolver<RbdRobot> {
+        &mut self.solver
+    }
     /// Pinning / SCHED_FIFO outcome of each OCP pool worker (`n_threads - 1`).
     pub fn worker_reports(&self) -> &[kairos_ocp::solver::ThreadRtReport] {
         self.solver.worker_reports()
@@ -346,6 +355,7 @@ impl JumpMpc {
         );
         self.targets.clear();
         self.popped = 0;
+        self.info.retries = 0;
         let cs = self.solver.mpc_contact_sequence_mut();
         while cs.n_events() > 0 {
             cs.pop_back();
@@ -486,9 +496,15 @@ impl JumpMpc {
             self.popped += 1;
             self.on_event_passed();
         }
-        // 2. Contact targets of a stance phase 0: the measured feet.
+        // 2. Contact targets of a stance phase 0: the measured feet, or their
+        //    projections on the plan's ground (`stance_feet_on_ground`).
         if !self.solver.contact_sequence().phase(0).mask.is_empty() {
-            let feet = self.measured_feet(q);
+            let mut feet = self.measured_feet(q);
+            if self.settings.stance_feet_on_ground {
+                for (f, g) in feet.iter_mut().zip(&self.stance.feet) {
+                    f[2] = g[2];
+                }
+            }
             self.solver
                 .mpc_contact_sequence_mut()
                 .set_positions(0, &feet);
@@ -515,20 +531,26 @@ impl JumpMpc {
             self.solver
                 .set_min_dwell_times(&self.dwell[..self.n_dwell])?;
         }
-        // 5. Newton iterations.
+        // 5. Newton iterations; a failure is retried once from a cold interior point.
         self.solver.set_initial_state(q, v);
-        let mut kkt = f64::NAN;
-        let mut iters = 0;
         let t_iter = Instant::now();
-        for _ in 0..self.settings.newton_iterations {
-            match self.solver.iterate() {
-                Ok(k) => {
-                    kkt = k;
-                    iters += 1;
-                }
-                Err(status) => return Err(MpcError::Solver { t, status }),
+        let mut result = self.newton_iterations();
+        self.info.retry_cause = None;
+        if let Err(status) = result
+            && self.settings.failure_retry != FailureRetry::Off
+        {
+            self.info.retry_cause = Some(status);
+            self.info.retries += 1;
+            let frozen = self.settings.failure_retry == FailureRetry::ColdIpmFrozenTimes;
+            self.restart_cold(t, !frozen && self.plan.pattern().sto)?;
+            result = self.newton_iterations();
+            if frozen && self.plan.pattern().sto {
+                // The next update optimizes the times again (they did not move).
+                self.push_plan_events(true)?;
+                self.solver.mpc_discretize(t)?;
             }
         }
+        let (kkt, iters) = result.map_err(|status| MpcError::Solver { t, status })?;
         self.info.iteration_time_s = t_iter.elapsed().as_secs_f64();
         // 6. Keep the moved switching times inside the dwell bounds (2 iterations do not
         //    always restore a violated bound; eq. 16 must hold absolutely).
@@ -550,6 +572,30 @@ impl JumpMpc {
         self.last_v.copy_from_slice(v);
         self.info.solve_time_s = t_start.elapsed().as_secs_f64();
         Ok(&self.policy)
+    }
+
+    /// `newton_iterations` iterations; (KKT error before the last step, iterations).
+    fn newton_iterations(&mut self) -> Result<(f64, u32), SolveStatus> {
+        let mut kkt = f64::NAN;
+        for _ in 0..self.settings.newton_iterations {
+            kkt = self.solver.iterate()?;
+        }
+        Ok((kkt, self.settings.newton_iterations as u32))
+    }
+
+    /// Back to the state before this update's iterations, with the interior point
+    /// re-initialized: the plan still holds the event times of the last update,
+    /// the previous solution is remapped again, slacks and duals (dwell rows
+    /// included) come from the residuals of that primal iterate.
+    fn restart_cold(&mut self, t: f64, sto: bool) -> Result<(), MpcError> {
+        self.push_plan_events(sto)?;
+        self.solver.mpc_discretize(t)?;
+        self.refresh_tags();
+        self.remap();
+        self.solver.init_ipm();
+        self.solver
+            .set_min_dwell_times(&self.dwell[..self.n_dwell])?;
+        Ok(())
     }
 
     /// References of the STO cost: the scheduled times of the events in the horizon.

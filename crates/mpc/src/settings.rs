@@ -17,6 +17,21 @@ pub struct MpcSettingsError {
     pub reason: &'static str,
 }
 
+/// What an update does when one of its Newton iterations fails (an indefinite
+/// Riccati pass or a non-finite evaluation): retry the update once from the
+/// shifted previous solution, its switching times as they were before the update.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FailureRetry {
+    /// No retry: the update returns the error.
+    Off,
+    /// Slacks and duals re-initialized from the shifted primal iterate (cold interior point).
+    #[default]
+    ColdIpm,
+    /// As `ColdIpm`, with the switching times frozen for the retried update.
+    ColdIpmFrozenTimes,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct MpcSettings {
@@ -78,6 +93,13 @@ pub struct MpcSettings {
     /// event, towards the times the pattern scheduled at the request (default 0:
     /// none).
     pub sto_time_weight: f64,
+    /// Contact targets of a stance phase 0 at the measured feet's x, y and the
+    /// height of the stance's feet (the ground of the plan) instead of the
+    /// measured height: a foot still in the air after a touch-down is pulled
+    /// down by the contact stabilization instead of being held where it is.
+    pub stance_feet_on_ground: bool,
+    /// Retry of an update whose Newton iterations failed (default `ColdIpm`).
+    pub failure_retry: FailureRetry,
     /// Everything else of the OCP solver (Hessian mode, STO regularization, ...);
     /// `max_iter`, `barrier`, `n_threads`, `fd_step` are taken from the fields above.
     pub solver: SolverSettings,
@@ -130,6 +152,8 @@ impl Default for MpcSettings {
             warm_start_ipm: true,
             sto_reg_per_update: false,
             sto_time_weight: 0.0,
+            stance_feet_on_ground: true,
+            failure_retry: FailureRetry::default(),
             // robotoc's MPC updates run without the §III-C penalty (its
             // initial solve freezes the times by construction here).
             solver: SolverSettings {

@@ -1,6 +1,8 @@
 //! The jump MPC on the A1 model: standing solve, update, policy, errors, no allocation.
 
+use kairos_mpc::settings::FailureRetry;
 use kairos_mpc::{JumpMpc, JumpPattern, MpcError, MpcPhase, MpcSettings};
+use kairos_ocp::status::SolveStatus;
 use kairos_testing::{CountingAlloc, count_allocations};
 
 // Per thread: tests run in parallel; the MPC solves on the calling thread (1 solver thread).
@@ -210,6 +212,73 @@ fn event_pop_update_allocates_nothing() {
         mpc.update(0.2, &q, &v).unwrap();
     });
     assert_eq!(allocs, 0, "allocations in the update that pops an event");
+}
+
+/// A warm start that fails (every kept dual blown up to 1e300: the barrier
+/// terms overflow) ends the update with `failure_retry` off; the default retries
+/// it once from a cold interior point, reports the retry, allocates nothing,
+/// and the following updates warm-start again.
+#[test]
+fn failing_warm_start_is_retried_from_a_cold_interior_point() {
+    let run = |retry: FailureRetry| {
+        let mut mpc = JumpMpc::new(
+            model(),
+            MpcSettings {
+                failure_retry: retry,
+                ..settings()
+            },
+        )
+        .unwrap();
+        let q = stand_q(&mpc);
+        let v = vec![0.0; 18];
+        mpc.init(0.0, &q, &v).unwrap();
+        mpc.request_jump(0.0, &JumpPattern::forward(0.6)).unwrap();
+        let mut t = 0.0;
+        for _ in 0..3 {
+            t += 0.0025;
+            mpc.update(t, &q, &v).unwrap();
+        }
+        assert_eq!(mpc.info().retry_cause, None);
+        for i in 0..mpc.solver().n_grids() {
+            mpc.solver_mut().solution_mut(i).dual.fill(1e300);
+        }
+        t += 0.0025;
+        let mut result = Ok(());
+        let allocs = count_allocations(|| result = mpc.update(t, &q, &v).map(|_| ()));
+        (mpc, result, allocs, t)
+    };
+    let (_, off, _, _) = run(FailureRetry::Off);
+    assert!(
+        matches!(
+            off,
+            Err(MpcError::Solver {
+                status: SolveStatus::NumericalError,
+                ..
+            })
+        ),
+        "the injected warm start must fail without a retry: {off:?}"
+    );
+    for retry in [FailureRetry::ColdIpm, FailureRetry::ColdIpmFrozenTimes] {
+        let (mut mpc, on, allocs, mut t) = run(retry);
+        on.unwrap();
+        let info = *mpc.info();
+        assert_eq!(info.retry_cause, Some(SolveStatus::NumericalError));
+        assert_eq!(info.retries, 1);
+        assert!(info.kkt_error.is_finite() && info.iterations == 2);
+        assert_eq!(allocs, 0, "allocations in the retried update ({retry:?})");
+        let (q, v) = (stand_q(&mpc), vec![0.0; 18]);
+        for _ in 0..3 {
+            t += 0.0025;
+            mpc.update(t, &q, &v).unwrap();
+            assert_eq!(mpc.info().retry_cause, None);
+        }
+        assert_eq!(mpc.info().retries, 1);
+        // The times are optimized again after a frozen retry.
+        assert!(
+            mpc.solver().contact_sequence().event(0).sto,
+            "{retry:?} left the times frozen"
+        );
+    }
 }
 
 /// Warm start (open loop, the measured state held at the stand): slacks and

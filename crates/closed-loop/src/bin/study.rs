@@ -263,6 +263,10 @@ fn main() {
                             o.travel[0].hypot(o.travel[1])
                         ),
                     };
+                    let note = match log.retried_updates() {
+                        0 => note,
+                        n => format!("{note}; {n} updates retried"),
+                    };
                     let success = err.is_none() && o.success;
                     eprintln!(
                         "{kind} sto={sto} lift {lift:.3} td {td:.3}: {} ({note})",
