@@ -81,6 +81,8 @@ pub struct OcpSolver<R: RobotModel> {
     v0: Vec<f64>,
     tmp_q: Vec<f64>,
     tmp_v: Vec<f64>,
+    /// (q, v) scratch of each grid's update (the update runs on the pool).
+    update_scratch: Vec<(Vec<f64>, Vec<f64>)>,
     filter: Vec<(f64, f64)>,
     stats: SolverStats,
     /// KKT error of the previous iteration (selects the Hessian in exact mode).
@@ -180,6 +182,7 @@ where
             v0: vec![0.0; nv],
             tmp_q: vec![0.0; nq],
             tmp_v: vec![0.0; nv],
+            update_scratch: (0..cap).map(|_| (vec![0.0; nq], vec![0.0; nv])).collect(),
             filter: Vec::with_capacity(settings.max_iter + 1),
             stats: SolverStats::with_capacity(settings.max_iter + 1),
             last_kkt: f64::INFINITY,
@@ -706,17 +709,18 @@ where
 
     fn apply(&mut self, ap: f64, ad: f64) -> Result<(), SolveStatus> {
         let n = self.td.len();
-        for i in 0..n {
-            let l = self.datas[i].layout;
-            self.model.update(
-                &l,
-                &mut self.sols[i],
-                &self.dirs[i],
-                ap,
-                ad,
-                &mut self.tmp_q,
-                &mut self.tmp_v,
-            );
+        {
+            // Per grid on the pool: each grid's update reads only its own data.
+            let sols = Shared(self.sols.as_mut_ptr());
+            let scratch = Shared(self.update_scratch.as_mut_ptr());
+            let datas = Shared(self.datas.as_mut_ptr());
+            let (model, dirs) = (&self.model, &self.dirs);
+            let task = |i: usize| {
+                // SAFETY: task i alone touches index i.
+                let (s, (tq, tv), d) = unsafe { (sols.get(i), scratch.get(i), datas.get(i)) };
+                model.update(&d.layout, s, &dirs[i], ap, ad, tq, tv);
+            };
+            self.pool.run(n, &task);
         }
         if self.sto_enabled() {
             // Switching times move with the primal step; grids re-spread (dt_k = D_k/N_k).
