@@ -1,11 +1,10 @@
 //! Issue 5 closed-loop tests (lockstep, deterministic; MPC-STO unless said).
 //! Each jump run takes 15-30 s (test profile, shared 2-core machine). Every STO
-//! run also checks the eq. 16 bound at every sample. The lateral jump fails
-//! with 2 iterations per sample and is #[ignore]d:
-//! `cargo test -p kairos-closed-loop --test closed_loop lateral -- --ignored`.
+//! run also checks the eq. 16 bound at every sample.
 
-use kairos_closed_loop::{JumpOutcome, RunSettings, judge, run};
-use kairos_mpc::JumpPattern;
+use kairos_closed_loop::{JumpOutcome, LoopError, RunSettings, judge, run, run_logged};
+use kairos_mpc::settings::FailureRetry;
+use kairos_mpc::{JumpPattern, MpcError};
 
 fn jump(p: JumpPattern, duration: f64, guess: Option<(f64, f64)>) -> JumpOutcome {
     let rs = RunSettings {
@@ -59,11 +58,9 @@ fn forward_sto_jump_lands_0_6m_ahead_upright() {
     assert!((o.travel[0] - 0.6).abs() <= 0.05, "travel {:?}", o.travel);
 }
 
-/// KNOWN FAILURE with 2 iterations per sample (lands on the left feet and rolls
-/// over; succeeds with `--iterations 3`).
-/// `cargo test -p kairos-closed-loop --test closed_loop lateral -- --ignored`
+/// Lands rolled ~13° on the left feet; the right feet reach the ground because
+/// the stance contact targets sit on the ground (`stance_feet_on_ground`).
 #[test]
-#[ignore]
 fn lateral_0_4m_jump_succeeds() {
     let o = jump(JumpPattern::lateral(0.4), 2.3, None);
     assert!(o.success, "{o:?}");
@@ -101,4 +98,40 @@ fn two_successive_forward_jumps_succeed() {
 fn far_off_guess_sto_succeeds() {
     let o = jump(JumpPattern::forward(0.6), 2.3, Some((0.35, 0.65)));
     assert!(o.success, "{o:?}");
+}
+
+/// Fixed-time study cell lift-off 0.10 s / touch-down 0.40 s: an update fails
+/// (NumericalError, t = 0.45 s) and ends the run without the retry; retried from
+/// a cold interior point (`failure_retry`, default) the loop runs to the end.
+/// (The jump itself misses: fixed times this far off cannot make 0.6 m.)
+#[test]
+fn failed_update_is_retried_and_the_loop_goes_on() {
+    let p = JumpPattern {
+        sto: false,
+        ..JumpPattern::forward(0.6)
+    };
+    let mut rs = RunSettings {
+        jump: Some(p),
+        guess: Some((0.10, 0.40)),
+        duration: 2.1,
+        ..Default::default()
+    };
+    rs.mpc.failure_retry = FailureRetry::Off;
+    let (_, err) = run_logged(&rs);
+    assert!(
+        matches!(
+            err,
+            Some(LoopError::Mpc {
+                source: MpcError::Solver { .. },
+                ..
+            })
+        ),
+        "without the retry the cell must fail in the solver: {err:?}"
+    );
+    rs.mpc.failure_retry = FailureRetry::default();
+    let (log, err) = run_logged(&rs);
+    assert!(err.is_none(), "{err:?}");
+    eprintln!("{} updates retried", log.retried_updates());
+    assert!(log.retried_updates() >= 1);
+    assert!(log.records.last().unwrap().t > 2.09);
 }
