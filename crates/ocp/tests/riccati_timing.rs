@@ -8,7 +8,7 @@ mod riccati_common;
 
 use kairos_ocp::lq::LqSolution;
 use kairos_ocp::riccati::{Isa, RiccatiSettings, RiccatiSolver};
-use riccati_common::{Spec, kinds, random_problem};
+use riccati_common::{Spec, impose_config_rows, kinds, random_problem};
 
 fn cpu_ns() -> f64 {
     let mut ts = libc::timespec {
@@ -41,31 +41,37 @@ fn riccati_timing_study() {
                 sto_cost: false,
                 seed: 21,
             };
-            let lq = random_problem(&spec);
-            let mut r = RiccatiSolver::new(&lq, RiccatiSettings::default()).unwrap();
-            r.set_isa(isa);
-            let mut sol = LqSolution::new(&lq.dims);
-            let mut t = Vec::with_capacity(reps);
-            let mut tb = Vec::with_capacity(reps);
-            for _ in 0..reps {
-                let t0 = cpu_ns();
-                let st = r.backward(&lq, 0.0).unwrap();
-                let t1 = cpu_ns();
-                r.forward(&lq, &mut sol);
-                let t2 = cpu_ns();
-                assert!(st.is_solved());
-                t.push(t2 - t0);
-                tb.push(t1 - t0);
+            // dense random [A B], and with the A1's configuration-row pattern
+            for (suffix, base_block) in [("", None), ("_a1_rows", Some(6))] {
+                let mut lq = random_problem(&spec);
+                if let Some(nb) = base_block {
+                    impose_config_rows(&mut lq, nb);
+                }
+                let mut r = RiccatiSolver::new(&lq, RiccatiSettings::default()).unwrap();
+                r.set_isa(isa);
+                let mut sol = LqSolution::new(&lq.dims);
+                let mut t = Vec::with_capacity(reps);
+                let mut tb = Vec::with_capacity(reps);
+                for _ in 0..reps {
+                    let t0 = cpu_ns();
+                    let st = r.backward(&lq, 0.0).unwrap();
+                    let t1 = cpu_ns();
+                    r.forward(&lq, &mut sol);
+                    let t2 = cpu_ns();
+                    assert!(st.is_solved());
+                    t.push(t2 - t0);
+                    tb.push(t1 - t0);
+                }
+                t.sort_by(f64::total_cmp);
+                tb.sort_by(f64::total_cmp);
+                println!(
+                    "{isa:?} {name}{suffix}: solve min {:.1} µs median {:.1} µs; backward min {:.1} median {:.1}",
+                    t[0] * 1e-3,
+                    t[reps / 2] * 1e-3,
+                    tb[0] * 1e-3,
+                    tb[reps / 2] * 1e-3
+                );
             }
-            t.sort_by(f64::total_cmp);
-            tb.sort_by(f64::total_cmp);
-            println!(
-                "{isa:?} {name}: solve min {:.1} µs median {:.1} µs; backward min {:.1} median {:.1}",
-                t[0] * 1e-3,
-                t[reps / 2] * 1e-3,
-                tb[0] * 1e-3,
-                tb[reps / 2] * 1e-3
-            );
         }
     }
 }
