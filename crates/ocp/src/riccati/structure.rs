@@ -124,11 +124,14 @@ impl ConfigRows {
         let (nv, nb, nd) = (self.nv, self.nb, self.nv - self.nb);
         if nb > 0 {
             let xb = x.subrows(0, nb);
+            // Rows up to a whole vector: A[0..nb, nb..] is zero in both halves, so the extra
+            // rows add exact zeros, and the kernel stores without lane masks (slow on AMD).
+            let rows = nb.next_multiple_of(4).min(nv);
             for r in [0, nv] {
-                let blk = at.submatrix(r, 0, nb, nb);
+                let blk = at.submatrix(r, 0, rows, nb);
                 kernels::gemm(
                     isa,
-                    y.rb_mut().subrows_mut(r, nb),
+                    y.rb_mut().subrows_mut(r, rows),
                     Init::Acc,
                     blk,
                     xb,

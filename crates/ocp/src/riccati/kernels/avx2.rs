@@ -315,6 +315,21 @@ pub(super) unsafe fn copy(m: usize, n: usize, s: Raw, d: *mut f64, ldd: usize) {
     }
 }
 
+/// Store the first `lanes` lanes of `x` (`mask` = `mask(lanes)`): a plain store for a full
+/// vector (masked stores are slow on AMD Zen).
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn store(p: *mut f64, lanes: usize, mask: __m256i, x: __m256d) {
+    // SAFETY: the caller owns `lanes` f64 at `p`.
+    unsafe {
+        if lanes == 4 {
+            _mm256_storeu_pd(p, x);
+        } else {
+            _mm256_maskstore_pd(p, mask, x);
+        }
+    }
+}
+
 /// Transpose of 4 vectors (`out[i][j] = v[j][i]`): unpacks, then 128-bit lane permutes.
 #[target_feature(enable = "avx2,fma")]
 #[inline]
@@ -347,12 +362,17 @@ pub(super) unsafe fn transpose(m: usize, n: usize, s: Raw, d: *mut f64, ldd: usi
                 let rmask = mask(nr);
                 let mut v = [_mm256_setzero_pd(); 4];
                 for (j, vj) in v.iter_mut().enumerate().take(nc) {
-                    *vj = _mm256_maskload_pd(s.ptr.add(i0 + (j0 + j) * s.ld), rmask);
+                    let p = s.ptr.add(i0 + (j0 + j) * s.ld);
+                    *vj = if nr == 4 {
+                        _mm256_loadu_pd(p)
+                    } else {
+                        _mm256_maskload_pd(p, rmask)
+                    };
                 }
                 let o = tile4(&v);
                 for (i, oi) in o.iter().enumerate().take(nr) {
                     let x = _mm256_mul_pd(*oi, al);
-                    _mm256_maskstore_pd(d.add(j0 + (i0 + i) * ldd), cmask, x);
+                    store(d.add(j0 + (i0 + i) * ldd), nc, cmask, x);
                 }
                 i0 += 4;
             }
@@ -376,13 +396,18 @@ pub(super) unsafe fn fill_upper(n: usize, p: *mut f64, ld: usize) {
                 let rmask = mask(nr);
                 let mut v = [_mm256_setzero_pd(); 4];
                 for (j, vj) in v.iter_mut().enumerate().take(nc) {
-                    *vj = _mm256_maskload_pd(p.add(i0 + (j0 + j) * ld), rmask);
+                    let q = p.add(i0 + (j0 + j) * ld);
+                    *vj = if nr == 4 {
+                        _mm256_loadu_pd(q)
+                    } else {
+                        _mm256_maskload_pd(q, rmask)
+                    };
                 }
                 let o = tile4(&v);
                 for (i, oi) in o.iter().enumerate().take(nr) {
                     // on a diagonal tile keep rows j0+r < i0+i only
-                    let mk = if i0 == j0 { mask(i.min(nc)) } else { mask(nc) };
-                    _mm256_maskstore_pd(p.add(j0 + (i0 + i) * ld), mk, *oi);
+                    let keep = if i0 == j0 { i.min(nc) } else { nc };
+                    store(p.add(j0 + (i0 + i) * ld), keep, mask(keep), *oi);
                 }
                 i0 += 4;
             }
