@@ -8,6 +8,7 @@
 use std::hint::black_box;
 
 use faer::Mat;
+use kairos_rbd::joint_configuration::ArgumentPosition;
 use kairos_rbd::*;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
@@ -140,6 +141,71 @@ fn main() {
                 &vs[i],
                 &feet,
             ));
+        }),
+    ));
+    let mut rd = RneaDerivatives::new(&m);
+    rows.push((
+        "rnea derivatives",
+        median_ns(|i| {
+            rd.compute(&m, &mut d, black_box(&qs[i]), &vs[i], &as_[i]);
+            black_box(rd.dtau_dq());
+        }),
+    ));
+    // The OCP's lifted contact and impulse residual derivatives (LOCAL forces, 4 feet).
+    let forces: Vec<Vec<Vec3>> = taus
+        .iter()
+        .map(|t| {
+            (0..4)
+                .map(|k| Vec3::new(t[3 * k], t[3 * k + 1], t[3 * k + 2]))
+                .collect()
+        })
+        .collect();
+    let mut cd = ContactDynamicsDerivatives::new(&m, 4);
+    rows.push((
+        "contact residual derivatives (4 feet)",
+        median_ns(|i| {
+            cd.compute(
+                &m,
+                &mut d,
+                black_box(&qs[i]),
+                &vs[i],
+                &as_[i],
+                &taus[i],
+                &feet,
+                &forces[i],
+                &p_ref,
+                bg,
+                ReferenceFrame::Local,
+            );
+            black_box(cd.contact_dq());
+        }),
+    ));
+    let mut id = ImpulseDynamicsDerivatives::new(&m, 4);
+    rows.push((
+        "impulse residual derivatives (4 feet)",
+        median_ns(|i| {
+            id.compute(
+                &m,
+                &mut d,
+                black_box(&qs[i]),
+                &vs[i],
+                &as_[i],
+                &feet,
+                &forces[i],
+                ReferenceFrame::Local,
+            );
+            black_box(id.velocity_dq());
+        }),
+    ));
+    let mut jd = Mat::zeros(m.nv, m.nv);
+    rows.push((
+        "d_difference (Arg0 + Arg1)",
+        median_ns(|i| {
+            let j = (i + 1) % N;
+            for arg in [ArgumentPosition::Arg0, ArgumentPosition::Arg1] {
+                d_difference(&m, black_box(&qs[i]), &qs[j], arg, jd.as_mut());
+            }
+            black_box(&jd);
         }),
     ));
     println!("| algorithm | median thread-CPU time per call |");

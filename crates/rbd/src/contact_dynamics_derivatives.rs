@@ -9,15 +9,14 @@
 //!
 //! `∂r_ID/∂a = M`, `∂r_ID/∂f_k = −J_kᵀ`, `∂r_ID/∂τ = −1`, `∂r_C/∂a = J`.
 
-use faer::{MatMut, MatRef};
+use faer::MatRef;
 
 use crate::check_sizes;
 use crate::data::Data;
 use crate::frames::ReferenceFrame;
-use crate::frames_derivatives::frame_classical_acceleration_derivatives;
-use crate::kinematics_derivatives::{
-    KinematicsDerivatives, compute_forward_kinematics_derivatives,
-};
+use crate::frames_derivatives::for_each_column;
+use crate::kinematics::Placements;
+use crate::kinematics_derivatives::KinematicsDerivatives;
 use crate::model::{FrameIndex, Model};
 use crate::rnea_derivatives::{ExternalForces, RneaDerivatives};
 use crate::spatial::{Mat3, SE3, Vec3};
@@ -51,7 +50,7 @@ impl Baumgarte {
 }
 
 /// Values and derivatives of the contact-dynamics residuals for up to `max_contacts` point
-/// contacts. Matrices are column-major; contact-row blocks have `3 nc` rows.
+/// contacts. Matrices are row-major; contact-row blocks have `3 nc` rows.
 #[derive(Clone, Debug)]
 pub struct ContactDynamicsDerivatives {
     nv: usize,
@@ -63,14 +62,11 @@ pub struct ContactDynamicsDerivatives {
     pub contact_residual: Vec<f64>,
     /// RNEA derivatives with the contact forces: `∂r_ID/∂q`, `∂r_ID/∂v`, `∂r_ID/∂a = M`.
     pub rnea: RneaDerivatives,
-    /// Kinematics derivatives at (q, v, a).
+    /// Kinematics derivatives at (q, v, a) (filled only if there is a contact).
     pub kd: KinematicsDerivatives,
     c_dq: Vec<f64>,
     c_dv: Vec<f64>,
     c_da: Vec<f64>,
-    m3q: Vec<f64>,
-    m3v: Vec<f64>,
-    m3a: Vec<f64>,
 }
 
 impl ContactDynamicsDerivatives {
@@ -88,9 +84,6 @@ impl ContactDynamicsDerivatives {
             c_dq: vec![0.0; m * nv],
             c_dv: vec![0.0; m * nv],
             c_da: vec![0.0; m * nv],
-            m3q: vec![0.0; 3 * nv],
-            m3v: vec![0.0; 3 * nv],
-            m3a: vec![0.0; 3 * nv],
         }
     }
 
@@ -109,15 +102,15 @@ impl ContactDynamicsDerivatives {
     /// `∂r_ID/∂f = −Jᵀ` is the negated transpose of [`Self::contact_da`].
     /// `∂r_C/∂q` (3nc × nv).
     pub fn contact_dq(&self) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.c_dq[..3 * self.nc * self.nv], 3 * self.nc, self.nv)
+        MatRef::from_row_major_slice(&self.c_dq[..3 * self.nc * self.nv], 3 * self.nc, self.nv)
     }
     /// `∂r_C/∂v`.
     pub fn contact_dv(&self) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.c_dv[..3 * self.nc * self.nv], 3 * self.nc, self.nv)
+        MatRef::from_row_major_slice(&self.c_dv[..3 * self.nc * self.nv], 3 * self.nc, self.nv)
     }
     /// `∂r_C/∂a = J` (linear rows of the contact Jacobians in `rf`); `∂r_ID/∂f = −Jᵀ`.
     pub fn contact_da(&self) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.c_da[..3 * self.nc * self.nv], 3 * self.nc, self.nv)
+        MatRef::from_row_major_slice(&self.c_da[..3 * self.nc * self.nv], 3 * self.nc, self.nv)
     }
 
     /// Residual values and all derivatives at (q, v, a, f, τ). `forces[k]` and `p_ref[k]` belong to
@@ -137,6 +130,42 @@ impl ContactDynamicsDerivatives {
         p_ref: &[Vec3],
         gains: Baumgarte,
         rf: ReferenceFrame,
+    ) {
+        self.compute_with_placements(
+            model,
+            data,
+            q,
+            v,
+            a,
+            tau,
+            contacts,
+            forces,
+            p_ref,
+            gains,
+            rf,
+            Placements::Compute,
+        );
+    }
+
+    /// [`Self::compute`], reading the placements at q from `data` if `placements` says
+    /// [`Placements::InData`] (the same results). Fills `data.limi, omi`; `self.kd` holds the
+    /// kinematics derivatives only if there is a contact.
+    #[track_caller]
+    #[allow(clippy::too_many_arguments)]
+    pub fn compute_with_placements(
+        &mut self,
+        model: &Model,
+        data: &mut Data,
+        q: &[f64],
+        v: &[f64],
+        a: &[f64],
+        tau: &[f64],
+        contacts: &[FrameIndex],
+        forces: &[Vec3],
+        p_ref: &[Vec3],
+        gains: Baumgarte,
+        rf: ReferenceFrame,
+        placements: Placements,
     ) {
         check_sizes!(model, data, q => model.nq, v => model.nv, a => model.nv, tau => model.nv);
         let nc = contacts.len();
@@ -159,35 +188,24 @@ impl ContactDynamicsDerivatives {
             forces,
             rf,
         };
-        self.rnea.compute_with(model, data, q, v, a, fx, true);
+        // The kinematics derivatives come from the RNEA sweep (the same v and a).
+        let kd = if nc > 0 { Some(&mut self.kd) } else { None };
+        self.rnea
+            .compute_with_kinematics(model, data, q, v, a, fx, true, kd, placements);
         for k in 0..nv {
             self.id_residual[k] = self.rnea.tau[k] - tau[k];
         }
-        compute_forward_kinematics_derivatives(model, data, &mut self.kd, q, v, a);
         self.contact_residual.clear();
-        let rows = 3 * nc;
         for (k, &fid) in contacts.iter().enumerate() {
             let fr = &model.frames[fid];
             let omf: SE3 = data.omi[fr.parent_joint].compose(&fr.placement);
-            frame_classical_acceleration_derivatives(
-                model,
-                data,
-                &self.kd,
-                fid,
-                rf,
-                MatMut::from_column_major_slice_mut(&mut self.m3q, 3, nv),
-                MatMut::from_column_major_slice_mut(&mut self.m3v, 3, nv),
-                MatMut::from_column_major_slice_mut(&mut self.m3a, 3, nv),
-            );
             // Value: classical acceleration, velocity and position error in rf.
             let ov = self.kd.ov[fr.parent_joint];
             let oa = self.kd.oa[fr.parent_joint];
+            let origin = SE3::new(Mat3::IDENTITY, omf.trans);
             let (vel, acc) = match rf {
                 ReferenceFrame::Local => (omf.act_inv_motion(&ov), omf.act_inv_motion(&oa)),
-                _ => {
-                    let t = SE3::new(Mat3::IDENTITY, omf.trans);
-                    (t.act_inv_motion(&ov), t.act_inv_motion(&oa))
-                }
+                _ => (origin.act_inv_motion(&ov), origin.act_inv_motion(&oa)),
             };
             let acl = acc.lin + vel.ang.cross(vel.lin);
             let ew = omf.trans - p_ref[k];
@@ -199,65 +217,33 @@ impl ContactDynamicsDerivatives {
                 self.contact_residual
                     .push(acl.0[r] + gains.kv * vel.lin.0[r] + gains.kp * e.0[r]);
             }
-            // Derivatives: ∂v_lin/∂q is the linear rows of the velocity derivative; ∂v_lin/∂v = J.
-            for d in 0..nv {
-                let jd = self.kd.j[d];
-                let col = d * rows + 3 * k;
-                let Some((jl, dvq)) =
-                    jacobian_and_velocity_dq(model, &self.kd, fid, &omf, rf, d, jd)
-                else {
-                    for r in 0..3 {
-                        self.c_dq[col + r] = 0.0;
-                        self.c_dv[col + r] = 0.0;
-                        self.c_da[col + r] = 0.0;
-                    }
-                    continue;
-                };
-                // Position error: LWA ∂e = Jp; Local ∂(Rᵀ e_w) = Rᵀ (Jp + e_w × ω_d).
+            // Derivatives, row-major (3nc × nv); columns of dofs off the frame's chain are zero.
+            let rows = 3 * k * nv..(3 * k + 3) * nv;
+            self.c_dq[rows.clone()].fill(0.0);
+            self.c_dv[rows.clone()].fill(0.0);
+            self.c_da[rows].fill(0.0);
+            let (kd, c_dq, c_dv, c_da) = (&self.kd, &mut self.c_dq, &mut self.c_dv, &mut self.c_da);
+            for_each_column(model, data, kd, fid, rf, |d, vq, aq, j, av| {
+                // Classical acceleration a_lin + ω × v_lin.
+                let cq: Vec3 = aq.lin + vq.ang.cross(vel.lin) + vel.ang.cross(vq.lin);
+                let cv: Vec3 = av.lin + j.ang.cross(vel.lin) + vel.ang.cross(j.lin);
+                // Position error: LWA ∂e = Jp; Local ∂(Rᵀ e_w) = Rᵀ (Jp + e_w × ω_d), with Jp the
+                // world point Jacobian; ∂v_lin/∂q is vq.lin, ∂v_lin/∂v = J.
+                let jd = kd.j[d];
                 let de = match rf {
-                    ReferenceFrame::Local => omf.rot.tr_mul_vec(jl.1 + ew.cross(jd.ang)),
-                    _ => jl.1,
+                    ReferenceFrame::Local => {
+                        let jp = origin.act_inv_motion(&jd).lin;
+                        omf.rot.tr_mul_vec(jp + ew.cross(jd.ang))
+                    }
+                    _ => j.lin,
                 };
                 for r in 0..3 {
-                    self.c_dq[col + r] =
-                        self.m3q[d * 3 + r] + gains.kv * dvq.0[r] + gains.kp * de.0[r];
-                    self.c_dv[col + r] = self.m3v[d * 3 + r] + gains.kv * self.m3a[d * 3 + r];
-                    self.c_da[col + r] = self.m3a[d * 3 + r];
+                    let at = (3 * k + r) * nv + d;
+                    c_dq[at] = cq.0[r] + gains.kv * vq.lin.0[r] + gains.kp * de.0[r];
+                    c_dv[at] = cv.0[r] + gains.kv * j.lin.0[r];
+                    c_da[at] = j.lin.0[r];
                 }
-            }
-        }
-    }
-}
-
-/// For dof d and contact frame `fid`: ((J_lin in rf, world point Jacobian Jp), ∂v_lin/∂q_d in rf).
-/// `None` if d does not support the frame.
-#[inline]
-fn jacobian_and_velocity_dq(
-    model: &Model,
-    kd: &KinematicsDerivatives,
-    fid: FrameIndex,
-    omf: &SE3,
-    rf: ReferenceFrame,
-    d: usize,
-    jd: crate::spatial::Motion,
-) -> Option<((Vec3, Vec3), Vec3)> {
-    let i = model.frames[fid].parent_joint;
-    let k = model.joint_of_dof[d];
-    if i == 0 || !model.supports(k, i) {
-        return None;
-    }
-    let ov = kd.ov[i];
-    let t = SE3::new(Mat3::IDENTITY, omf.trans);
-    let jp = t.act_inv_motion(&jd).lin;
-    let psi = kd.dvdq[d];
-    match rf {
-        ReferenceFrame::Local => {
-            let jl = omf.act_inv_motion(&jd).lin;
-            Some(((jl, jp), omf.act_inv_motion(&psi).lin))
-        }
-        _ => {
-            let vq = t.act_inv_motion(&(jd.cross(&ov) + psi)).lin + ov.ang.cross(jp);
-            Some(((jp, jp), vq))
+            });
         }
     }
 }

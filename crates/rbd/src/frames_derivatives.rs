@@ -18,8 +18,8 @@ use crate::model::{FrameIndex, Model};
 use crate::spatial::{Motion, SE3, Vec3};
 
 /// Per supporting dof d: (∂v/∂q_d, ∂a/∂q_d, ∂v/∂v_d = ∂a/∂a_d, ∂a/∂v_d), expressed in `rf`.
-#[inline]
-fn for_each_column(
+#[inline(always)]
+pub(crate) fn for_each_column(
     model: &Model,
     data: &Data,
     kd: &KinematicsDerivatives,

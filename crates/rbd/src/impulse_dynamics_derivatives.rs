@@ -7,20 +7,19 @@
 //!
 //! `∂r_I/∂δv = M`, `∂r_I/∂Λ = −Jᵀ`, `∂r_V/∂v = ∂r_V/∂δv = J`.
 
-use faer::{MatMut, MatRef};
+use faer::MatRef;
 
 use crate::check_sizes;
 use crate::data::Data;
 use crate::frames::ReferenceFrame;
-use crate::frames_derivatives::frame_velocity_derivatives;
-use crate::kinematics_derivatives::{
-    KinematicsDerivatives, compute_forward_kinematics_derivatives,
-};
+use crate::frames_derivatives::for_each_column;
+use crate::kinematics::Placements;
+use crate::kinematics_derivatives::{KinematicsDerivatives, compute_world_kinematics_derivatives};
 use crate::model::{FrameIndex, Model};
 use crate::rnea_derivatives::{ExternalForces, RneaDerivatives};
 use crate::spatial::{Mat3, SE3, Vec3};
 
-/// Values and derivatives of the impulse residuals; matrices column-major.
+/// Values and derivatives of the impulse residuals; matrices row-major.
 #[derive(Clone, Debug)]
 pub struct ImpulseDynamicsDerivatives {
     nv: usize,
@@ -36,8 +35,6 @@ pub struct ImpulseDynamicsDerivatives {
     pub kd: KinematicsDerivatives,
     v_dq: Vec<f64>,
     v_dv: Vec<f64>,
-    m6q: Vec<f64>,
-    m6v: Vec<f64>,
     zeros: Vec<f64>,
     vplus: Vec<f64>,
 }
@@ -56,8 +53,6 @@ impl ImpulseDynamicsDerivatives {
             kd: KinematicsDerivatives::new(model),
             v_dq: vec![0.0; m * nv],
             v_dv: vec![0.0; m * nv],
-            m6q: vec![0.0; 6 * nv],
-            m6v: vec![0.0; 6 * nv],
             zeros: vec![0.0; nv],
             vplus: vec![0.0; nv],
         }
@@ -72,11 +67,11 @@ impl ImpulseDynamicsDerivatives {
     }
     /// `∂r_V/∂q` (3nc × nv).
     pub fn velocity_dq(&self) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.v_dq[..3 * self.nc * self.nv], 3 * self.nc, self.nv)
+        MatRef::from_row_major_slice(&self.v_dq[..3 * self.nc * self.nv], 3 * self.nc, self.nv)
     }
     /// `∂r_V/∂v = ∂r_V/∂δv = J`; `∂r_I/∂Λ = −Jᵀ`.
     pub fn velocity_dv(&self) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.v_dv[..3 * self.nc * self.nv], 3 * self.nc, self.nv)
+        MatRef::from_row_major_slice(&self.v_dv[..3 * self.nc * self.nv], 3 * self.nc, self.nv)
     }
 
     /// Residual values and derivatives at (q, v, δv, Λ); `impulses[k]` acts at `contacts[k]`
@@ -118,16 +113,17 @@ impl ImpulseDynamicsDerivatives {
         for k in 0..nv {
             self.vplus[k] = v[k] + dv[k];
         }
-        compute_forward_kinematics_derivatives(
+        // The RNEA sweep left the placements at q in `data`.
+        compute_world_kinematics_derivatives(
             model,
             data,
             &mut self.kd,
             q,
             &self.vplus,
             &self.zeros,
+            Placements::InData,
         );
         self.velocity_residual.clear();
-        let rows = 3 * nc;
         for (k, &fid) in contacts.iter().enumerate() {
             let fr = &model.frames[fid];
             let omf = data.omi[fr.parent_joint].compose(&fr.placement);
@@ -137,21 +133,17 @@ impl ImpulseDynamicsDerivatives {
                 _ => SE3::new(Mat3::IDENTITY, omf.trans).act_inv_motion(&ov),
             };
             self.velocity_residual.extend_from_slice(&vel.lin.0);
-            frame_velocity_derivatives(
-                model,
-                data,
-                &self.kd,
-                fid,
-                rf,
-                MatMut::from_column_major_slice_mut(&mut self.m6q, 6, nv),
-                MatMut::from_column_major_slice_mut(&mut self.m6v, 6, nv),
-            );
-            for d in 0..nv {
+            // Row-major (3nc × nv); columns of dofs off the frame's chain are zero.
+            let rows = 3 * k * nv..(3 * k + 3) * nv;
+            self.v_dq[rows.clone()].fill(0.0);
+            self.v_dv[rows].fill(0.0);
+            let (v_dq, v_dv) = (&mut self.v_dq, &mut self.v_dv);
+            for_each_column(model, data, &self.kd, fid, rf, |d, vq, _, j, _| {
                 for r in 0..3 {
-                    self.v_dq[d * rows + 3 * k + r] = self.m6q[d * 6 + r];
-                    self.v_dv[d * rows + 3 * k + r] = self.m6v[d * 6 + r];
+                    v_dq[(3 * k + r) * nv + d] = vq.lin.0[r];
+                    v_dv[(3 * k + r) * nv + d] = j.lin.0[r];
                 }
-            }
+            });
         }
     }
 }

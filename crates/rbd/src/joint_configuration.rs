@@ -272,12 +272,16 @@ pub fn d_difference(
                 let jl = jlog6(&m);
                 let b = match arg {
                     ArgumentPosition::Arg0 => {
-                        let mut b = jl.mul(&m.inverse().to_action_matrix());
-                        for row in b.0.iter_mut() {
-                            for x in row.iter_mut() {
-                                *x = -*x;
-                            }
-                        }
+                        // −Jlog6(M) Ad(M⁻¹) blockwise, with M = (R, p) and
+                        // Ad(M⁻¹) = [[Rᵀ, −Rᵀ[p]], [0, Rᵀ]]: the zero block skipped.
+                        let rt = m.rot.transpose();
+                        let (ji, tr) = (jl.block(0, 0), jl.block(0, 3));
+                        let a = ji * rt;
+                        let upper_right = tr * rt - a * m.trans.skew();
+                        let mut b = Mat6::ZERO;
+                        b.set_block(0, 0, &a.scale(-1.0));
+                        b.set_block(0, 3, &upper_right.scale(-1.0));
+                        b.set_block(3, 3, &a.scale(-1.0));
                         b
                     }
                     ArgumentPosition::Arg1 => jl,

@@ -63,21 +63,62 @@ pub fn forward_kinematics_vel(model: &Model, data: &mut Data, q: &[f64], v: &[f6
     }
 }
 
+/// Whether a pass computes the joint placements `data.limi, omi` from q or reads them from
+/// `data`, where an earlier pass at the same q left them (the same values: every pass composes
+/// them with the same arithmetic).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Placements {
+    Compute,
+    InData,
+}
+
 /// Placements, local spatial velocities `v[i]` and accelerations `a[i]` (without gravity).
 #[doc(alias = "forwardKinematics")]
 #[track_caller]
 pub fn forward_kinematics_acc(model: &Model, data: &mut Data, q: &[f64], v: &[f64], a: &[f64]) {
     check_sizes!(model, data, q => model.nq, v => model.nv, a => model.nv);
+    velocities_accelerations(model, data, q, v, a, Placements::Compute);
+}
+
+/// [`forward_kinematics_acc`] with the placements at q already in `data` (e.g. after RNEA at
+/// the same q): velocities and accelerations only, the same values.
+#[track_caller]
+pub fn forward_kinematics_acc_from_placements(
+    model: &Model,
+    data: &mut Data,
+    v: &[f64],
+    a: &[f64],
+) {
+    check_sizes!(model, data, v => model.nv, a => model.nv);
+    velocities_accelerations(model, data, &[], v, a, Placements::InData);
+}
+
+#[inline(always)]
+fn velocities_accelerations(
+    model: &Model,
+    data: &mut Data,
+    q: &[f64],
+    v: &[f64],
+    a: &[f64],
+    placements: Placements,
+) {
     data.v[0] = Motion::ZERO;
     data.a[0] = Motion::ZERO;
     for i in 1..model.njoints {
         let jm = &model.joints[i];
-        let limi = jm.placed_transform(&model.joint_placements[i], q);
         let p = model.parents[i];
-        data.omi[i] = if p == 0 {
-            limi
-        } else {
-            data.omi[p].compose(&limi)
+        let limi = match placements {
+            Placements::Compute => {
+                let limi = jm.placed_transform(&model.joint_placements[i], q);
+                data.omi[i] = if p == 0 {
+                    limi
+                } else {
+                    data.omi[p].compose(&limi)
+                };
+                data.limi[i] = limi;
+                limi
+            }
+            Placements::InData => data.limi[i],
         };
         let vj = joint_motion(jm, v);
         let aj = joint_motion(jm, a);
@@ -89,6 +130,5 @@ pub fn forward_kinematics_acc(model: &Model, data: &mut Data, q: &[f64], v: &[f6
             data.a[i] = limi.act_inv_motion(&data.a[p]) + aj + vi.cross(&vj);
             data.v[i] = vi;
         }
-        data.limi[i] = limi;
     }
 }

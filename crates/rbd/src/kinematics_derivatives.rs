@@ -14,6 +14,7 @@
 
 use crate::check_sizes;
 use crate::data::Data;
+use crate::kinematics::Placements;
 use crate::model::{JointKind, JointModel, Model};
 use crate::spatial::{Force, Inertia, Mat3, Motion, SE3, Vec3};
 
@@ -145,6 +146,37 @@ pub fn compute_forward_kinematics_derivatives(
     v: &[f64],
     a: &[f64],
 ) {
+    kinematics_derivatives_pass(model, data, kd, q, v, a, Placements::Compute, true);
+}
+
+/// The world-frame part of [`compute_forward_kinematics_derivatives`] (`kd` only, `data.v, a`
+/// untouched), with the placements computed or read from `data` as `placements` says.
+#[track_caller]
+pub fn compute_world_kinematics_derivatives(
+    model: &Model,
+    data: &mut Data,
+    kd: &mut KinematicsDerivatives,
+    q: &[f64],
+    v: &[f64],
+    a: &[f64],
+    placements: Placements,
+) {
+    kinematics_derivatives_pass(model, data, kd, q, v, a, placements, false);
+}
+
+#[inline(always)]
+#[track_caller]
+#[allow(clippy::too_many_arguments)]
+fn kinematics_derivatives_pass(
+    model: &Model,
+    data: &mut Data,
+    kd: &mut KinematicsDerivatives,
+    q: &[f64],
+    v: &[f64],
+    a: &[f64],
+    placements: Placements,
+    local: bool,
+) {
     check_sizes!(model, data, q => model.nq, v => model.nv, a => model.nv);
     assert_eq!(
         kd.j.len(),
@@ -153,16 +185,26 @@ pub fn compute_forward_kinematics_derivatives(
     );
     kd.ov[0] = Motion::ZERO;
     kd.oa[0] = Motion::ZERO;
-    data.v[0] = Motion::ZERO;
-    data.a[0] = Motion::ZERO;
+    if local {
+        data.v[0] = Motion::ZERO;
+        data.a[0] = Motion::ZERO;
+    }
     for i in 1..model.njoints {
         let jm = &model.joints[i];
         let p = model.parents[i];
-        let limi = jm.placed_transform(&model.joint_placements[i], q);
-        let omi = if p == 0 {
-            limi
-        } else {
-            data.omi[p].compose(&limi)
+        let omi = match placements {
+            Placements::Compute => {
+                let limi = jm.placed_transform(&model.joint_placements[i], q);
+                let omi = if p == 0 {
+                    limi
+                } else {
+                    data.omi[p].compose(&limi)
+                };
+                data.omi[i] = omi;
+                data.limi[i] = limi;
+                omi
+            }
+            Placements::InData => data.omi[i],
         };
         let (ovp, oap) = (kd.ov[p], kd.oa[p]);
         let mut ov = ovp;
@@ -186,9 +228,9 @@ pub fn compute_forward_kinematics_derivatives(
         }
         kd.ov[i] = ov;
         kd.oa[i] = oa;
-        data.v[i] = omi.act_inv_motion(&ov);
-        data.a[i] = omi.act_inv_motion(&oa);
-        data.omi[i] = omi;
-        data.limi[i] = limi;
+        if local {
+            data.v[i] = omi.act_inv_motion(&ov);
+            data.a[i] = omi.act_inv_motion(&oa);
+        }
     }
 }

@@ -46,7 +46,10 @@ pub use joint_configuration::{
     d_integrate_transport_in_place, difference, integrate, interpolate, is_normalized, neutral,
     normalize, random_configuration, random_configuration_within,
 };
-pub use kinematics::{forward_kinematics, forward_kinematics_acc, forward_kinematics_vel};
+pub use kinematics::{
+    Placements, forward_kinematics, forward_kinematics_acc, forward_kinematics_acc_from_placements,
+    forward_kinematics_vel,
+};
 pub use model::{Axis, Frame, FrameIndex, FrameKind, JointIndex, JointKind, JointModel, Model};
 pub use rnea::{
     compute_generalized_gravity, frame_force_to_joint, non_linear_effects, rnea, rnea_fext,
@@ -60,6 +63,7 @@ pub mod kinematics_derivatives;
 pub mod rnea_derivatives;
 pub use kinematics_derivatives::{
     KinematicsDerivatives, WorldInertia, compute_forward_kinematics_derivatives,
+    compute_world_kinematics_derivatives,
 };
 pub use rnea_derivatives::{ExternalForces, RneaDerivatives};
 pub mod aba_derivatives;

@@ -25,7 +25,8 @@ use faer::MatRef;
 use crate::check_sizes;
 use crate::data::Data;
 use crate::frames::ReferenceFrame;
-use crate::kinematics_derivatives::{WorldInertia, dot, world_column};
+use crate::kinematics::Placements;
+use crate::kinematics_derivatives::{KinematicsDerivatives, WorldInertia, dot, world_column};
 use crate::model::{FrameIndex, Model};
 use crate::spatial::{Force, Mat3, Motion, Vec3};
 
@@ -79,6 +80,44 @@ impl Coriolis {
     }
 }
 
+/// A dof's `[ψ; φ]` and `[J; J̇ + ψ]` as 12-vectors (`[lin; ang]` each).
+#[derive(Clone, Copy, Debug, Default)]
+struct PackedColumns {
+    psi_phi: [f64; 12],
+    j_djpsi: [f64; 12],
+}
+
+#[inline(always)]
+fn pack(a: &Motion, b: &Motion) -> [f64; 12] {
+    let (al, aa, bl, ba) = (a.lin.0, a.ang.0, b.lin.0, b.ang.0);
+    [
+        al[0], al[1], al[2], aa[0], aa[1], aa[2], bl[0], bl[1], bl[2], ba[0], ba[1], ba[2],
+    ]
+}
+
+#[inline(always)]
+fn pack_forces(a: &Force, b: &Force) -> [f64; 12] {
+    pack(&Motion::new(a.lin, a.ang), &Motion::new(b.lin, b.ang))
+}
+
+/// Dot product of 12-vectors in two-lane partial sums (vectorizes).
+#[inline(always)]
+fn dot12(a: &[f64; 12], b: &[f64; 12]) -> f64 {
+    let mut s = [0.0; 4];
+    for k in 0..3 {
+        for l in 0..4 {
+            s[l] += a[4 * k + l] * b[4 * k + l];
+        }
+    }
+    (s[0] + s[2]) + (s[1] + s[3])
+}
+
+#[inline(always)]
+fn dot6(a: &[f64], b: &[f64]) -> f64 {
+    let (a, b) = (&a[..6], &b[..6]);
+    (a[0] * b[0] + a[2] * b[2] + a[4] * b[4]) + (a[1] * b[1] + a[3] * b[3] + a[5] * b[5])
+}
+
 /// Workspace and outputs of [`RneaDerivatives::compute`]. Matrices are `nv × nv`, stored
 /// row-major; read them with [`RneaDerivatives::dtau_dq`] etc.
 #[derive(Clone, Debug)]
@@ -100,6 +139,8 @@ pub struct RneaDerivatives {
     psi: Vec<Motion>,
     phi: Vec<Motion>,
     djpsi: Vec<Motion>,
+    /// ψ, φ, J, J̇ + ψ per dof as the backward pass reads them.
+    packed: Vec<PackedColumns>,
     // Scratch for the point-force correction.
     jp: Vec<Vec3>,
     chain: Vec<usize>,
@@ -137,6 +178,7 @@ impl RneaDerivatives {
             psi: vec![Motion::ZERO; nv],
             phi: vec![Motion::ZERO; nv],
             djpsi: vec![Motion::ZERO; nv],
+            packed: vec![PackedColumns::default(); nv],
             jp: vec![Vec3::ZERO; nv],
             chain: Vec::with_capacity(nv),
         }
@@ -150,9 +192,10 @@ impl RneaDerivatives {
     pub fn dtau_dv(&self) -> MatRef<'_, f64> {
         MatRef::from_row_major_slice(&self.dv, self.nv, self.nv)
     }
-    /// `∂τ/∂a = M(q)`, full symmetric.
+    /// `∂τ/∂a = M(q)`, full symmetric (both halves are written, so the storage is row-major
+    /// as well as column-major).
     pub fn dtau_da(&self) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.m, self.nv, self.nv)
+        MatRef::from_row_major_slice(&self.m, self.nv, self.nv)
     }
     pub(crate) fn m_slice(&self) -> &[f64] {
         &self.m
@@ -184,6 +227,62 @@ impl RneaDerivatives {
         fext: ExternalForces<'_>,
         gravity: bool,
     ) {
+        self.compute_impl(
+            model,
+            data,
+            q,
+            v,
+            a,
+            fext,
+            gravity,
+            None,
+            Placements::Compute,
+        );
+    }
+
+    /// [`Self::compute_with`] that also fills `kd` with the kinematics derivatives at the same
+    /// (q, v, a) (equal to [`crate::compute_forward_kinematics_derivatives`], which is one more
+    /// forward pass) from the same sweep. `placements` says whether `data.limi, omi` already
+    /// hold the placements at `q` (then they are read, not recomputed: the same values).
+    /// Unlike `compute_forward_kinematics_derivatives` it leaves `data.v, a` untouched.
+    #[track_caller]
+    #[allow(clippy::too_many_arguments)]
+    pub fn compute_with_kinematics(
+        &mut self,
+        model: &Model,
+        data: &mut Data,
+        q: &[f64],
+        v: &[f64],
+        a: &[f64],
+        fext: ExternalForces<'_>,
+        gravity: bool,
+        kd: Option<&mut KinematicsDerivatives>,
+        placements: Placements,
+    ) {
+        if let Some(kd) = &kd {
+            assert_eq!(
+                kd.j.len(),
+                model.nv,
+                "KinematicsDerivatives built for another model"
+            );
+        }
+        self.compute_impl(model, data, q, v, a, fext, gravity, kd, placements);
+    }
+
+    #[track_caller]
+    #[allow(clippy::too_many_arguments)]
+    fn compute_impl(
+        &mut self,
+        model: &Model,
+        data: &mut Data,
+        q: &[f64],
+        v: &[f64],
+        a: &[f64],
+        fext: ExternalForces<'_>,
+        gravity: bool,
+        mut kd: Option<&mut KinematicsDerivatives>,
+        placements: Placements,
+    ) {
         check_sizes!(model, data, q => model.nq, v => model.nv, a => model.nv);
         assert_eq!(self.nv, model.nv, "RneaDerivatives built for another model");
         let nv = self.nv;
@@ -198,14 +297,26 @@ impl RneaDerivatives {
         } else {
             Motion::ZERO
         };
+        if let Some(kd) = kd.as_deref_mut() {
+            kd.ov[0] = Motion::ZERO;
+            kd.oa[0] = Motion::ZERO;
+        }
         for i in 1..model.njoints {
             let jm = &model.joints[i];
             let p = model.parents[i];
-            let limi = jm.placed_transform(&model.joint_placements[i], q);
-            let omi = if p == 0 {
-                limi
-            } else {
-                data.omi[p].compose(&limi)
+            let omi = match placements {
+                Placements::Compute => {
+                    let limi = jm.placed_transform(&model.joint_placements[i], q);
+                    let omi = if p == 0 {
+                        limi
+                    } else {
+                        data.omi[p].compose(&limi)
+                    };
+                    data.omi[i] = omi;
+                    data.limi[i] = limi;
+                    omi
+                }
+                Placements::InData => data.omi[i],
             };
             let (ovp, oap) = (self.ov[p], self.oa[p]);
             let iv = jm.idx_v;
@@ -227,6 +338,26 @@ impl RneaDerivatives {
                 self.djpsi[d] = dj + psi;
                 oa += dj.scale(v[d]);
             }
+            if let Some(kd) = kd.as_deref_mut() {
+                // The same sums as the kinematics pass, without gravity in the accelerations.
+                let oakp = kd.oa[p];
+                let mut oak = oakp;
+                for k in 0..jm.nv() {
+                    oak += self.j[iv + k].scale(a[iv + k]);
+                }
+                for k in 0..jm.nv() {
+                    let d = iv + k;
+                    let (jc, psi) = (self.j[d], self.psi[d]);
+                    let dj = ov.cross(&jc);
+                    kd.j[d] = jc;
+                    kd.dvdq[d] = psi;
+                    kd.dadq[d] = ovp.cross(&psi) + oakp.cross(&jc);
+                    kd.dj[d] = dj;
+                    oak += dj.scale(v[d]);
+                }
+                kd.ov[i] = ov;
+                kd.oa[i] = oak;
+            }
             let y = WorldInertia::from_local(&model.inertias[i], &omi);
             let h = y.mul_motion(&ov);
             self.of[i] = y.mul_motion(&oa) + ov.cross_force(&h);
@@ -234,8 +365,6 @@ impl RneaDerivatives {
             self.oy[i] = y;
             self.ov[i] = ov;
             self.oa[i] = oa;
-            data.omi[i] = omi;
-            data.limi[i] = limi;
         }
         match fext {
             ExternalForces::None => {}
@@ -263,7 +392,15 @@ impl RneaDerivatives {
             }
         }
 
-        // Backward pass.
+        // Backward pass. The pairs (c, d) of the inner loop read the per-dof columns packed
+        // into 12-vectors, so each product is one short dot.
+        for d in 0..nv {
+            self.packed[d] = PackedColumns {
+                psi_phi: pack(&self.psi[d], &self.phi[d]),
+                j_djpsi: pack(&self.j[d], &self.djpsi[d]),
+            };
+        }
+        let pk = &self.packed[..nv];
         let dq = &mut self.dq;
         let dv = &mut self.dv;
         let mm = &mut self.m;
@@ -277,12 +414,16 @@ impl RneaDerivatives {
                 self.tau[c] = dot(&jc, &f);
                 let u = b.tr_mul(&jc);
                 let w = y.mul_motion(&jc);
+                // [u; w]: dq = ψ·u + φ·w, dv = J·u + (J̇ + ψ)·w, M = J·w.
+                let uw = pack_forces(&u, &w);
+                let (dq_c, dv_c) = (&mut dq[c * nv..(c + 1) * nv], &mut dv[c * nv..(c + 1) * nv]);
                 // d runs over the dofs supporting c (own joint included).
                 let mut d = iv + jm.nv() - 1;
                 loop {
-                    dq[c * nv + d] = dot(&self.psi[d], &u) + dot(&self.phi[d], &w);
-                    dv[c * nv + d] = dot(&self.j[d], &u) + dot(&self.djpsi[d], &w);
-                    let mcd = dot(&self.j[d], &w);
+                    let col = &pk[d];
+                    dq_c[d] = dot12(&col.psi_phi, &uw);
+                    dv_c[d] = dot12(&col.j_djpsi, &uw);
+                    let mcd = dot6(&col.j_djpsi[..6], &uw[6..]);
                     mm[d * nv + c] = mcd;
                     mm[c * nv + d] = mcd;
                     d = model.parent_dof[d];
@@ -300,10 +441,12 @@ impl RneaDerivatives {
                         + y.mul_motion(&self.phi[d])
                         + self.j[d].cross_force(&f);
                     let gv = y.mul_motion(&self.djpsi[d]) + b.mul(&self.j[d]);
+                    let (gq, gv) = (gq.to_array(), gv.to_array());
                     let mut c = first_above;
                     loop {
-                        dq[c * nv + d] = dot(&self.j[c], &gq);
-                        dv[c * nv + d] = dot(&self.j[c], &gv);
+                        let jc = &pk[c].j_djpsi[..6];
+                        dq[c * nv + d] = dot6(jc, &gq);
+                        dv[c * nv + d] = dot6(jc, &gv);
                         c = model.parent_dof[c];
                         if c == usize::MAX {
                             break;

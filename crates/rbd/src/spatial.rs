@@ -984,13 +984,25 @@ pub fn jexp3(w: Vec3) -> Mat3 {
 pub fn jlog3_of_vec(w: Vec3) -> Mat3 {
     let th2 = w.norm_squared();
     let c = if th2 < 1e-4 {
-        1.0 / 12.0 + th2 / 720.0 + th2 * th2 / 30240.0
+        jlog3_coeff_series(th2)
     } else {
         let th = th2.sqrt();
-        1.0 / th2 - (1.0 + th.cos()) / (2.0 * th * th.sin())
+        jlog3_coeff(th2, th, th.sin(), th.cos())
     };
     let k = w.skew();
     Mat3::IDENTITY + k.scale(0.5) + (k * k).scale(c)
+}
+
+/// `c` of `J_r⁻¹(w) = 1 + ½ [w] + c [w]²` for small θ² (series).
+#[inline]
+fn jlog3_coeff_series(th2: f64) -> f64 {
+    1.0 / 12.0 + th2 / 720.0 + th2 * th2 / 30240.0
+}
+
+/// `c` of `J_r⁻¹(w)` from θ², θ, sin θ, cos θ.
+#[inline]
+fn jlog3_coeff(th2: f64, th: f64, s: f64, co: f64) -> f64 {
+    1.0 / th2 - (1.0 + co) / (2.0 * th * s)
 }
 
 /// `exp6`: the placement of the twist `v` (`[lin; ang]`) integrated for unit time.
@@ -1019,26 +1031,42 @@ fn jlog_left3(w: Vec3) -> Mat3 {
     jlog3_of_vec(-w)
 }
 
+/// Coefficients (a, b, c) of [`se3_q_left`] for small θ² (series).
+#[inline]
+fn se3_q_coeffs_series(th2: f64) -> (f64, f64, f64) {
+    (
+        1.0 / 6.0 - th2 / 120.0 + th2 * th2 / 5040.0,
+        1.0 / 24.0 - th2 / 720.0 + th2 * th2 / 40320.0,
+        1.0 / 120.0 - th2 / 2520.0 + th2 * th2 / 120960.0,
+    )
+}
+
+/// Coefficients (a, b, c) of [`se3_q_left`] from θ², θ, sin θ, cos θ.
+#[inline]
+fn se3_q_coeffs(th2: f64, th: f64, s: f64, co: f64) -> (f64, f64, f64) {
+    let a = (th - s) / (th2 * th);
+    // (θ² + 2 cos θ - 2)/(2θ⁴) = (1 - θ²/2 - cos θ)/θ⁴ with the sign of Barfoot's factor.
+    let b = (th2 + 2.0 * co - 2.0) / (2.0 * th2 * th2);
+    let c = (2.0 * th - 3.0 * s + th * co) / (2.0 * th2 * th2 * th);
+    (a, b, c)
+}
+
 /// The `Q` block of the SE(3) left Jacobian (Barfoot), `[lin; ang]` ordering.
 fn se3_q_left(rho: Vec3, phi: Vec3) -> Mat3 {
     let th2 = phi.norm_squared();
-    let (a, b, c) = if th2 < 1e-4 {
-        (
-            1.0 / 6.0 - th2 / 120.0 + th2 * th2 / 5040.0,
-            1.0 / 24.0 - th2 / 720.0 + th2 * th2 / 40320.0,
-            1.0 / 120.0 - th2 / 2520.0 + th2 * th2 / 120960.0,
-        )
+    let coeffs = if th2 < 1e-4 {
+        se3_q_coeffs_series(th2)
     } else {
         let th = th2.sqrt();
         let (s, co) = th.sin_cos();
-        let a = (th - s) / (th2 * th);
-        // (θ² + 2 cos θ - 2)/(2θ⁴) = (1 - θ²/2 - cos θ)/θ⁴ with the sign of Barfoot's factor.
-        let b = (th2 + 2.0 * co - 2.0) / (2.0 * th2 * th2);
-        let c = (2.0 * th - 3.0 * s + th * co) / (2.0 * th2 * th2 * th);
-        (a, b, c)
+        se3_q_coeffs(th2, th, s, co)
     };
-    let pr = rho.skew();
-    let pp = phi.skew();
+    se3_q_left_from(rho.skew(), phi.skew(), coeffs)
+}
+
+/// [`se3_q_left`] from `[ρ]`, `[φ]` and its coefficients.
+#[inline]
+fn se3_q_left_from(pr: Mat3, pp: Mat3, (a, b, c): (f64, f64, f64)) -> Mat3 {
     let pprr = pp * pr;
     let rrpp = pr * pp;
     let prp = pprr * pp;
@@ -1062,11 +1090,25 @@ pub fn jexp6(v: &Motion) -> Mat6 {
     out
 }
 
-/// Inverse of [`jexp6`] at `log6(m)`.
+/// Inverse of [`jexp6`] at `log6(m)`. The same arithmetic as composing [`log6`],
+/// [`jlog3_of_vec`] and [`se3_q_left`], with θ's sine and cosine and `[w]²` computed once.
 pub fn jlog6(m: &SE3) -> Mat6 {
-    let v = log6(m);
-    let ji = jlog3_of_vec(v.ang);
-    let q = se3_q_left(-v.lin, -v.ang);
+    let w = log3(&m.rot);
+    let th2 = w.norm_squared();
+    let (cj, cq) = if th2 < 1e-4 {
+        (jlog3_coeff_series(th2), se3_q_coeffs_series(th2))
+    } else {
+        let th = th2.sqrt();
+        let (s, co) = th.sin_cos();
+        (jlog3_coeff(th2, th, s, co), se3_q_coeffs(th2, th, s, co))
+    };
+    // J_r⁻¹(w) = 1 + ½[w] + c[w]²; log6's J_l⁻¹(w) = J_r⁻¹(−w) = 1 − ½[w] + c[w]².
+    let k = w.skew();
+    let k2c = (k * k).scale(cj);
+    let half = k.scale(0.5);
+    let ji = Mat3::IDENTITY + half + k2c;
+    let lin = (Mat3::IDENTITY - half + k2c) * m.trans;
+    let q = se3_q_left_from((-lin).skew(), (-w).skew(), cq);
     let tr = (ji * q * ji).scale(-1.0);
     let mut out = Mat6::ZERO;
     out.set_block(0, 0, &ji);
