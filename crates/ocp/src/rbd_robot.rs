@@ -8,8 +8,8 @@ use faer::MatMut;
 use kairos_rbd::joint_configuration::ArgumentPosition;
 use kairos_rbd::{
     Baumgarte, ContactDynamicsDerivatives, Data, FrameIndex, ImpulseDynamicsDerivatives, Model,
-    Motion, ReferenceFrame, Vec3, compute_frame_jacobian, compute_joint_jacobians, d_difference,
-    d_integrate, difference, forward_kinematics, forward_kinematics_acc,
+    Motion, Placements, ReferenceFrame, Vec3, compute_frame_jacobian, d_difference, d_integrate,
+    difference, forward_kinematics, forward_kinematics_acc, forward_kinematics_acc_from_placements,
     frame_classical_acceleration, frame_jacobian, frame_velocity, integrate,
     jacobian_center_of_mass, rnea_frame_forces, update_frame_placement, update_joint_jacobians,
 };
@@ -27,6 +27,10 @@ pub struct RbdRobot {
 /// Scratch of [`RbdRobot`].
 pub struct RbdData {
     data: Data,
+    /// The q (bit pattern) whose joint placements `data.limi, omi` hold; empty if unknown.
+    /// The calls of one grid share a q: the first computes the placements, the others read
+    /// them (every pass composes them the same way, so reading equals recomputing).
+    placements_q: Vec<f64>,
     frames: [FrameIndex; MAX_CONTACTS],
     forces: [Vec3; MAX_CONTACTS],
     rots: [[[f64; 3]; 3]; MAX_CONTACTS],
@@ -73,6 +77,7 @@ impl RobotModel for RbdRobot {
     fn new_data(&self) -> RbdData {
         RbdData {
             data: Data::new(&self.model),
+            placements_q: Vec::with_capacity(self.model.nq),
             frames: [0; MAX_CONTACTS],
             forces: [Vec3::ZERO; MAX_CONTACTS],
             rots: [[[0.0; 3]; 3]; MAX_CONTACTS],
@@ -124,6 +129,7 @@ impl RobotModel for RbdRobot {
             n += 1;
         }
         let m = if gravity { &self.model } else { &self.model_ng };
+        // Always the full pass: the first robot call of a grid, at a new q.
         let t = rnea_frame_forces(
             m,
             &mut d.data,
@@ -135,6 +141,7 @@ impl RobotModel for RbdRobot {
             ReferenceFrame::Local,
         );
         tau.copy_from_slice(t);
+        d.placements_computed_at(q);
     }
     fn contact_kinematics(
         &self,
@@ -145,7 +152,15 @@ impl RobotModel for RbdRobot {
         mask: ContactMask,
         out: &mut [ContactKinematics],
     ) {
-        forward_kinematics_acc(&self.model, &mut d.data, q, v, a);
+        if mask.count() == 0 {
+            return;
+        }
+        if d.has_placements_at(q) {
+            forward_kinematics_acc_from_placements(&self.model, &mut d.data, v, a);
+        } else {
+            forward_kinematics_acc(&self.model, &mut d.data, q, v, a);
+            d.placements_computed_at(q);
+        }
         for c in mask.iter() {
             let fid = self.contact_frames[c];
             let m = update_frame_placement(&self.model, &mut d.data, fid);
@@ -166,7 +181,7 @@ impl RobotModel for RbdRobot {
         mask: ContactMask,
         out: &mut [ContactKinematics],
     ) {
-        forward_kinematics(&self.model, &mut d.data, q);
+        self.ensure_placements(d, q);
         for c in mask.iter() {
             let m = update_frame_placement(&self.model, &mut d.data, self.contact_frames[c]);
             out[c].position = m.trans.0;
@@ -174,13 +189,13 @@ impl RobotModel for RbdRobot {
         }
     }
     fn frame_position(&self, d: &mut RbdData, q: &[f64], frame: usize) -> [f64; 3] {
-        forward_kinematics(&self.model, &mut d.data, q);
+        self.ensure_placements(d, q);
         update_frame_placement(&self.model, &mut d.data, frame)
             .trans
             .0
     }
     fn com(&self, d: &mut RbdData, q: &[f64]) -> [f64; 3] {
-        forward_kinematics(&self.model, &mut d.data, q);
+        self.ensure_placements(d, q);
         let mut c = [0.0; 3];
         let mut m = 0.0;
         for (i, y) in self.model.inertias.iter().enumerate().skip(1) {
@@ -246,7 +261,8 @@ impl RobotModel for RbdRobot {
         // and add kp·(p − p_ref) with ∂p/∂q = R·J_local below.
         let gains = Baumgarte { kp: 0.0, kv };
         let pr = [Vec3::ZERO; MAX_CONTACTS];
-        d.cdd.compute(
+        let placements = d.placements_for(q);
+        d.cdd.compute_with_placements(
             &self.model,
             &mut d.data,
             q,
@@ -258,7 +274,9 @@ impl RobotModel for RbdRobot {
             &pr[..n],
             gains,
             ReferenceFrame::Local,
+            placements,
         );
+        d.placements_computed_at(q);
         let c = &d.cdd;
         out.nf = 3 * n;
         out.id.copy_from_slice(&c.id_residual);
@@ -306,6 +324,7 @@ impl RobotModel for RbdRobot {
             &d.forces[..n],
             ReferenceFrame::Local,
         );
+        d.placements_computed_at(q);
         let c = &d.idd;
         out.nf = 3 * n;
         out.id.copy_from_slice(&c.impulse_residual);
@@ -328,25 +347,27 @@ impl RobotModel for RbdRobot {
         kin: &mut [ContactKinematics],
     ) {
         let nv = self.model.nv;
-        compute_joint_jacobians(&self.model, &mut d.data, q);
+        self.ensure_placements(d, q);
+        update_joint_jacobians(&self.model, &mut d.data);
         for (k, c) in mask.iter().enumerate() {
             let fid = self.contact_frames[c];
             let m = update_frame_placement(&self.model, &mut d.data, fid);
-            frame_jacobian(
-                &self.model,
-                &d.data,
-                fid,
-                ReferenceFrame::Local,
-                MatMut::from_row_major_slice_mut(&mut d.j6, 6, nv),
-            );
-            let r = &m.rot.0;
-            for x in 0..3 {
-                let row = (3 * k + x) * nv;
-                for j in 0..nv {
-                    lin_world[row + j] =
-                        r[x][0] * d.j6[j] + r[x][1] * d.j6[nv + j] + r[x][2] * d.j6[2 * nv + j];
+            let joint = self.model.frames[fid].parent_joint;
+            // From the world columns J_j of the supporting dofs: the frame origin's velocity
+            // J_j,lin + J_j,ang × p (world axes) and Rᵀ J_j,ang (local axes).
+            for j in 0..nv {
+                let supports = joint > 0 && self.model.supports(self.model.joint_of_dof[j], joint);
+                let (lin, ang) = if supports {
+                    let jw = &d.data.j[j];
+                    (jw.lin + jw.ang.cross(m.trans), m.rot.tr_mul_vec(jw.ang))
+                } else {
+                    (Vec3::ZERO, Vec3::ZERO)
+                };
+                for x in 0..3 {
+                    let at = (3 * k + x) * nv + j;
+                    lin_world[at] = lin.0[x];
+                    ang_local[at] = ang.0[x];
                 }
-                ang_local[row..row + nv].copy_from_slice(&d.j6[(3 + x) * nv..(4 + x) * nv]);
             }
             kin[c].position = m.trans.0;
             kin[c].rotation = m.rot.0;
@@ -368,6 +389,7 @@ impl RobotModel for RbdRobot {
             ReferenceFrame::LocalWorldAligned,
             MatMut::from_row_major_slice_mut(&mut d.j6, 6, nv),
         );
+        d.placements_computed_at(q);
         out[..3 * nv].copy_from_slice(&d.j6[..3 * nv]);
         d.data.omf[frame].trans.0
     }
@@ -379,11 +401,43 @@ impl RobotModel for RbdRobot {
                 out[r * nv + j] = jc[(r, j)];
             }
         }
+        d.placements_computed_at(q);
         d.data.com[0].0
     }
 }
 
+impl RbdData {
+    fn has_placements_at(&self, q: &[f64]) -> bool {
+        self.placements_q.len() == q.len()
+            && self
+                .placements_q
+                .iter()
+                .zip(q)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+    }
+    fn placements_for(&self, q: &[f64]) -> Placements {
+        if self.has_placements_at(q) {
+            Placements::InData
+        } else {
+            Placements::Compute
+        }
+    }
+    /// Records that `data.limi, omi` now hold the placements at q.
+    fn placements_computed_at(&mut self, q: &[f64]) {
+        self.placements_q.clear();
+        self.placements_q.extend_from_slice(q);
+    }
+}
+
 impl RbdRobot {
+    /// Joint placements at q in `d.data`, computed unless already there.
+    fn ensure_placements(&self, d: &mut RbdData, q: &[f64]) {
+        if !d.has_placements_at(q) {
+            forward_kinematics(&self.model, &mut d.data, q);
+            d.placements_computed_at(q);
+        }
+    }
+
     /// Frames and LOCAL forces (`Rᵀ f` if f is world-aligned) of the contacts in `mask` into the
     /// scratch (with the rotations at q if world-aligned); returns their count.
     fn stack_local(
@@ -403,7 +457,7 @@ impl RbdRobot {
             }
             return n;
         }
-        forward_kinematics(&self.model, &mut d.data, q);
+        self.ensure_placements(d, q);
         let mut n = 0;
         for c in mask.iter() {
             let fid = self.contact_frames[c];
@@ -474,6 +528,13 @@ impl RbdRobot {
 /// Copies a matrix into a row-major slice (a transpose of column-major data).
 fn copy_rm(m: faer::MatRef<'_, f64>, out: &mut [f64]) {
     let (nr, nc) = (m.nrows(), m.ncols());
+    if m.col_stride() == 1 {
+        for (i, o) in out[..nr * nc].chunks_exact_mut(nc.max(1)).enumerate() {
+            let row = m.row(i).try_as_row_major().expect("unit column stride");
+            o.copy_from_slice(row.as_slice());
+        }
+        return;
+    }
     if m.row_stride() == 1 && m.col_stride() >= 0 && nr > 0 && nc > 0 {
         let dst = faer::MatMut::from_column_major_slice_mut(&mut out[..nr * nc], nc, nr);
         crate::riccati::kernels::transpose_into(crate::riccati::Isa::detect(), dst, m);
@@ -482,6 +543,200 @@ fn copy_rm(m: faer::MatRef<'_, f64>, out: &mut [f64]) {
     for i in 0..nr {
         for j in 0..nc {
             out[i * nc + j] = m[(i, j)];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The placements cache of [`RbdData`]: every call gives bit-identical results on data
+    //! last used at another configuration (a miss) or at the same one (a hit) as on fresh data.
+
+    use super::*;
+    use kairos_rbd::RootJoint;
+
+    const URDF: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/a1/a1.urdf");
+    const FEET: [&str; 4] = ["FL_foot", "FR_foot", "RL_foot", "RR_foot"];
+
+    struct Lcg(u64);
+    impl Lcg {
+        fn uniform(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            2.0 * ((self.0 >> 11) as f64 / (1u64 << 53) as f64) - 1.0
+        }
+        fn vec(&mut self, n: usize, s: f64) -> Vec<f64> {
+            (0..n).map(|_| s * self.uniform()).collect()
+        }
+    }
+
+    struct State {
+        q: Vec<f64>,
+        v: Vec<f64>,
+        a: Vec<f64>,
+        f: Vec<f64>,
+    }
+
+    fn state(r: &RbdRobot, rng: &mut Lcg) -> State {
+        let mut q0 = vec![0.0; r.nq()];
+        q0[6] = 1.0;
+        let mut q = q0.clone();
+        r.integrate(&q0, &rng.vec(r.nv(), 1.0), &mut q);
+        State {
+            q,
+            v: rng.vec(r.nv(), 2.0),
+            a: rng.vec(r.nv(), 5.0),
+            f: rng.vec(12, 30.0),
+        }
+    }
+
+    const N_CALLS: usize = 9;
+
+    fn same_bits(a: &[f64], b: &[f64]) -> bool {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+    }
+
+    /// All outputs of robot call `call` at `s`, flattened.
+    fn call(r: &RbdRobot, d: &mut RbdData, call: usize, s: &State) -> Vec<f64> {
+        let (nv, mask) = (r.nv(), ContactMask::from_indices(&[0, 2, 3]));
+        let mut kin = [ContactKinematics::default(); MAX_CONTACTS];
+        let flat_kin = |kin: &[ContactKinematics]| -> Vec<f64> {
+            kin.iter()
+                .flat_map(|k| {
+                    let mut x = k.position.to_vec();
+                    x.extend(k.rotation.iter().flatten());
+                    x.extend(k.velocity);
+                    x.extend(k.acceleration);
+                    x
+                })
+                .collect()
+        };
+        let flat_eq = |e: &EqLinearization| -> Vec<f64> {
+            [
+                &e.id, &e.c, &e.id_dq, &e.id_dv, &e.m, &e.jc, &e.jf, &e.c_dq, &e.c_dv,
+            ]
+            .iter()
+            .flat_map(|x| x.iter().copied())
+            .collect()
+        };
+        let f = &s.f[..9];
+        match call {
+            0 => {
+                let mut tau = vec![0.0; nv];
+                r.rnea(d, &s.q, &s.v, &s.a, mask, f, true, &mut tau);
+                tau
+            }
+            1 => {
+                r.contact_kinematics(d, &s.q, &s.v, &s.a, mask, &mut kin);
+                flat_kin(&kin)
+            }
+            2 => {
+                r.contact_placements(d, &s.q, mask, &mut kin);
+                flat_kin(&kin)
+            }
+            3 => {
+                let mut x = r.frame_position(d, &s.q, r.contact_frames[1]).to_vec();
+                x.extend(r.com(d, &s.q));
+                x
+            }
+            4 | 5 => {
+                let mut e = EqLinearization::new(nv, 12);
+                let p_ref = [[0.1, 0.2, -0.3]; MAX_CONTACTS];
+                let world = call == 5;
+                r.lifted_linearization(
+                    d, &s.q, &s.v, &s.a, mask, f, 400.0, 40.0, &p_ref, world, &mut e,
+                );
+                flat_eq(&e)
+            }
+            6 => {
+                let mut e = EqLinearization::new(nv, 12);
+                r.impulse_linearization(d, &s.q, &s.v, &s.a, mask, f, false, &mut e);
+                flat_eq(&e)
+            }
+            7 => {
+                let (mut lin, mut ang) = (vec![0.0; 9 * nv], vec![0.0; 9 * nv]);
+                r.contact_jacobians(d, &s.q, mask, &mut lin, &mut ang, &mut kin);
+                lin.extend(ang);
+                lin.extend(flat_kin(&kin));
+                lin
+            }
+            _ => {
+                let mut j = vec![0.0; 3 * nv];
+                let mut x = r
+                    .frame_position_jacobian(d, &s.q, r.contact_frames[2], &mut j)
+                    .to_vec();
+                x.extend(&j);
+                x.extend(r.com_jacobian(d, &s.q, &mut j));
+                x.extend(&j);
+                x
+            }
+        }
+    }
+
+    #[test]
+    fn reused_data_equals_fresh_data_in_any_call_order() {
+        let model = Model::from_urdf_file(URDF, RootJoint::FreeFlyer).unwrap();
+        let r = RbdRobot::from_names(model, &FEET).unwrap();
+        let mut rng = Lcg(5);
+        let states: Vec<State> = (0..2).map(|_| state(&r, &mut rng)).collect();
+        let fresh: Vec<Vec<Vec<f64>>> = states
+            .iter()
+            .map(|s| {
+                (0..N_CALLS)
+                    .map(|c| call(&r, &mut r.new_data(), c, s))
+                    .collect()
+            })
+            .collect();
+        let mut d = r.new_data();
+        let (mut hits, mut misses) = (0, 0);
+        let mut last = usize::MAX;
+        for step in 0..400 {
+            // Runs of calls at one configuration (hits), then a switch (a miss).
+            let si = (step / 3 + (rng.uniform() > 0.6) as usize) % 2;
+            let c = ((rng.uniform() + 1.0) * 0.5 * N_CALLS as f64) as usize % N_CALLS;
+            if si == last {
+                hits += 1;
+            } else {
+                misses += 1;
+            }
+            last = si;
+            let got = call(&r, &mut d, c, &states[si]);
+            assert!(
+                same_bits(&got, &fresh[si][c]),
+                "step {step}: call {c} at state {si} differs from fresh data"
+            );
+        }
+        assert!(hits > 100 && misses > 50, "hits {hits}, misses {misses}");
+    }
+
+    /// A configuration that differs from the cached one in one low mantissa bit of one joint
+    /// (relative change ~1e-10, the same v, a, f) is a miss.
+    #[test]
+    fn one_bit_change_of_q_recomputes_the_placements() {
+        let model = Model::from_urdf_file(URDF, RootJoint::FreeFlyer).unwrap();
+        let r = RbdRobot::from_names(model, &FEET).unwrap();
+        let mut rng = Lcg(9);
+        let s = state(&r, &mut rng);
+        let mut s2 = state(&r, &mut rng);
+        s2.q.clone_from(&s.q);
+        s2.v.clone_from(&s.v);
+        s2.a.clone_from(&s.a);
+        s2.f.clone_from(&s.f);
+        let k = r.nq() - 2; // RR thigh
+        s2.q[k] = f64::from_bits(s.q[k].to_bits() ^ (1 << 20));
+        let mut d = r.new_data();
+        for c in 0..N_CALLS {
+            let want = call(&r, &mut r.new_data(), c, &s2);
+            // A stale hit would return the values at s: they differ.
+            assert!(
+                want != call(&r, &mut r.new_data(), c, &s),
+                "call {c} ignores the change"
+            );
+            call(&r, &mut d, 0, &s);
+            let got = call(&r, &mut d, c, &s2);
+            assert!(same_bits(&got, &want), "call {c}");
         }
     }
 }
