@@ -45,8 +45,9 @@ pub(super) unsafe fn gemm(
     let mut j0 = 0;
     while j0 < n {
         let nr = NR.min(n - j0);
-        // rows needed for the lower triangle of this column block
-        let mut i0 = if lower { j0 } else { 0 };
+        // rows needed for the lower triangle of this column block, from a whole vector on
+        // (rows above the diagonal may be written; this keeps the stores unmasked)
+        let mut i0 = if lower { j0 & !3 } else { 0 };
         while i0 < m {
             let mr = MR.min(m - i0);
             let mv = mr.div_ceil(4);
