@@ -115,6 +115,16 @@ impl DMat {
             ld: self.c,
         }
     }
+    /// The whole matrix read column-major: its transpose (`cols × rows`), writable.
+    pub fn t_mut(&mut self) -> faer::MatMut<'_, f64> {
+        let (r, c) = (self.r, self.c);
+        faer::MatMut::from_column_major_slice_with_stride_mut(
+            &mut self.data[..r * c],
+            c,
+            r,
+            c.max(1),
+        )
+    }
     /// The entries in use (row-major, `rows() × cols()`).
     #[inline]
     pub fn as_slice(&self) -> &[f64] {
@@ -164,6 +174,54 @@ impl<'a> Block<'a> {
             self.rows,
             self.ld.max(self.cols),
         )
+    }
+}
+
+/// `dst = src` from a row-major block into a column-major view of the same
+/// shape: a plain loop, cheaper at these sizes than the masked SIMD tiles of
+/// `kernels::transpose_into` (masked stores are slow on AMD Zen).
+pub fn store_col_major(src: Block<'_>, dst: faer::MatMut<'_, f64>) {
+    let (m, n) = (src.rows, src.cols);
+    assert!(dst.nrows() == m && dst.ncols() == n, "store_col_major dims");
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(
+        dst.row_stride() == 1 && dst.col_stride() >= 0,
+        "store_col_major strides"
+    );
+    assert!(
+        src.data.len() >= (m - 1) * src.ld + n,
+        "store_col_major source extent"
+    );
+    let ldd = dst.col_stride() as usize;
+    let p = dst.as_ptr_mut();
+    for i in 0..m {
+        for (j, &x) in src.data[i * src.ld..i * src.ld + n].iter().enumerate() {
+            // SAFETY: i < nrows and j < ncols of `dst` (checked above), unit row stride.
+            unsafe { *p.add(i + j * ldd) = x };
+        }
+    }
+}
+
+/// Mirrors the lower triangle of a square column-major matrix onto its upper one.
+pub fn mirror_lower(m: faer::MatMut<'_, f64>) {
+    let n = m.nrows();
+    assert!(m.ncols() == n, "mirror_lower needs a square matrix");
+    if n == 0 {
+        return;
+    }
+    assert!(
+        m.row_stride() == 1 && m.col_stride() >= 0,
+        "mirror_lower strides"
+    );
+    let ld = m.col_stride() as usize;
+    let p = m.as_ptr_mut();
+    for j in 0..n {
+        for i in j + 1..n {
+            // SAFETY: i, j < n inside the n × n view (unit row stride).
+            unsafe { *p.add(j + i * ld) = *p.add(i + j * ld) };
+        }
     }
 }
 
@@ -374,6 +432,35 @@ mod tests {
                         assert!((got - e).abs() < 1e-12, "{isa:?} ({i},{j}): {got} vs {e}");
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn store_col_major_and_mirror_lower_match_indexing() {
+        let (m, n, ld) = (5, 7, 9);
+        let data: Vec<f64> = (0..m * ld).map(|k| k as f64 * 0.5 - 3.0).collect();
+        let src = Block {
+            data: &data,
+            rows: m,
+            cols: n,
+            ld,
+        };
+        // Into a padded column-major view (column stride 6 > 5 rows).
+        let mut buf = vec![f64::NAN; 6 * n];
+        let mut dst = faer::MatMut::from_column_major_slice_with_stride_mut(&mut buf, m, n, 6);
+        store_col_major(src, dst.as_mut());
+        for i in 0..m {
+            for j in 0..n {
+                assert_eq!(dst[(i, j)], data[i * ld + j]);
+            }
+        }
+        let mut sq =
+            faer::Mat::<f64>::from_fn(4, 4, |i, j| if i >= j { (10 * i + j) as f64 } else { -1.0 });
+        mirror_lower(sq.as_mut());
+        for i in 0..4 {
+            for j in 0..4 {
+                assert_eq!(sq[(i, j)], (10 * i.max(j) + i.min(j)) as f64);
             }
         }
     }

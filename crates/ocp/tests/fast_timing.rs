@@ -2,6 +2,7 @@
 //! per-grid time of the analytical Jacobian and of the whole evaluation
 //! (Jacobian + condensing), medians over repetitions.
 //! `cargo test -p kairos-ocp --release --test fast_timing -- --ignored --nocapture`
+//! (`FAST_TIMING_REPS=n` sets the repetitions, e.g. 5 under callgrind).
 
 mod common;
 
@@ -64,7 +65,11 @@ fn fast_evaluation_cpu_time() {
     let n = solver.n_grids();
     let m = &solver.model;
     let cs = solver.contact_sequence().clone();
-    let reps = 300;
+    // Fewer repetitions for an instruction count under callgrind.
+    let reps = std::env::var("FAST_TIMING_REPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(300);
     let (mut tot_j, mut tot_e) = (0.0, 0.0);
     for i in 0..n {
         let g = *solver.grids().grid(i);

@@ -10,11 +10,11 @@
 
 use super::{StageData, StageEval, StageFailure, StageLayout, StageModel, StageSolution, axpy};
 use crate::contact::{ContactSequence, MAX_CONTACTS};
-use crate::dense::{Block, DMat, Singular, invert, mul_rows};
+use crate::dense::{Block, DMat, Singular, invert, mirror_lower, mul_rows, store_col_major};
 use crate::grid::{GridInfo, StageKind};
 use crate::lq::LqGrid;
 use crate::riccati::Isa;
-use crate::riccati::kernels::transpose_into;
+use crate::riccati::kernels::{self, Init};
 use crate::robot::{ContactKinematics, EqLinearization, RobotModel};
 use crate::settings::HessianMode;
 
@@ -138,6 +138,32 @@ fn col_major(c: &mut faer::Col<f64>) -> &mut [f64] {
         .as_slice_mut()
 }
 
+/// `aᵀb` with four partial sums (they vectorize; one sum is a chain of dependent adds).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a4, b4) = (a[..n].chunks_exact(4), b[..n].chunks_exact(4));
+    let (ra, rb) = (a4.remainder(), b4.remainder());
+    let mut acc = [0.0; 4];
+    for (x, y) in a4.zip(b4) {
+        for l in 0..4 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
+/// Column `j` of a faer matrix as a slice.
+fn mat_col(m: &mut faer::Mat<f64>, j: usize) -> &mut [f64] {
+    m.col_mut(j)
+        .try_as_col_major_mut()
+        .expect("contiguous column")
+        .as_slice_mut()
+}
+
 /// Column indices of the nonzeros of `row` within the column ranges `segs`
 /// (ascending) into `idx`; returns their count. Branch-free: the zero pattern
 /// is irregular, so a branch mispredicts.
@@ -182,9 +208,14 @@ fn invert_block_diag(
 ) -> Result<(), Singular> {
     let n = a.rows();
     let nb = nb.min(n);
+    let zero = |x: &[f64]| x.iter().all(|&v| v == 0.0);
     let structured = (0..n).all(|i| {
         let r = a.row(i);
-        (0..n).all(|j| i == j || (i < nb && j < nb) || r[j] == 0.0)
+        if i < nb {
+            zero(&r[nb..])
+        } else {
+            zero(&r[..i]) && zero(&r[i + 1..])
+        }
     });
     if !structured {
         return invert(a, work);
@@ -208,6 +239,40 @@ fn invert_block_diag(
     Ok(())
 }
 
+/// `inv = A⁻¹` (n × n) of the SPD matrix with rows `a(i)`: the Cholesky
+/// factor into `l` (n × n scratch), then `I·A⁻¹` by the SIMD triangular solves.
+fn spd_inverse<'a>(
+    isa: Isa,
+    n: usize,
+    a: impl Fn(usize) -> &'a [f64],
+    l: &mut [f64],
+    inv: &mut [f64],
+) -> Result<(), Singular> {
+    // Symmetric: the row-major rows read column-major are the same matrix.
+    for i in 0..n {
+        l[i * n..(i + 1) * n].copy_from_slice(&a(i)[..n]);
+    }
+    if !kernels::chol_lower(faer::MatMut::from_column_major_slice_mut(
+        &mut l[..n * n],
+        n,
+        n,
+    )) {
+        return Err(Singular { index: 0 });
+    }
+    let inv = &mut inv[..n * n];
+    inv.fill(0.0);
+    for i in 0..n {
+        inv[i * n + i] = 1.0;
+    }
+    let lf = faer::MatRef::from_column_major_slice(&l[..n * n], n, n);
+    kernels::chol_solve_right(
+        isa,
+        lf,
+        faer::MatMut::from_column_major_slice_mut(inv, n, n),
+    );
+    Ok(())
+}
+
 /// `out = E_w⁻¹` for `E_w = [[M, −J_fᵀ], [J_c, 0]]` (rows 0..nv+nf, columns
 /// ny.. of `jac`) by the Schur complement `S = J_c M⁻¹ J_fᵀ`, with the Cholesky
 /// factor of the mass matrix:
@@ -220,47 +285,15 @@ fn kkt_inverse(
     fd: &mut FastData,
     out: &mut DMat,
 ) -> Result<(), Singular> {
-    let l = &mut fd.chol;
-    // Cholesky M = L Lᵀ (L lower, row-major).
-    for i in 0..nv {
-        let mi = &jac.row(i)[ny..ny + nv];
-        for j in 0..=i {
-            let mut s = mi[j];
-            for k in 0..j {
-                s -= l[i * nv + k] * l[j * nv + k];
-            }
-            if i == j {
-                if s <= 0.0 {
-                    return Err(Singular { index: i });
-                }
-                l[i * nv + i] = s.sqrt();
-            } else {
-                l[i * nv + j] = s / l[j * nv + j];
-            }
-        }
-    }
-    // L⁻¹ in place (lower), then M⁻¹ = L⁻ᵀ L⁻¹.
-    for i in 0..nv {
-        l[i * nv + i] = 1.0 / l[i * nv + i];
-        for j in 0..i {
-            let mut s = 0.0;
-            for k in j..i {
-                s += l[i * nv + k] * l[k * nv + j];
-            }
-            l[i * nv + j] = -s * l[i * nv + i];
-        }
-    }
-    let mi = &mut fd.minv;
-    for i in 0..nv {
-        for j in 0..=i {
-            let mut s = 0.0;
-            for k in i..nv {
-                s += l[k * nv + i] * l[k * nv + j];
-            }
-            mi[i * nv + j] = s;
-            mi[j * nv + i] = s;
-        }
-    }
+    let isa = Isa::detect();
+    spd_inverse(
+        isa,
+        nv,
+        |i| &jac.row(i)[ny..ny + nv],
+        &mut fd.chol,
+        &mut fd.minv,
+    )?;
+    let mi = &fd.minv;
     out.reshape_uninit(nv + nf, nv + nf);
     if nf == 0 {
         for i in 0..nv {
@@ -269,7 +302,6 @@ fn kkt_inverse(
         return Ok(());
     }
     // Dense products by the SIMD kernels (nv × nf blocks, nf ≤ 12).
-    let isa = Isa::detect();
     fn blk(data: &[f64], rows: usize, cols: usize) -> Block<'_> {
         Block {
             data,
@@ -285,10 +317,32 @@ fn kkt_inverse(
     // Q = J_c M⁻¹ (nf × nv), S = J_c P (nf × nf).
     let jc = jac.block(nv, ny, nf, nv);
     mul_rows(isa, &mut fd.qm, nv, None, jc, minv, 1.0, false);
-    fd.sm.reshape_uninit(nf, nf);
+    // With the forces in the contact frames J_f = J_c: Q = Pᵀ, S is SPD and
+    // P S⁻¹ = (S⁻¹Q)ᵀ, so two of the products are transposes.
+    let symmetric =
+        (0..nf).all(|c| (0..nv).all(|i| jac.at(nv + c, ny + i) == -jac.at(i, ny + nv + c)));
     let p = blk(&fd.pm[..nv * nf], nv, nf);
+    if symmetric {
+        store_col_major(
+            p,
+            faer::MatMut::from_column_major_slice_mut(&mut fd.qm[..nf * nv], nv, nf),
+        );
+    } else {
+        mul_rows(isa, &mut fd.qm, nv, None, jc, minv, 1.0, false);
+    }
+    fd.sm.reshape_uninit(nf, nf);
     mul_rows(isa, fd.sm.as_mut_slice(), nf, None, jc, p, 1.0, false);
-    invert(&mut fd.sm, &mut fd.sw)?;
+    let spd = symmetric && {
+        let (sm, sw) = (&fd.sm, &mut fd.sw);
+        sw.reshape_uninit(nf, nf);
+        let inv = spd_inverse(isa, nf, |i| sm.row(i), &mut fd.chol, sw.as_mut_slice());
+        inv.is_ok()
+    };
+    if spd {
+        std::mem::swap(&mut fd.sm, &mut fd.sw);
+    } else {
+        invert(&mut fd.sm, &mut fd.sw)?;
+    }
     let nw = nv + nf;
     let o = out.as_mut_slice();
     let si = fd.sm.block(0, 0, nf, nf);
@@ -305,7 +359,15 @@ fn kkt_inverse(
     }
     let bl = blk(bot, nf, nv);
     mul_rows(isa, o, nw, Some(minv), p, bl, 1.0, false);
-    mul_rows(isa, &mut o[nv..], nw, None, p, si, 1.0, false);
+    if spd {
+        for i in 0..nv {
+            for c in 0..nf {
+                o[i * nw + nv + c] = -bot[c * nv + i];
+            }
+        }
+    } else {
+        mul_rows(isa, &mut o[nv..], nw, None, p, si, 1.0, false);
+    }
     Ok(())
 }
 
@@ -377,7 +439,7 @@ impl<R: RobotModel> StageModel<R> {
     }
 
     /// Column ranges that [`Self::analytic_jacobian`] writes in each
-    /// inequality row: a joint block for the limits, the q block and the
+    /// inequality row: the joint's column for the limits, the q block and the
     /// contact's three force columns for the cone (empty ranges pad).
     fn ineq_cols(&self, l: &StageLayout, out: &mut [[(usize, usize); 2]]) {
         let (nv, nu) = (self.nv, self.nu);
@@ -385,8 +447,9 @@ impl<R: RobotModel> StageModel<R> {
         let (qj, vj, cu) = (nv - nu, 2 * nv - nu, 2 * nv);
         for (on, c0) in [(l.joint_pos, qj), (l.joint_vel, vj), (l.joint_torque, cu)] {
             if on {
-                for row in &mut out[r..r + 2 * nu] {
-                    *row = [(c0, c0 + nu), (0, 0)];
+                for (i, row) in out[r..r + 2 * nu].iter_mut().enumerate() {
+                    let c = c0 + i % nu;
+                    *row = [(c, c + 1), (0, 0)];
                 }
                 r += 2 * nu;
             }
@@ -912,48 +975,73 @@ impl<R: RobotModel> StageModel<R> {
                 dst[nx..].copy_from_slice(src);
             }
             for i in 0..nw {
-                let er = dd.ewinv.row(i);
-                let mut a = 0.0;
-                for k in 0..nw {
-                    a += er[k] * dd.r[k];
-                }
-                dd.w0[i] = -a;
+                dd.w0[i] = -dot(dd.ewinv.row(i), &dd.r[..nw]);
             }
         } else {
             dd.wy.reshape(0, ny);
         }
+        if nw > 0 && gn {
+            self.condense_gn(dd, &l, lq);
+        } else {
+            self.condense_dense(dd, &l, lq);
+        }
+        dd.has_cross = false;
+        if l.has_dyn && self.hessian == HessianMode::Exact {
+            self.cross_curvature(dd, s, next.expect("successor"));
+            dd.has_cross = true;
+            self.add_cross_term(dd, ny, lq);
+        }
+        // Switching-constraint rows.
+        lq.nc = l.ns;
+        for r in 0..l.ns {
+            let row = l.row_p() + r;
+            let mut b = dd.r[row];
+            dd.v1[..ny].copy_from_slice(&dd.jac.row(row)[..ny]);
+            for k in 0..nw {
+                let pk = dd.jac.at(row, ny + k);
+                if pk != 0.0 {
+                    b += pk * dd.w0[k];
+                    let src = dd.wy.row(k);
+                    for j in 0..ny {
+                        dd.v1[j] += pk * src[j];
+                    }
+                }
+            }
+            for j in 0..ny {
+                if j < nx {
+                    lq.sc.phix[(r, j)] = dd.v1[j];
+                } else {
+                    lq.sc.phiu[(r, j - nx)] = dd.v1[j];
+                }
+            }
+            lq.sc.res[r] = b;
+        }
+        if dd.has_sto {
+            // Time derivatives as in the generic path (they read tq, wy, w0, gdt).
+            self.sto_terms_fast(dd, &l, g, cs, s, next.expect("successor"), ev.cost, lq);
+            if dd.has_cross {
+                for r in 0..nv {
+                    let mut a = 0.0;
+                    for k in 0..nv {
+                        a += dd.cross.at(r, k) * lq.sto.ft[k];
+                    }
+                    lq.sto.hx[r] += a;
+                }
+            }
+        }
+        Ok(ev)
+    }
+
+    /// The condensing `Tᵀ H T`, `Tᵀ(g + H t)`, `afull·T` with `T = [I; wy]`,
+    /// `t = [0; w0]` through row-major intermediates (any Hessian pattern:
+    /// exact mode, terminal grid).
+    fn condense_dense(&self, dd: &mut StageData<R::Data>, l: &StageLayout, lq: &mut LqGrid) {
+        let (nv, nx) = (self.nv, 2 * self.nv);
+        let (nz, ny, nw) = (l.nz, l.ny, l.nw);
+        let isa = Isa::detect();
         // m1 = H·T (nz × ny), T = [I; wy]; v2 = g + H·[0; w0].
         dd.m1.reshape_uninit(nz, ny);
-        let nf = nw.saturating_sub(nv);
-        if nw > 0 && gn {
-            // GN pattern (`gn_blocks`): the w part of H is H_qf and H_ff in the
-            // q and force rows and the diagonal in the a (δv) rows.
-            let cf = ny + nv;
-            for i in 0..nz {
-                dd.m1.row_mut(i).copy_from_slice(&dd.h.row(i)[..ny]);
-            }
-            for k in 0..nv {
-                let d = dd.h.at(ny + k, ny + k);
-                let (src, dst) = (dd.wy.row(k), dd.m1.row_mut(ny + k));
-                for (x, y) in dst.iter_mut().zip(src) {
-                    *x += d * y;
-                }
-            }
-            if nf > 0 {
-                let wyf = dd.wy.block(nv, 0, nf, ny);
-                for (a, b) in [(0, nv), (cf, nz)] {
-                    let hf = dd.h.block(a, cf, b - a, nf);
-                    let c = &mut dd.m1.as_mut_slice()[a * ny..];
-                    let c0 = Block {
-                        data: &dd.h.as_slice()[a * nz..],
-                        rows: b - a,
-                        cols: ny,
-                        ld: nz,
-                    };
-                    mul_rows(isa, c, ny, Some(c0), hf, wyf, 1.0, false);
-                }
-            }
-        } else if nw > 0 {
+        if nw > 0 {
             // Rows of H with a w part: q and w always; v and u only with
             // multiplier curvature (checked: the product skips them otherwise).
             let wy = dd.wy.block(0, 0, nw, ny);
@@ -1013,19 +1101,13 @@ impl<R: RobotModel> StageModel<R> {
             }
         }
         // Symmetric: column j of a block is row j of `hyy` (faer storage is column-major).
-        fn col(m: &mut faer::Mat<f64>, j: usize) -> &mut [f64] {
-            m.col_mut(j)
-                .try_as_col_major_mut()
-                .expect("contiguous column")
-                .as_slice_mut()
-        }
         for j in 0..ny {
             let hr = hyy.row(j);
             if j < nx {
-                col(&mut lq.qxx, j).copy_from_slice(&hr[..nx]);
+                mat_col(&mut lq.qxx, j).copy_from_slice(&hr[..nx]);
             } else {
-                col(&mut lq.qxu, j - nx).copy_from_slice(&hr[..nx]);
-                col(&mut lq.quu, j - nx).copy_from_slice(&hr[nx..ny]);
+                mat_col(&mut lq.qxu, j - nx).copy_from_slice(&hr[..nx]);
+                mat_col(&mut lq.quu, j - nx).copy_from_slice(&hr[nx..ny]);
             }
         }
         // l_y = v2_y + wyᵀ v2_w (row by row of wy: contiguous).
@@ -1056,57 +1138,167 @@ impl<R: RobotModel> StageModel<R> {
                 }
                 lq.defect[i] = b;
             }
-            let abt = ab.block(0, 0, nx, ny).t();
-            transpose_into(isa, lq.a.as_mut(), abt.subrows(0, nx));
+            store_col_major(ab.block(0, 0, nx, nx), lq.a.as_mut());
             if ny > nx {
-                transpose_into(isa, lq.b.as_mut(), abt.subrows(nx, ny - nx));
+                store_col_major(ab.block(0, nx, nx, ny - nx), lq.b.as_mut());
             }
         }
-        dd.has_cross = false;
-        if l.has_dyn && self.hessian == HessianMode::Exact {
-            self.cross_curvature(dd, s, next.expect("successor"));
-            dd.has_cross = true;
-            self.add_cross_term(dd, ny, lq);
+    }
+
+    /// Gauss–Newton condensing from the structure of H (`gn_blocks`: the q
+    /// block, diagonals, the 3×3 force block of each contact, the q–force
+    /// coupling) and of the state equation (its w part is the diagonal of the a
+    /// columns in the v rows): Qxx, Qxu, Quu, l, A, B and the defect go straight
+    /// into `lq` through the SIMD kernels, without products with zero blocks.
+    /// With `T = [I; wy]`: Hyy = H_yy + wyᵀ(H_wy + H_ww wy) + H_yw wy, where
+    /// H_yw wy is nonzero in the q rows only (H_qf wy_f).
+    fn condense_gn(&self, dd: &mut StageData<R::Data>, l: &StageLayout, lq: &mut LqGrid) {
+        let (nv, nx) = (self.nv, 2 * self.nv);
+        let (ny, nw) = (l.ny, l.nw);
+        let (nu, nf, cf) = (ny - nx, nw - nv, ny + nv);
+        let isa = Isa::detect();
+        let h = &dd.h;
+        debug_assert!(
+            (0..nf).all(|c| (0..nf).all(|e| c / 3 == e / 3 || h.at(cf + c, cf + e) == 0.0))
+        );
+        // wyt = wyᵀ (ny × nw): wy read column-major, as the kernels take it.
+        let wyt = &mut dd.fast.wyt;
+        wyt.reshape_uninit(ny, nw);
+        store_col_major(dd.wy.block(0, 0, nw, ny), wyt.t_mut());
+        // The diagonal of H_aa and the 3×3 blocks of H_ff, gathered.
+        let haa = &mut dd.fast.tv[..nv];
+        for k in 0..nv {
+            haa[k] = h.at(ny + k, ny + k);
         }
-        // Switching-constraint rows.
-        lq.nc = l.ns;
-        for r in 0..l.ns {
-            let row = l.row_p() + r;
-            let mut b = dd.r[row];
-            dd.v1[..ny].copy_from_slice(&dd.jac.row(row)[..ny]);
-            for k in 0..nw {
-                let pk = dd.jac.at(row, ny + k);
-                if pk != 0.0 {
-                    b += pk * dd.w0[k];
-                    let src = dd.wy.row(k);
-                    for j in 0..ny {
-                        dd.v1[j] += pk * src[j];
-                    }
-                }
+        let mut hff = [[0.0; 3]; 3 * MAX_CONTACTS];
+        for c in 0..nf {
+            let b = cf + c - c % 3;
+            hff[c].copy_from_slice(&h.row(cf + c)[b..b + 3]);
+        }
+        // m1 = H_wy + H_ww wy (nw × ny): the a rows scaled, 3×3 force blocks.
+        let m1 = &mut dd.m1;
+        m1.reshape_uninit(nw, ny);
+        for k in 0..nv {
+            let (d, src, dst) = (haa[k], dd.wy.row(k), m1.row_mut(k));
+            for (x, y) in dst.iter_mut().zip(src) {
+                *x = d * y;
             }
+        }
+        for c in 0..nf {
+            let (b, hc) = (nv + c - c % 3, hff[c]);
+            let (w1, w2, w3) = (dd.wy.row(b), dd.wy.row(b + 1), dd.wy.row(b + 2));
+            let dst = m1.row_mut(nv + c);
             for j in 0..ny {
-                if j < nx {
-                    lq.sc.phix[(r, j)] = dd.v1[j];
-                } else {
-                    lq.sc.phiu[(r, j - nx)] = dd.v1[j];
-                }
+                dst[j] = hc[0] * w1[j] + hc[1] * w2[j] + hc[2] * w3[j];
             }
-            lq.sc.res[r] = b;
-        }
-        if dd.has_sto {
-            // Time derivatives as in the generic path (they read tq, wy, w0, gdt).
-            self.sto_terms_fast(dd, &l, g, cs, s, next.expect("successor"), ev.cost, lq);
-            if dd.has_cross {
-                for r in 0..nv {
-                    let mut a = 0.0;
-                    for k in 0..nv {
-                        a += dd.cross.at(r, k) * lq.sto.ft[k];
-                    }
-                    lq.sto.hx[r] += a;
-                }
+            for (x, y) in dst[..nv].iter_mut().zip(&h.row(cf + c)[..nv]) {
+                *x += y;
             }
         }
-        Ok(ev)
+        // Hyy = H_yy + m1ᵀ wy + wy_fᵀ H_fq (the last in the q columns only):
+        // lower triangles of Qxx, Quu and all of Qxu, then mirrored. H is
+        // symmetric, so a row-major block of it read column-major is itself.
+        let (m1x, wyx) = (m1.block(0, 0, nw, nx).t(), wyt.block(0, 0, nx, nw).t());
+        kernels::gemm(
+            isa,
+            lq.qxx.as_mut(),
+            Init::From(h.block(0, 0, nx, nx).t()),
+            m1x,
+            wyx,
+            1.0,
+            true,
+        );
+        if nf > 0 {
+            let (wyf, hfq) = (dd.wy.block(nv, 0, nf, nx).t(), h.block(0, cf, nv, nf).t());
+            let c = lq.qxx.as_mut().submatrix_mut(0, 0, nv, nv);
+            kernels::gemm(isa, c, Init::Acc, wyf.subrows(0, nv), hfq, 1.0, true);
+            let c = lq.qxx.as_mut().submatrix_mut(nv, 0, nv, nv);
+            kernels::gemm(isa, c, Init::Acc, wyf.subrows(nv, nv), hfq, 1.0, false);
+        }
+        mirror_lower(lq.qxx.as_mut());
+        if nu > 0 {
+            let wyu = wyt.block(nx, 0, nu, nw).t();
+            kernels::gemm(
+                isa,
+                lq.qxu.as_mut(),
+                Init::From(h.block(nx, 0, nu, nx).t()),
+                m1x,
+                wyu,
+                1.0,
+                false,
+            );
+            let m1u = m1.block(0, nx, nw, nu).t();
+            kernels::gemm(
+                isa,
+                lq.quu.as_mut(),
+                Init::From(h.block(nx, nx, nu, nu).t()),
+                m1u,
+                wyu,
+                1.0,
+                true,
+            );
+            mirror_lower(lq.quu.as_mut());
+        }
+        // l_y = v2_y + wyᵀ v2_w with v2 = g + H·[0; w0].
+        let (g, w0) = (&dd.g, &dd.w0);
+        let v2w = &mut dd.v2[..nw];
+        for k in 0..nv {
+            v2w[k] = g[ny + k] + haa[k] * w0[k];
+        }
+        for c in 0..nf {
+            let (b, hc) = (nv + c - c % 3, &hff[c]);
+            v2w[nv + c] = g[cf + c] + (hc[0] * w0[b] + hc[1] * w0[b + 1] + hc[2] * w0[b + 2]);
+        }
+        let ly = &mut dd.v1[..ny];
+        ly.copy_from_slice(&g[..ny]);
+        for j in 0..nv {
+            ly[j] += dot(&h.row(j)[cf..cf + nf], &w0[nv..nw]);
+        }
+        for k in 0..nw {
+            axpy(ly, v2w[k], dd.wy.row(k));
+        }
+        col_major(&mut lq.lx).copy_from_slice(&ly[..nx]);
+        if nu > 0 {
+            col_major(&mut lq.lu).copy_from_slice(&ly[nx..]);
+        }
+        // [A B] = afull·T: the q rows of afull have no w part; the v rows have
+        // d_i = ∂c_v/∂a_i (dt, or 1 for an impulse) only.
+        if l.has_dyn {
+            let af = &dd.afull;
+            debug_assert!((0..nx).all(|i| (0..nw).all(|k| i == nv + k || af.at(i, ny + k) == 0.0)));
+            store_col_major(
+                af.block(0, 0, nv, nx),
+                lq.a.as_mut().submatrix_mut(0, 0, nv, nx),
+            );
+            if nu > 0 {
+                store_col_major(
+                    af.block(0, nx, nv, nu),
+                    lq.b.as_mut().submatrix_mut(0, 0, nv, nu),
+                );
+            }
+            // v rows: afull_v,y + d_i·wy_a,i (row-major), then transposed.
+            let av = &mut dd.fast.ab;
+            av.reshape_uninit(nv, ny);
+            for i in 0..nv {
+                let d = af.at(nv + i, ny + i);
+                let (src, wr, dst) = (&af.row(nv + i)[..ny], dd.wy.row(i), av.row_mut(i));
+                for j in 0..ny {
+                    dst[j] = src[j] + d * wr[j];
+                }
+                lq.defect[i] = dd.defect[i];
+                lq.defect[nv + i] = dd.defect[nv + i] + d * w0[i];
+            }
+            store_col_major(
+                av.block(0, 0, nv, nx),
+                lq.a.as_mut().submatrix_mut(nv, 0, nv, nx),
+            );
+            if nu > 0 {
+                store_col_major(
+                    av.block(0, nx, nv, nu),
+                    lq.b.as_mut().submatrix_mut(nv, 0, nv, nu),
+                );
+            }
+        }
     }
 
     /// Exact-Hessian mode: δqᵀ C δq' with δq' = [A B]_q y + b_q (as in [`StageModel::eval`]).

@@ -1348,15 +1348,42 @@ impl<R: RobotModel> StageModel<R> {
         }
         // dν = −E_w⁻ᵀ (H_w·dz + g_w + A_wᵀ dλ' + P_wᵀ dξ)
         if nw > 0 {
+            // After a Gauss–Newton fast evaluation, H is zero outside its
+            // pattern (`fast::gn_blocks`): a w row has the diagonal, and the q
+            // and force columns in the force rows. The fast Jacobian's state
+            // equation has a w part only in the v rows (∂c_v/∂a_k, diagonal).
+            let cf = ny + nv;
+            let gn_pattern = dd.h_pattern.is_some();
+            let dyn_diag = dd.jac_pattern.is_some();
             for k in 0..nw {
                 let mut a = dd.g[ny + k];
-                for (h, d) in dd.h.row(ny + k)[..nz].iter().zip(&dir.dz[..nz]) {
-                    a += h * d;
-                }
-                if let Some(dl) = dlam_next {
-                    for i in 0..dl.len() {
-                        a += dd.afull.at(i, ny + k) * dl[i];
+                let hr = dd.h.row(ny + k);
+                if gn_pattern && ny + k < cf {
+                    a += hr[ny + k] * dir.dz[ny + k];
+                } else if gn_pattern {
+                    for (h, d) in hr[..nv].iter().zip(&dir.dz[..nv]) {
+                        a += h * d;
                     }
+                    for (h, d) in hr[cf..nz].iter().zip(&dir.dz[cf..nz]) {
+                        a += h * d;
+                    }
+                } else {
+                    for (h, d) in hr[..nz].iter().zip(&dir.dz[..nz]) {
+                        a += h * d;
+                    }
+                }
+                match dlam_next {
+                    Some(dl) if dyn_diag => {
+                        if k < nv {
+                            a += dd.afull.at(nv + k, ny + k) * dl[nv + k];
+                        }
+                    }
+                    Some(dl) => {
+                        for i in 0..dl.len() {
+                            a += dd.afull.at(i, ny + k) * dl[i];
+                        }
+                    }
+                    None => {}
                 }
                 for r in 0..l.ns {
                     a += dd.jac.at(l.row_p() + r, ny + k) * dir.dxi[r];
