@@ -144,6 +144,8 @@ pub struct RneaDerivatives {
     // Scratch for the point-force correction.
     jp: Vec<Vec3>,
     chain: Vec<usize>,
+    /// The dof tree (`Model::parent_dof`) whose zero entries `dq, dv, m` hold.
+    zero_pattern_of: Vec<usize>,
 }
 
 /// How external forces are given to [`RneaDerivatives`].
@@ -181,6 +183,7 @@ impl RneaDerivatives {
             packed: vec![PackedColumns::default(); nv],
             jp: vec![Vec3::ZERO; nv],
             chain: Vec::with_capacity(nv),
+            zero_pattern_of: Vec::with_capacity(nv),
         }
     }
 
@@ -286,9 +289,14 @@ impl RneaDerivatives {
         check_sizes!(model, data, q => model.nq, v => model.nv, a => model.nv);
         assert_eq!(self.nv, model.nv, "RneaDerivatives built for another model");
         let nv = self.nv;
-        self.dq.fill(0.0);
-        self.dv.fill(0.0);
-        self.m.fill(0.0);
+        // Every entry of a dof pair on one chain is written below; the others stay zero for
+        // the tree the matrices were last filled for.
+        if self.zero_pattern_of != model.parent_dof {
+            self.dq.fill(0.0);
+            self.dv.fill(0.0);
+            self.m.fill(0.0);
+            self.zero_pattern_of.clone_from(&model.parent_dof);
+        }
 
         // Forward pass: world kinematics, body forces, Coriolis operators.
         self.ov[0] = Motion::ZERO;
