@@ -889,10 +889,24 @@ impl<R: RobotModel> StageModel<R> {
                 ev.kkt_sq += dd.r[rd + k] * dd.r[rd + k];
                 ev.violation += dd.r[rd + k].abs();
             }
+            // The rows as written by `analytic_jacobian`: q rows [∂c_q/∂q, dt at v_k],
+            // v rows [1 at v_k, dt (1 on an impulse) at a_k]; zeros skipped.
             let ln = &next.expect("successor").lam;
-            for k in 0..nx {
-                axpy(&mut dd.g[..nz], ln[k], dd.jac.row(rd + k));
+            for k in 0..nv {
+                let row = dd.jac.row(rd + k);
+                axpy(&mut dd.g[..nv], ln[k], &row[..nv]);
+                dd.g[nv + k] += ln[k] * row[nv + k];
             }
+            for k in 0..nv {
+                let row = dd.jac.row(rd + nv + k);
+                dd.g[nv + k] += ln[nv + k] * row[nv + k];
+                dd.g[ny + k] += ln[nv + k] * row[ny + k];
+            }
+            debug_assert!((0..nx).all(|k| {
+                let row = dd.jac.row(rd + k);
+                let (v, a) = (nv + k % nv, ny + k % nv);
+                (0..nz).all(|j| row[j] == 0.0 || j == v || (if k < nv { j < nv } else { j == a }))
+            }));
         }
         // The equation into this grid: ∂c_prev/∂q = Fn_prev, ∂c_prev/∂v = −I.
         match prev {
