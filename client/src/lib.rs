@@ -261,6 +261,59 @@ pub fn plot_log(t: &Table, dir: &Path) -> Result<Vec<std::path::PathBuf>, String
     Ok(out)
 }
 
+fn step_text(s: Option<kairos_rt::StepStatus>) -> String {
+    use kairos_rt::StepStatus as S;
+    match s {
+        None => "unknown".into(),
+        Some(S::NotRequested) => "not requested".into(),
+        Some(S::Applied) => "applied".into(),
+        Some(S::Degraded) => "degraded".into(),
+        Some(S::Refused { errno }) => format!("refused (errno {errno})"),
+        Some(S::Invalid) => "invalid request".into(),
+    }
+}
+
+fn format_thread_rt(t: &kairos_ipc::ThreadRt) -> String {
+    let core = if t.core < 0 {
+        "unpinned".to_string()
+    } else {
+        format!("core {} pin {}", t.core, step_text(t.pin()))
+    };
+    if t.fifo_priority == 0 {
+        format!("{core}, SCHED_OTHER")
+    } else {
+        format!(
+            "{core}, SCHED_FIFO {} {}",
+            t.fifo_priority,
+            step_text(t.fifo())
+        )
+    }
+}
+
+/// The real-time lines of the status block: control thread, mlockall, stage-pool workers.
+pub fn format_rt(rt: &kairos_ipc::DaemonRt) -> String {
+    if rt.reported == 0 {
+        return "real time: not reported".into();
+    }
+    let mut out = format!(
+        "real time: control thread {}; mlockall {}; PREEMPT_RT {}\n",
+        format_thread_rt(&rt.control),
+        step_text(rt.mlock()),
+        if rt.preempt_rt != 0 { "yes" } else { "no" }
+    );
+    match rt.pool_threads {
+        0 => out.push_str("stage pool: none (stand controller only)"),
+        1 => out.push_str("stage pool: 1 thread (the control thread, no workers)"),
+        n => {
+            out.push_str(&format!("stage pool: {n} threads"));
+            for (k, w) in rt.workers().iter().enumerate() {
+                out.push_str(&format!("; worker {}: {}", k + 1, format_thread_rt(w)));
+            }
+        }
+    }
+    out
+}
+
 /// Human-readable status block.
 pub fn format_status(s: &MpcStatus) -> String {
     let mode = MpcMode::from_u8(s.mode).map_or("unknown".to_string(), |m| format!("{m:?}"));
@@ -275,7 +328,7 @@ pub fn format_status(s: &MpcStatus) -> String {
         "mode {mode}  failsafe {fs}  \"{}\"\n\
          update last {:.1} us  p50 {:.1} us  p99 {:.1} us  iterations {}  KKT {:.2e}\n\
          cycles {}  deadline misses {}  jumps done {}  STO {}\n\
-         switching times [s]: {}",
+         switching times [s]: {}\n{}",
         s.message(),
         s.solve_time_ns as f64 * 1e-3,
         s.solve_p50_ns as f64 * 1e-3,
@@ -290,7 +343,8 @@ pub fn format_status(s: &MpcStatus) -> String {
             "-".into()
         } else {
             ts.join(" ")
-        }
+        },
+        format_rt(&s.rt)
     )
 }
 
@@ -338,6 +392,48 @@ mod tests {
             );
         }
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn status_prints_the_control_thread_and_every_pool_worker() {
+        use kairos_rt::{RtReport, StepStatus, ThreadRtReport};
+        let mut s = MpcStatus::default();
+        assert!(format_status(&s).contains("real time: not reported"));
+        let control = RtReport {
+            preempt_rt: false,
+            mlock: StepStatus::Applied,
+            timer_slack: StepStatus::NotRequested,
+            thread: ThreadRtReport {
+                core: Some(0),
+                pin: StepStatus::Applied,
+                fifo_priority: Some(80),
+                fifo: StepStatus::Applied,
+            },
+        };
+        let worker = ThreadRtReport {
+            core: Some(1),
+            pin: StepStatus::Applied,
+            fifo_priority: Some(79),
+            fifo: StepStatus::Refused { errno: 1 },
+        };
+        s.rt = kairos_ipc::DaemonRt::new(&control, Some(&[worker]));
+        let text = format_status(&s);
+        assert!(
+            text.contains(
+                "real time: control thread core 0 pin applied, SCHED_FIFO 80 applied; \
+                 mlockall applied; PREEMPT_RT no"
+            ),
+            "{text}"
+        );
+        assert!(
+            text.contains(
+                "stage pool: 2 threads; worker 1: core 1 pin applied, SCHED_FIFO 79 \
+                 refused (errno 1)"
+            ),
+            "{text}"
+        );
+        s.rt = kairos_ipc::DaemonRt::new(&control, None);
+        assert!(format_status(&s).contains("stage pool: none"));
     }
 
     #[test]

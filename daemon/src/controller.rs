@@ -166,8 +166,20 @@ pub trait Controller {
     /// (Re)starts from the measured state.
     fn start(&mut self, s: &StateView) -> Result<(), ControlError>;
 
+    /// Starts without blocking the control thread: `Ok(true)` once ready to take over,
+    /// `Ok(false)` while still preparing (call again with a newer state). Default: `start`.
+    fn start_nonblocking(&mut self, s: &StateView) -> Result<bool, ControlError> {
+        self.start(s).map(|()| true)
+    }
+
     /// One control update for the state `s`; writes the policy into `out`.
     fn update(&mut self, s: &StateView, out: &mut Policy) -> Result<ControlInfo, ControlError>;
+
+    /// What each worker of the controller's stage pool got of its pinning / SCHED_FIFO
+    /// request; `None` for a controller without a pool.
+    fn worker_reports(&self) -> Option<&[kairos_rt::ThreadRtReport]> {
+        None
+    }
 
     /// A jump sequence; controllers that cannot jump refuse.
     fn request_jump(&mut self, _s: &StateView, _j: &JumpRequest) -> Result<(), ControlError> {

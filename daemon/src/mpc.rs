@@ -30,6 +30,38 @@ struct Prep {
     spare: Option<JumpMpc>,
     lead_s: f64,
     job: Option<Job>,
+    /// The process's cores before the control thread pinned itself: the helper runs there.
+    helper_cores: Vec<usize>,
+    /// The standing MPC's initial solve (`start_nonblocking`) on the helper.
+    init: Option<mpsc::Receiver<Prepared>>,
+}
+
+/// Runs `solve` on the spare `JumpMpc` on a SCHED_OTHER helper thread on `cores` (it inherits
+/// the control thread's pin and priority otherwise, and the MPC updates there would starve it).
+fn spawn_helper(
+    cores: Vec<usize>,
+    mut spare: JumpMpc,
+    solve: impl FnOnce(&mut JumpMpc) -> Result<(), MpcError> + Send + 'static,
+) -> Result<mpsc::Receiver<Prepared>, ControlError> {
+    let (tx, rx) = mpsc::channel();
+    std::thread::Builder::new()
+        .name("kairosd-prep".into())
+        .spawn(move || {
+            let demoted = kairos_rt::sched::demote_current_thread(&cores);
+            if demoted != kairos_rt::StepStatus::Applied {
+                tracing::warn!(
+                    ?demoted,
+                    "MPC preparation stays on the control thread's core"
+                );
+            }
+            let r = solve(&mut spare);
+            let _ = tx.send((spare, r));
+        })
+        .map_err(|_| ControlError::NotReady {
+            controller: NAME,
+            reason: "could not start the MPC preparation thread",
+        })?;
+    Ok(rx)
 }
 
 type Prepared = (JumpMpc, Result<(), MpcError>);
@@ -90,6 +122,9 @@ fn new_controller(cfg: &DaemonConfig, model: kairos_rbd::Model) -> Result<MpcCon
             spare: Some(JumpMpc::new(model.clone(), s.clone()).map_err(|e| e.to_string())?),
             lead_s: cfg.jump_lead_ms * 1e-3,
             job: None,
+            // Built before `sched::apply` pins the control thread (run.rs).
+            helper_cores: kairos_rt::sched::allowed_cores(),
+            init: None,
         }),
         LoopMode::Lockstep => None,
     };
@@ -167,6 +202,48 @@ impl Controller for MpcController {
         })
     }
 
+    /// Real time: the initial solve (`init_iterations`, tens of ms) runs on the helper with
+    /// the spare while the stand controller keeps commanding; lockstep: `start`.
+    fn start_nonblocking(&mut self, s: &StateView) -> Result<bool, ControlError> {
+        let Some(prep) = self.prep.as_mut() else {
+            return self.start(s).map(|()| true);
+        };
+        let Some(rx) = &prep.init else {
+            let Some(spare) = prep.spare.take() else {
+                return Err(ControlError::NotReady {
+                    controller: NAME,
+                    reason: "a jump is being prepared",
+                });
+            };
+            let (t, q, v) = (s.t, s.q, s.v);
+            prep.init = Some(spawn_helper(prep.helper_cores.clone(), spare, move |m| {
+                m.init(t, &q, &v)
+            })?);
+            return Ok(false);
+        };
+        let (mut m, r) = match rx.try_recv() {
+            Ok(done) => done,
+            Err(mpsc::TryRecvError::Empty) => return Ok(false),
+            Err(mpsc::TryRecvError::Disconnected) => {
+                prep.init = None;
+                return Err(ControlError::Solver {
+                    controller: NAME,
+                    reason: "the MPC preparation thread died",
+                });
+            }
+        };
+        prep.init = None;
+        if let Err(e) = r {
+            tracing::warn!(error = %e, "mpc init failed");
+            prep.spare = Some(m);
+            return Err(map_err(&e));
+        }
+        std::mem::swap(&mut self.mpc, &mut m);
+        prep.spare = Some(m);
+        self.requested = 0;
+        Ok(true)
+    }
+
     fn update(&mut self, s: &StateView, out: &mut Policy) -> Result<ControlInfo, ControlError> {
         self.poll_prepared(s.t);
         let p = match self.mpc.update(s.t, &s.q, &s.v) {
@@ -208,6 +285,10 @@ impl Controller for MpcController {
             jumps_done,
             sto: self.sto,
         })
+    }
+
+    fn worker_reports(&self) -> Option<&[kairos_rt::ThreadRtReport]> {
+        Some(self.mpc.worker_reports())
     }
 
     fn request_jump(&mut self, s: &StateView, j: &JumpRequest) -> Result<(), ControlError> {
@@ -257,31 +338,18 @@ impl MpcController {
         if prep.job.is_some() {
             return Err(busy);
         }
-        let Some(mut spare) = prep.spare.take() else {
+        let Some(spare) = prep.spare.take() else {
             return Err(busy);
         };
         let pattern = pattern_of(j);
         let t_start = s.t + prep.lead_s;
         let (q, v) = (s.q, s.v);
-        let (tx, rx) = mpsc::channel();
-        let spawned = std::thread::Builder::new()
-            .name("kairosd-jump-prep".into())
-            .spawn(move || {
-                // Not real time: the control thread it was spawned from may be SCHED_FIFO.
-                let param = libc::sched_param { sched_priority: 0 };
-                // SAFETY: plain syscall on the calling thread with a valid parameter.
-                unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
-                let r = spare
-                    .init(t_start, &q, &v)
-                    .and_then(|()| spare.request_jump(t_start, &pattern));
-                let _ = tx.send((spare, r));
-            });
-        if spawned.is_err() {
-            return Err(ControlError::NotReady {
-                controller: NAME,
-                reason: "could not start the jump preparation thread",
-            });
-        }
+        let rx = spawn_helper(prep.helper_cores.clone(), spare, move |m| {
+            m.init(t_start, &q, &v)
+                .and_then(|()| m.request_jump(t_start, &pattern))
+        });
+        // A failed spawn consumed the spare: later requests are refused as busy.
+        let rx = rx?;
         prep.job = Some(Job {
             t_start,
             count: j.count,

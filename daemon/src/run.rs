@@ -83,6 +83,7 @@ pub fn run(
     );
 
     let rt = kairos_rt::sched::apply(&cfg.rt)?;
+    sup.set_control_rt(rt);
     let bus = Bus::new("kairosd", &cfg.ipc)?;
     let mut states = bus.subscriber::<RobotState>()?;
     let mut commands = bus.publisher::<JointCommand>()?;

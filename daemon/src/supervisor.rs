@@ -10,9 +10,10 @@
 //! Every state is reported in `mpc_status` (`failsafe`, `message`).
 
 use kairos_ipc::{
-    ClientReply, ClientRequest, CommandMode, Failsafe, MpcMode, MpcStatus, ReplyCode, RequestKind,
+    ClientReply, ClientRequest, CommandMode, DaemonRt, Failsafe, MpcMode, MpcStatus, ReplyCode,
+    RequestKind,
 };
-use kairos_rt::DeadlineMonitor;
+use kairos_rt::{DeadlineMonitor, RtReport};
 
 use crate::config::{DaemonConfig, Fallback, LoopMode};
 use crate::controller::{ControlError, ControlInfo, Controller, JumpRequest, Policy, StateView};
@@ -88,6 +89,11 @@ pub struct Supervisor {
     last_compute_ns: u64,
     message: &'static str,
     last_state: Option<StateView>,
+    /// Why the stand controller replaced the MPC; survives a transient hold so the status
+    /// keeps saying so until a client request.
+    fallback_reason: Option<&'static str>,
+    /// The control thread's real-time outcome (`run` sets it after `sched::apply`).
+    control_rt: Option<RtReport>,
     clock: fn() -> u64,
 }
 
@@ -121,6 +127,8 @@ impl Supervisor {
             last_compute_ns: 0,
             message: "idle: waiting for a stand request",
             last_state: None,
+            fallback_reason: None,
+            control_rt: None,
             clock: kairos_rt::monotonic_ns,
         }
     }
@@ -156,6 +164,12 @@ impl Supervisor {
         self.monitor.record_tick(tick);
     }
 
+    /// What the control thread got of its real-time request; `status` reports it together
+    /// with the MPC's stage-pool workers.
+    pub fn set_control_rt(&mut self, report: RtReport) {
+        self.control_rt = Some(report);
+    }
+
     pub fn has_mpc(&self) -> bool {
         self.mpc.is_some()
     }
@@ -173,6 +187,7 @@ impl Supervisor {
         self.fault_since = None;
         self.overrun_since = None;
         self.last_valid = None;
+        self.fallback_reason = None;
         damping()
     }
 
@@ -206,11 +221,13 @@ impl Supervisor {
             && s.base_ok()
         {
             let mpc = self.mpc.as_mut().expect("want_mpc only with an MPC");
-            match mpc.start(&s) {
-                Ok(()) => {
+            match mpc.start_nonblocking(&s) {
+                Ok(true) => {
                     self.active = Active::Mpc;
                     self.message = "standing MPC";
                 }
+                // The stand controller commands meanwhile.
+                Ok(false) => self.message = "standing; MPC starting",
                 Err(_) => {
                     self.want_mpc = false;
                     self.failsafe = Failsafe::StandFallback;
@@ -257,8 +274,10 @@ impl Supervisor {
                 self.last_valid = Some(self.policy);
                 self.fault_since = None;
                 if self.failsafe == Failsafe::HoldingPolicy {
-                    self.failsafe = Failsafe::None;
-                    self.message = "recovered";
+                    (self.failsafe, self.message) = match self.fallback_reason {
+                        Some(reason) => (Failsafe::StandFallback, reason),
+                        None => (Failsafe::None, "recovered"),
+                    };
                 }
                 Output {
                     mode: CommandMode::Position,
@@ -307,6 +326,7 @@ impl Supervisor {
             self.active = Active::Stand;
             self.want_mpc = false;
             self.failsafe = Failsafe::StandFallback;
+            self.fallback_reason = Some(msg);
             self.message = msg;
             if let Ok(info) = self.stand.update(s, &mut self.policy) {
                 self.mode = info.mode;
@@ -355,6 +375,17 @@ impl Supervisor {
         }
         if self.active != Active::Off && matches!(self.mode, MpcMode::StandRamp | MpcMode::Standing)
         {
+            // After a fallback, standing again means: give the MPC another try.
+            if self.fallback_reason.is_some() && self.mpc.is_some() {
+                self.want_mpc = true;
+                self.failsafe = Failsafe::None;
+                self.fallback_reason = None;
+                self.message = "stand controller; MPC re-armed";
+                return (
+                    ReplyCode::Ok,
+                    "MPC re-armed: it takes over once standing".into(),
+                );
+            }
             return (ReplyCode::Ok, "already standing".into());
         }
         if let Err(e) = self.stand.start(&s) {
@@ -364,6 +395,7 @@ impl Supervisor {
         self.want_mpc = self.mpc.is_some();
         self.mode = MpcMode::StandRamp;
         self.failsafe = Failsafe::None;
+        self.fallback_reason = None;
         self.fault_since = None;
         self.overrun_since = None;
         self.message = "stand ramp";
@@ -383,6 +415,14 @@ impl Supervisor {
             return (
                 ReplyCode::Rejected,
                 "no MPC in this daemon (controller = \"stand\"): jumps need controller = \"mpc\""
+                    .into(),
+            );
+        }
+        if self.fallback_reason.is_some() {
+            return (
+                ReplyCode::Rejected,
+                "MPC replaced by the stand controller after a failure (see status); \
+                 `kairos stand` re-arms it"
                     .into(),
             );
         }
@@ -429,6 +469,10 @@ impl Supervisor {
             .min(self.info.switching_times.len());
         st.set_switching_times(&self.info.switching_times[..n]);
         st.set_message(self.message);
+        if let Some(control) = &self.control_rt {
+            let workers = self.mpc.as_ref().and_then(|m| m.worker_reports());
+            st.rt = DaemonRt::new(control, workers);
+        }
         st
     }
 }

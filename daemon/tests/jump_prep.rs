@@ -105,3 +105,53 @@ fn standing_mpc_keeps_commanding_while_the_jump_is_prepared() {
     );
     assert!(updates_while_preparing >= 10);
 }
+
+#[test]
+fn realtime_start_solves_on_the_helper_and_then_takes_over() {
+    let cfg = DaemonConfig {
+        mode: LoopMode::Realtime,
+        controller: ControllerKind::Mpc,
+        ..Default::default()
+    };
+    let model = cfg.load_model().unwrap();
+    let mut c = MpcController::new(&cfg, model).unwrap();
+    let mut t = 1.0;
+    let first = Instant::now();
+    assert_eq!(c.start_nonblocking(&standing_state(&cfg, t)), Ok(false));
+    let returned = first.elapsed();
+    let wall = Instant::now();
+    let mut polls = 0;
+    while !c.start_nonblocking(&standing_state(&cfg, t)).unwrap() {
+        polls += 1;
+        t += 1.0 / cfg.rate_hz;
+        assert!(wall.elapsed() < Duration::from_secs(120), "never ready");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let solve = wall.elapsed();
+    let mut out = Policy::default();
+    c.update(&standing_state(&cfg, t), &mut out).unwrap();
+    assert!(out.tau_ff.iter().all(|x| x.is_finite()));
+    assert!(out.tau_ff.iter().any(|&x| x != 0.0), "the MPC's policy");
+    eprintln!(
+        "realtime start: first call returned in {:.2} ms; initial solve ready after {polls} \
+         polls ({:.0} ms)",
+        returned.as_secs_f64() * 1e3,
+        solve.as_secs_f64() * 1e3
+    );
+    // Thread start-up only (the solve itself takes tens of ms in release, more in dev).
+    assert!(
+        returned < Duration::from_millis(50),
+        "start blocked {returned:?}"
+    );
+    assert!(polls > 0, "the initial solve takes more than one poll");
+    // The prepared jump still works after the swap (the old MPC is the spare again).
+    let jump = JumpRequest {
+        forward: 0.6,
+        lateral: 0.0,
+        yaw: 0.0,
+        count: 1,
+        sto: true,
+    };
+    c.request_jump(&standing_state(&cfg, t), &jump).unwrap();
+    assert!(c.preparing());
+}

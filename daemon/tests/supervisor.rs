@@ -63,6 +63,8 @@ struct Knobs {
     cost_ns: Rc<Cell<u64>>,
     jumps: Rc<Cell<u32>>,
     starts: Rc<Cell<u32>>,
+    /// `start_nonblocking` answers "still preparing" this many more times.
+    start_pending: Rc<Cell<u32>>,
 }
 
 /// An "MPC" that holds the stand pose with a feed-forward marker, fails or takes time on demand.
@@ -80,6 +82,14 @@ impl Controller for FakeMpc {
     fn start(&mut self, _s: &StateView) -> Result<(), ControlError> {
         self.0.starts.set(self.0.starts.get() + 1);
         Ok(())
+    }
+    fn start_nonblocking(&mut self, s: &StateView) -> Result<bool, ControlError> {
+        let left = self.0.start_pending.get();
+        if left > 0 {
+            self.0.start_pending.set(left - 1);
+            return Ok(false);
+        }
+        self.start(s).map(|()| true)
     }
     fn update(&mut self, _s: &StateView, out: &mut Policy) -> Result<ControlInfo, ControlError> {
         advance_clock(self.0.cost_ns.get());
@@ -102,7 +112,18 @@ impl Controller for FakeMpc {
         self.0.jumps.set(j.count);
         Ok(())
     }
+    fn worker_reports(&self) -> Option<&[kairos_rt::ThreadRtReport]> {
+        Some(&FAKE_WORKERS)
+    }
 }
+
+/// The fake MPC's stage pool: one worker that got its pin but not SCHED_FIFO.
+const FAKE_WORKERS: [kairos_rt::ThreadRtReport; 1] = [kairos_rt::ThreadRtReport {
+    core: Some(1),
+    pin: kairos_rt::StepStatus::Applied,
+    fifo_priority: Some(79),
+    fifo: kairos_rt::StepStatus::Refused { errno: 1 },
+}];
 
 fn supervisor(realtime: bool, mpc: Option<Knobs>) -> Supervisor {
     let stand = StandController::new(StandSettings {
@@ -273,6 +294,17 @@ fn stand_hands_over_to_the_mpc_and_a_solver_failure_falls_back_to_stand() {
     run(&mut sup, t + 2 * MS, t + 300 * MS);
     assert_eq!(sup.active(), Active::Stand);
     assert_eq!(sup.failsafe(), Failsafe::StandFallback);
+    // A jump now is refused with the reason; `stand` re-arms the MPC.
+    let t = t + 300 * MS;
+    let r = sup.handle(t, &ClientRequest::jump(0.6, 0.0, 0.0, 0.0, 1, true));
+    assert_eq!(r.code(), Some(ReplyCode::Rejected));
+    assert!(r.message().contains("after a failure"), "{}", r.message());
+    let r = sup.handle(t, &req(RequestKind::Stand));
+    assert_eq!(r.code(), Some(ReplyCode::Ok), "{}", r.message());
+    assert_eq!(sup.failsafe(), Failsafe::None);
+    run(&mut sup, t, t + 10 * MS);
+    assert_eq!(sup.active(), Active::Mpc, "the re-armed MPC takes over");
+    assert_eq!(k.starts.get(), 2);
 }
 
 #[test]
@@ -376,4 +408,105 @@ fn a_fallen_robot_is_damped() {
     );
     assert_eq!(sup.failsafe(), Failsafe::Damping);
     assert!(sup.message().starts_with("fell over"), "{}", sup.message());
+}
+
+#[test]
+fn status_reports_the_control_thread_and_the_mpc_pool_workers() {
+    let control = kairos_rt::RtReport {
+        preempt_rt: false,
+        mlock: kairos_rt::StepStatus::Applied,
+        timer_slack: kairos_rt::StepStatus::NotRequested,
+        thread: kairos_rt::ThreadRtReport {
+            core: Some(0),
+            pin: kairos_rt::StepStatus::Applied,
+            fifo_priority: Some(80),
+            fifo: kairos_rt::StepStatus::Applied,
+        },
+    };
+    let mut sup = supervisor(true, Some(Knobs::default()));
+    assert_eq!(
+        sup.status(0).rt.reported,
+        0,
+        "nothing before run() reports it"
+    );
+    sup.set_control_rt(control);
+    let rt = sup.status(0).rt;
+    assert_eq!(rt.reported, 1);
+    assert_eq!(rt.control, kairos_ipc::ThreadRt::from(&control.thread));
+    assert_eq!(rt.mlock(), Some(kairos_rt::StepStatus::Applied));
+    assert_eq!(rt.pool_threads, 2, "the control thread and one worker");
+    assert_eq!(
+        rt.workers(),
+        &[kairos_ipc::ThreadRt::from(&FAKE_WORKERS[0])]
+    );
+    // Also in every client reply.
+    let r = sup.handle(0, &req(RequestKind::Status));
+    assert_eq!(r.status.rt, rt);
+
+    let mut stand_only = supervisor(true, None);
+    stand_only.set_control_rt(control);
+    let rt = stand_only.status(0).rt;
+    assert_eq!((rt.reported, rt.pool_threads), (1, 0), "no MPC, no pool");
+}
+
+#[test]
+fn the_stand_controller_commands_while_the_mpc_prepares_its_start() {
+    let k = Knobs::default();
+    k.start_pending.set(5);
+    let mut sup = supervisor(true, Some(k.clone()));
+    sup.step(0, Some(&state(0)));
+    sup.handle(0, &req(RequestKind::Stand));
+    // The stand ramp (0.1 s), then the MPC asks for five more cycles.
+    let mut t = 0;
+    while sup.mode() != MpcMode::Standing {
+        sup.step(t, Some(&state(t)));
+        t += MS;
+        assert!(t < 200 * MS);
+    }
+    let mut waited = 0;
+    loop {
+        let out = sup.step(t, Some(&state(t)));
+        t += MS;
+        assert_eq!(out.mode, CommandMode::Position);
+        assert_eq!(sup.failsafe(), Failsafe::None);
+        if sup.active() == Active::Mpc {
+            assert_eq!(out.policy.tau_ff, [MARK; 12], "the MPC commands at once");
+            break;
+        }
+        assert_eq!(
+            out.policy.tau_ff, [0.0; 12],
+            "the stand controller's policy"
+        );
+        assert_eq!(sup.message(), "standing; MPC starting");
+        waited += 1;
+        assert!(waited < 10);
+    }
+    assert_eq!(waited, 5, "one stand cycle per pending answer");
+    assert_eq!(k.starts.get(), 1);
+    assert_eq!(sup.message(), "standing MPC");
+}
+
+#[test]
+fn a_transient_hold_during_a_stand_fallback_keeps_saying_why() {
+    let k = Knobs::default();
+    let mut sup = supervisor(true, Some(k.clone()));
+    sup.step(0, Some(&state(0)));
+    sup.handle(0, &req(RequestKind::Stand));
+    run(&mut sup, 0, 150 * MS);
+    assert_eq!(sup.active(), Active::Mpc);
+    k.cost_ns.set(3 * MS);
+    run(&mut sup, 150 * MS, 200 * MS);
+    assert_eq!(sup.failsafe(), Failsafe::StandFallback);
+    k.cost_ns.set(0);
+    // 5 ms without a fresh state: a hold, then fresh states again.
+    let stale = state(200 * MS);
+    for t in (200..215).map(|ms| ms * MS) {
+        sup.step(t, Some(&stale));
+    }
+    assert_eq!(sup.failsafe(), Failsafe::HoldingPolicy);
+    run(&mut sup, 215 * MS, 220 * MS);
+    assert_eq!(sup.failsafe(), Failsafe::StandFallback, "not 'recovered'");
+    assert_eq!(sup.message(), "deadline overruns");
+    let r = sup.handle(220 * MS, &ClientRequest::jump(0.6, 0.0, 0.0, 0.0, 1, true));
+    assert!(r.message().contains("after a failure"), "{}", r.message());
 }

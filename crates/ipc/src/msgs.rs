@@ -21,6 +21,8 @@ pub const NFEET: usize = 4;
 pub const MAX_SWITCHES: usize = 16;
 /// Capacity of the ASCII message of [`MpcStatus`] and [`ClientReply`].
 pub const MSG_LEN: usize = 96;
+/// Capacity of the stage-pool worker list of [`MpcStatus`] (pool threads minus the caller).
+pub const MAX_POOL_WORKERS: usize = 7;
 
 /// Header of every sample.
 #[repr(C)]
@@ -250,10 +252,138 @@ u8_enum! {
     }
 }
 
+u8_enum! {
+    /// Outcome of one real-time setup step: `kairos_rt::StepStatus` as u8, its errno apart.
+    pub enum RtStep { NotRequested = 0, Applied = 1, Degraded = 2, Refused = 3, Invalid = 4 }
+}
+
+fn step_to_wire(s: kairos_rt::StepStatus) -> (u8, i32) {
+    use kairos_rt::StepStatus as S;
+    match s {
+        S::NotRequested => (RtStep::NotRequested as u8, 0),
+        S::Applied => (RtStep::Applied as u8, 0),
+        S::Degraded => (RtStep::Degraded as u8, 0),
+        S::Refused { errno } => (RtStep::Refused as u8, errno),
+        S::Invalid => (RtStep::Invalid as u8, 0),
+    }
+}
+
+/// Inverse of `step_to_wire`; `None` for an unknown code.
+pub fn step_from_wire(code: u8, errno: i32) -> Option<kairos_rt::StepStatus> {
+    use kairos_rt::StepStatus as S;
+    Some(match RtStep::from_u8(code)? {
+        RtStep::NotRequested => S::NotRequested,
+        RtStep::Applied => S::Applied,
+        RtStep::Degraded => S::Degraded,
+        RtStep::Refused => S::Refused { errno },
+        RtStep::Invalid => S::Invalid,
+    })
+}
+
+/// What one thread got of its real-time request (`kairos_rt::ThreadRtReport`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("kairos.ThreadRt.v1")]
+pub struct ThreadRt {
+    /// Requested core, −1 = affinity left alone.
+    pub core: i32,
+    /// Requested SCHED_FIFO priority, 0 = SCHED_OTHER.
+    pub fifo_priority: i32,
+    /// errno of a refused pin / FIFO step, else 0.
+    pub pin_errno: i32,
+    pub fifo_errno: i32,
+    /// [`RtStep`] as u8.
+    pub pin: u8,
+    /// [`RtStep`] as u8.
+    pub fifo: u8,
+    pub _pad: [u8; 6],
+}
+
+impl From<&kairos_rt::ThreadRtReport> for ThreadRt {
+    fn from(r: &kairos_rt::ThreadRtReport) -> Self {
+        let (pin, pin_errno) = step_to_wire(r.pin);
+        let (fifo, fifo_errno) = step_to_wire(r.fifo);
+        Self {
+            core: r.core.map_or(-1, |c| c as i32),
+            fifo_priority: r.fifo_priority.unwrap_or(0),
+            pin_errno,
+            fifo_errno,
+            pin,
+            fifo,
+            _pad: [0; 6],
+        }
+    }
+}
+
+impl ThreadRt {
+    pub fn pin(&self) -> Option<kairos_rt::StepStatus> {
+        step_from_wire(self.pin, self.pin_errno)
+    }
+
+    pub fn fifo(&self) -> Option<kairos_rt::StepStatus> {
+        step_from_wire(self.fifo, self.fifo_errno)
+    }
+}
+
+/// The daemon's real-time outcome: its control thread, memory locking, and the workers of the
+/// MPC's stage pool (the control thread is the pool's calling thread).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[type_name("kairos.DaemonRt.v1")]
+pub struct DaemonRt {
+    pub control: ThreadRt,
+    /// The first `pool_threads − 1` entries are valid.
+    pub workers: [ThreadRt; MAX_POOL_WORKERS],
+    /// Stage-pool threads including the control thread; 0 = no MPC (stand controller only).
+    pub pool_threads: u32,
+    pub mlock_errno: i32,
+    /// [`RtStep`] of `mlockall`.
+    pub mlock: u8,
+    /// 1 = PREEMPT_RT kernel.
+    pub preempt_rt: u8,
+    /// 1 = the daemon reported its real-time outcome (0 in a zeroed sample).
+    pub reported: u8,
+    pub _pad: [u8; 5],
+}
+
+impl DaemonRt {
+    /// From the control thread's report and the MPC pool's worker reports (`None`: no MPC).
+    /// Keeps the first `MAX_POOL_WORKERS` workers.
+    pub fn new(
+        control: &kairos_rt::RtReport,
+        workers: Option<&[kairos_rt::ThreadRtReport]>,
+    ) -> Self {
+        let (mlock, mlock_errno) = step_to_wire(control.mlock);
+        let mut rt = Self {
+            control: ThreadRt::from(&control.thread),
+            pool_threads: workers.map_or(0, |w| w.len() as u32 + 1),
+            mlock_errno,
+            mlock,
+            preempt_rt: control.preempt_rt as u8,
+            reported: 1,
+            ..Default::default()
+        };
+        for (d, w) in rt.workers.iter_mut().zip(workers.unwrap_or_default()) {
+            *d = ThreadRt::from(w);
+        }
+        rt
+    }
+
+    /// The valid worker entries.
+    pub fn workers(&self) -> &[ThreadRt] {
+        let n = (self.pool_threads as usize).saturating_sub(1);
+        &self.workers[..n.min(MAX_POOL_WORKERS)]
+    }
+
+    pub fn mlock(&self) -> Option<kairos_rt::StepStatus> {
+        step_from_wire(self.mlock, self.mlock_errno)
+    }
+}
+
 /// MPC status, published by the daemon every cycle (or at a lower rate).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("kairos.MpcStatus.v1")]
+#[type_name("kairos.MpcStatus.v2")]
 pub struct MpcStatus {
     pub header: Header,
     pub solve_time_ns: u64,
@@ -278,6 +408,8 @@ pub struct MpcStatus {
     pub _pad: [u8; 5],
     /// NUL-padded ASCII.
     pub message: [u8; MSG_LEN],
+    /// Real time achieved (set once at start-up, repeated in every sample).
+    pub rt: DaemonRt,
 }
 
 impl MpcStatus {
@@ -366,7 +498,7 @@ u8_enum! {
 /// The daemon's reply to a [`ClientRequest`], with a status snapshot.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("kairos.ClientReply.v1")]
+#[type_name("kairos.ClientReply.v2")]
 pub struct ClientReply {
     pub header: Header,
     pub status: MpcStatus,
@@ -408,9 +540,9 @@ zeroed_default!(
 message!(LowState, crate::services::LOW_STATE, 1, 8);
 message!(JointCommand, crate::services::JOINT_COMMAND, 1, 2);
 message!(RobotState, crate::services::ROBOT_STATE, 1, 4);
-message!(MpcStatus, crate::services::MPC_STATUS, 1, 4);
+message!(MpcStatus, crate::services::MPC_STATUS, 2, 4);
 message!(ClientRequest, crate::services::CLIENT, 1, 2);
-message!(ClientReply, crate::services::CLIENT, 1, 2);
+message!(ClientReply, crate::services::CLIENT, 2, 2);
 
 /// Writes `s` as NUL-padded ASCII, truncated; non-ASCII bytes become `?`.
 pub fn write_ascii(dst: &mut [u8], s: &str) {
@@ -495,6 +627,46 @@ mod tests {
         assert_eq!(s.switching_times(), &ts[..MAX_SWITCHES]);
         s.set_switching_times(&ts[..2]);
         assert_eq!(s.switching_times(), &ts[..2]);
+    }
+
+    #[test]
+    fn daemon_rt_carries_every_step_and_errno() {
+        use kairos_rt::{RtReport, StepStatus, ThreadRtReport};
+        let control = RtReport {
+            preempt_rt: false,
+            mlock: StepStatus::Degraded,
+            timer_slack: StepStatus::NotRequested,
+            thread: ThreadRtReport {
+                core: Some(1),
+                pin: StepStatus::Applied,
+                fifo_priority: Some(80),
+                fifo: StepStatus::Refused { errno: 1 },
+            },
+        };
+        let worker = ThreadRtReport {
+            core: None,
+            pin: StepStatus::NotRequested,
+            fifo_priority: Some(79),
+            fifo: StepStatus::Invalid,
+        };
+        let rt = DaemonRt::new(&control, Some(&[worker; 9]));
+        assert_eq!(rt.reported, 1);
+        assert_eq!(rt.mlock(), Some(StepStatus::Degraded));
+        assert_eq!((rt.control.core, rt.control.fifo_priority), (1, 80));
+        assert_eq!(rt.control.pin(), Some(StepStatus::Applied));
+        assert_eq!(rt.control.fifo(), Some(StepStatus::Refused { errno: 1 }));
+        assert_eq!(rt.pool_threads, 10, "the true pool size, not the capacity");
+        assert_eq!(rt.workers().len(), MAX_POOL_WORKERS);
+        assert_eq!(
+            (rt.workers()[6].core, rt.workers()[6].fifo()),
+            (-1, Some(StepStatus::Invalid))
+        );
+        let no_mpc = DaemonRt::new(&control, None);
+        assert_eq!((no_mpc.pool_threads, no_mpc.workers().len()), (0, 0));
+        let one = DaemonRt::new(&control, Some(&[]));
+        assert_eq!((one.pool_threads, one.workers().len()), (1, 0));
+        assert_eq!(DaemonRt::default().reported, 0);
+        assert_eq!(step_from_wire(9, 0), None);
     }
 
     #[test]

@@ -191,6 +191,37 @@ pub fn set_current_thread_fifo(priority: i32) -> StepStatus {
     }
 }
 
+/// Makes the calling thread an ordinary one: SCHED_OTHER, allowed on `cores` (e.g. the
+/// process's mask taken before the control thread pinned itself). A helper spawned by a pinned
+/// SCHED_FIFO thread inherits both, and on a busy control core it would starve.
+pub fn demote_current_thread(cores: &[usize]) -> StepStatus {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: plain syscall wrapper on the calling thread with a valid param struct.
+    let rc =
+        unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
+    if rc != 0 {
+        return StepStatus::Refused { errno: rc };
+    }
+    if cores.iter().any(|&c| validate_core(c).is_err()) || cores.is_empty() {
+        return StepStatus::Invalid;
+    }
+    // SAFETY: cpu_set_t is plain data; every index checked above; syscall on this thread.
+    let rc = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &c in cores {
+            libc::CPU_SET(c, &mut set);
+        }
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+    };
+    if rc == 0 {
+        StepStatus::Applied
+    } else {
+        StepStatus::Refused {
+            errno: last_errno(),
+        }
+    }
+}
+
 /// Scheduling policy of the calling thread (`libc::SCHED_*`).
 pub fn current_thread_policy() -> i32 {
     let mut policy = 0;
@@ -370,6 +401,27 @@ mod tests {
             s.validate(),
             Err(RtError::BadCore { core: 100_000, .. })
         ));
+    }
+
+    #[test]
+    fn a_demoted_thread_leaves_its_pin_and_fifo() {
+        let cores = allowed_cores();
+        let c = *cores.last().unwrap();
+        std::thread::spawn(move || {
+            assert_eq!(pin_current_thread(c), StepStatus::Applied);
+            // FIFO only where permitted (root here); the demotion must undo it either way.
+            let fifo = set_current_thread_fifo(10);
+            assert_eq!(
+                current_thread_policy() == libc::SCHED_FIFO,
+                fifo == StepStatus::Applied
+            );
+            assert_eq!(demote_current_thread(&cores), StepStatus::Applied);
+            assert_eq!(allowed_cores(), cores);
+            assert_eq!(current_thread_policy(), libc::SCHED_OTHER);
+            assert_eq!(demote_current_thread(&[]), StepStatus::Invalid);
+        })
+        .join()
+        .unwrap();
     }
 
     #[test]
