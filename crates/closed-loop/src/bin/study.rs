@@ -54,6 +54,11 @@ fn lin(v: &[f64]) -> Vec<f64> {
         .collect()
 }
 
+/// A `--lift` / `--touchdown` value as typed: first last count.
+fn grid_arg(v: &[f64]) -> String {
+    format!("{} {} {}", v[0], v[1], v[2])
+}
+
 fn pattern(kind: &str) -> JumpPattern {
     match kind {
         "forward" => JumpPattern::forward(0.6),
@@ -85,8 +90,10 @@ fn main() {
     .unwrap();
     writeln!(
         md,
-        "Regenerate: `cargo run --release -p kairos-closed-loop --bin kairos-sto-study -- --jumps {} --controllers {}{} --out {}`\n",
+        "Regenerate: `cargo run --release -p kairos-closed-loop --bin kairos-sto-study -- --jumps {} --lift {} --touchdown {} --controllers {}{} --out {}`\n",
         a.jumps.join(","),
+        grid_arg(&a.lift),
+        grid_arg(&a.touchdown),
         a.controllers.join(","),
         a.mpc_json
             .as_ref()
