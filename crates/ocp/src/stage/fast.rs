@@ -8,7 +8,9 @@
 
 #![allow(clippy::needless_range_loop)] // index arithmetic over blocks reads clearer
 
-use super::{StageData, StageEval, StageFailure, StageLayout, StageModel, StageSolution, axpy};
+use super::{
+    StageData, StageEval, StageFailure, StageLayout, StageModel, StageSolution, axpy, dot,
+};
 use crate::contact::{ContactSequence, MAX_CONTACTS};
 use crate::dense::{Block, DMat, Singular, invert, mirror_lower, mul_rows, store_col_major};
 use crate::grid::{GridInfo, StageKind};
@@ -136,24 +138,6 @@ fn col_major(c: &mut faer::Col<f64>) -> &mut [f64] {
         .try_as_col_major_mut()
         .expect("contiguous column")
         .as_slice_mut()
-}
-
-/// `aᵀb` with four partial sums (they vectorize; one sum is a chain of dependent adds).
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len().min(b.len());
-    let (a4, b4) = (a[..n].chunks_exact(4), b[..n].chunks_exact(4));
-    let (ra, rb) = (a4.remainder(), b4.remainder());
-    let mut acc = [0.0; 4];
-    for (x, y) in a4.zip(b4) {
-        for l in 0..4 {
-            acc[l] += x[l] * y[l];
-        }
-    }
-    let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
-    for (x, y) in ra.iter().zip(rb) {
-        s += x * y;
-    }
-    s
 }
 
 /// Column `j` of a faer matrix as a slice.

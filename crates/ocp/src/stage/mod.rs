@@ -1327,24 +1327,19 @@ impl<R: RobotModel> StageModel<R> {
         // Untransformed multiplier step: μ = Tᵀλ̃ with T = diag(−Fn⁻¹, I) of the previous grid.
         let nv = self.nv;
         if has_prev {
-            for j in 0..nv {
-                let mut a = 0.0;
-                for k in 0..nv {
-                    a += dd.fn_prev_inv.at(k, j) * dir.dlam[k];
-                }
-                dir.dlam_true[j] = -a;
-                dir.dlam_true[nv + j] = dir.dlam[nv + j];
+            // −Fn⁻ᵀλ̃_q by rows of Fn⁻¹ (contiguous).
+            let dq = &mut dir.dlam_true[..nv];
+            dq.fill(0.0);
+            for k in 0..nv {
+                axpy(dq, -dir.dlam[k], dd.fn_prev_inv.row(k));
             }
+            dir.dlam_true[nv..2 * nv].copy_from_slice(&dir.dlam[nv..2 * nv]);
         } else {
             dir.dlam_true[..2 * nv].copy_from_slice(&dir.dlam[..2 * nv]);
         }
         // dw = wy·dy + w0
         for k in 0..nw {
-            let mut a = dd.w0[k];
-            for (w, d) in dd.wy.row(k)[..ny].iter().zip(&dir.dz[..ny]) {
-                a += w * d;
-            }
-            dir.dz[ny + k] = a;
+            dir.dz[ny + k] = dd.w0[k] + dot(&dd.wy.row(k)[..ny], &dir.dz[..ny]);
         }
         // dν = −E_w⁻ᵀ (H_w·dz + g_w + A_wᵀ dλ' + P_wᵀ dξ)
         if nw > 0 {
@@ -1486,6 +1481,24 @@ fn add_outer(h: &mut DMat, row: &[f64], w: f64) {
             }
         }
     }
+}
+
+/// `aᵀb` with four partial sums (they vectorize; one sum is a chain of dependent adds).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a4, b4) = (a[..n].chunks_exact(4), b[..n].chunks_exact(4));
+    let (ra, rb) = (a4.remainder(), b4.remainder());
+    let mut acc = [0.0; 4];
+    for (x, y) in a4.zip(b4) {
+        for l in 0..4 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
 }
 
 fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
