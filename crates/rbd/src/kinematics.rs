@@ -3,7 +3,7 @@
 use crate::check_sizes;
 use crate::data::Data;
 use crate::model::{JointKind, JointModel, Model};
-use crate::spatial::{Motion, Vec3};
+use crate::spatial::{Motion, SE3, Vec3};
 
 /// `S · x` for the joint's slice of a tangent vector `x` (joint velocity or acceleration).
 #[inline(always)]
@@ -27,14 +27,7 @@ pub(crate) fn joint_motion(jm: &JointModel, x: &[f64]) -> Motion {
 pub fn forward_kinematics(model: &Model, data: &mut Data, q: &[f64]) {
     check_sizes!(model, data, q => model.nq);
     for i in 1..model.njoints {
-        let limi = model.joints[i].placed_transform(&model.joint_placements[i], q);
-        let p = model.parents[i];
-        data.omi[i] = if p == 0 {
-            limi
-        } else {
-            data.omi[p].compose(&limi)
-        };
-        data.limi[i] = limi;
+        joint_placements(model, data, q, i, Placements::Compute);
     }
 }
 
@@ -46,20 +39,14 @@ pub fn forward_kinematics_vel(model: &Model, data: &mut Data, q: &[f64], v: &[f6
     data.v[0] = Motion::ZERO;
     for i in 1..model.njoints {
         let jm = &model.joints[i];
-        let limi = jm.placed_transform(&model.joint_placements[i], q);
+        let (limi, _) = joint_placements(model, data, q, i, Placements::Compute);
         let p = model.parents[i];
-        data.omi[i] = if p == 0 {
-            limi
-        } else {
-            data.omi[p].compose(&limi)
-        };
         let vj = joint_motion(jm, v);
         data.v[i] = if p == 0 {
             vj
         } else {
             limi.act_inv_motion(&data.v[p]) + vj
         };
-        data.limi[i] = limi;
     }
 }
 
@@ -70,6 +57,31 @@ pub fn forward_kinematics_vel(model: &Model, data: &mut Data, q: &[f64], v: &[f6
 pub enum Placements {
     Compute,
     InData,
+}
+
+/// Joint i's placements `(liMi, oMi)`: computed from q into `data` (the parent's `oMi` must be
+/// there already), or read from `data`.
+#[inline(always)]
+pub(crate) fn joint_placements(
+    model: &Model,
+    data: &mut Data,
+    q: &[f64],
+    i: usize,
+    placements: Placements,
+) -> (SE3, SE3) {
+    if placements == Placements::InData {
+        return (data.limi[i], data.omi[i]);
+    }
+    let limi = model.joints[i].placed_transform(&model.joint_placements[i], q);
+    let p = model.parents[i];
+    let omi = if p == 0 {
+        limi
+    } else {
+        data.omi[p].compose(&limi)
+    };
+    data.limi[i] = limi;
+    data.omi[i] = omi;
+    (limi, omi)
 }
 
 /// Placements, local spatial velocities `v[i]` and accelerations `a[i]` (without gravity).
@@ -107,19 +119,7 @@ fn velocities_accelerations(
     for i in 1..model.njoints {
         let jm = &model.joints[i];
         let p = model.parents[i];
-        let limi = match placements {
-            Placements::Compute => {
-                let limi = jm.placed_transform(&model.joint_placements[i], q);
-                data.omi[i] = if p == 0 {
-                    limi
-                } else {
-                    data.omi[p].compose(&limi)
-                };
-                data.limi[i] = limi;
-                limi
-            }
-            Placements::InData => data.limi[i],
-        };
+        let (limi, _) = joint_placements(model, data, q, i, placements);
         let vj = joint_motion(jm, v);
         let aj = joint_motion(jm, a);
         if p == 0 {

@@ -14,7 +14,7 @@
 
 use crate::check_sizes;
 use crate::data::Data;
-use crate::kinematics::Placements;
+use crate::kinematics::{Placements, joint_placements};
 use crate::model::{JointKind, JointModel, Model};
 use crate::spatial::{Force, Inertia, Mat3, Motion, SE3, Vec3};
 
@@ -192,20 +192,7 @@ fn kinematics_derivatives_pass(
     for i in 1..model.njoints {
         let jm = &model.joints[i];
         let p = model.parents[i];
-        let omi = match placements {
-            Placements::Compute => {
-                let limi = jm.placed_transform(&model.joint_placements[i], q);
-                let omi = if p == 0 {
-                    limi
-                } else {
-                    data.omi[p].compose(&limi)
-                };
-                data.omi[i] = omi;
-                data.limi[i] = limi;
-                omi
-            }
-            Placements::InData => data.omi[i],
-        };
+        let (_, omi) = joint_placements(model, data, q, i, placements);
         let (ovp, oap) = (kd.ov[p], kd.oa[p]);
         let mut ov = ovp;
         let mut oa = oap;

@@ -25,7 +25,7 @@ use faer::MatRef;
 use crate::check_sizes;
 use crate::data::Data;
 use crate::frames::ReferenceFrame;
-use crate::kinematics::Placements;
+use crate::kinematics::{Placements, joint_placements};
 use crate::kinematics_derivatives::{KinematicsDerivatives, WorldInertia, dot, world_column};
 use crate::model::{FrameIndex, Model};
 use crate::spatial::{Force, Mat3, Motion, Vec3};
@@ -312,20 +312,7 @@ impl RneaDerivatives {
         for i in 1..model.njoints {
             let jm = &model.joints[i];
             let p = model.parents[i];
-            let omi = match placements {
-                Placements::Compute => {
-                    let limi = jm.placed_transform(&model.joint_placements[i], q);
-                    let omi = if p == 0 {
-                        limi
-                    } else {
-                        data.omi[p].compose(&limi)
-                    };
-                    data.omi[i] = omi;
-                    data.limi[i] = limi;
-                    omi
-                }
-                Placements::InData => data.omi[i],
-            };
+            let (_, omi) = joint_placements(model, data, q, i, placements);
             let (ovp, oap) = (self.ov[p], self.oa[p]);
             let iv = jm.idx_v;
             let mut ov = ovp;
