@@ -22,6 +22,8 @@ pub struct ProcessConfig {
     pub wait_ms: u64,
     pub estimator: EstimatorSettings,
     pub ipc: IpcSettings,
+    /// The loop thread: pin, SCHED_FIFO, mlockall (default: none; degrades with a warning).
+    pub rt: kairos_rt::RtSettings,
 }
 
 impl Default for ProcessConfig {
@@ -31,6 +33,7 @@ impl Default for ProcessConfig {
             wait_ms: 10,
             estimator: EstimatorSettings::default(),
             ipc: IpcSettings::default(),
+            rt: kairos_rt::RtSettings::default(),
         }
     }
 }
@@ -53,6 +56,8 @@ pub enum ProcessError {
     Legs(#[from] RbdLegsError),
     #[error(transparent)]
     Ipc(#[from] IpcError),
+    #[error(transparent)]
+    Rt(#[from] kairos_rt::RtError),
 }
 
 impl ProcessConfig {
@@ -164,6 +169,16 @@ pub fn run_with(
 ) -> Result<RunStats, ProcessError> {
     let legs = RbdLegs::from_urdf_file(&cfg.urdf)?;
     let mut est = Estimator::new(cfg.estimator.clone(), legs)?;
+    // The calling thread is the loop thread.
+    let rt = kairos_rt::sched::apply(&cfg.rt)?;
+    if cfg.rt != kairos_rt::RtSettings::default() {
+        tracing::info!(
+            fifo = ?rt.thread.fifo,
+            pin = ?rt.thread.pin,
+            mlock = ?rt.mlock,
+            "estimator real time"
+        );
+    }
     let bus = Bus::new("estimator", &cfg.ipc)?;
     let mut sub = bus.subscriber::<LowState>()?;
     let mut publ = bus.publisher::<RobotState>()?;

@@ -124,6 +124,9 @@ pub struct StackOptions {
     pub realtime: bool,
     /// kairosd configuration text instead of configs/daemon.toml.
     pub daemon_config: Option<String>,
+    /// Real time: the bridge's and the estimator's loop threads SCHED_FIFO (85, 84) on the
+    /// last core where permitted, as deployed; otherwise SCHED_OTHER like a1-sim.
+    pub chain_fifo: bool,
     /// Lockstep: control rate of a1-sim and kairosd (Hz). The jump runs at the MPC's 400 Hz
     /// (a1-sim alternates 3 and 2 physics steps, as the in-process closed loop).
     pub lockstep_rate_hz: f64,
@@ -137,6 +140,7 @@ impl Default for StackOptions {
             command_wait_ms: 300.0,
             realtime: false,
             daemon_config: None,
+            chain_fifo: false,
             lockstep_rate_hz: 500.0,
         }
     }
@@ -195,11 +199,21 @@ impl Stack {
         );
 
         let bridge_cfg = dir.join("bridge.toml");
+        let chain_rt = |priority: i32| {
+            if opt.chain_fifo {
+                format!("[rt]\ncore = {}\nfifo_priority = {priority}\n", last_core())
+            } else {
+                String::new()
+            }
+        };
+        // The jump's push-off and landing exceed the SDK's default power budget (500 W);
+        // 1000 W is the SDK's largest (factor 10).
         let bridge_text = if opt.realtime {
-            "mode = \"realtime\"\nrate_hz = 500.0\n".to_string()
+            format!(
+                "mode = \"realtime\"\nrate_hz = 500.0\n[safety]\npower_limit_w = 1000.0\n{}",
+                chain_rt(85)
+            )
         } else {
-            // The jump's push-off and landing exceed the SDK's default power budget (500 W);
-            // 1000 W is the SDK's largest (factor 10).
             format!(
                 "mode = \"lockstep\"\n[lockstep]\ncommand_wait_ms = {}\nmax_command_age_ms = 0.0\n\
                  [safety]\npower_limit_w = 1000.0\n",
@@ -227,13 +241,18 @@ impl Stack {
             // velocities and every accelerometer reading (the A1's: 50 Hz dq low-pass, 16 g).
             format!(
                 "urdf = \"{}\"\n[ipc]\niox_prefix = \"{}\"\n[estimator]\ndt = {}\ndq_lpf_hz = 0.0\n\
-                 [estimator.saturation]\naccel_range = 0.0\n",
+                 [estimator.saturation]\naccel_range = 0.0\n{}",
                 root.join("configs/a1/a1.urdf").display(),
                 ipc.iox_prefix,
                 1.0 / if opt.realtime {
                     500.0
                 } else {
                     opt.lockstep_rate_hz
+                },
+                if opt.realtime {
+                    chain_rt(84)
+                } else {
+                    String::new()
                 }
             ),
         )
@@ -405,6 +424,13 @@ impl Drop for Stack {
         self.daemon.take();
         self.truth_stop.store(true, Ordering::Relaxed);
     }
+}
+
+/// The highest online core (the real-time studies keep core 0 for kairosd).
+pub fn last_core() -> usize {
+    // SAFETY: sysconf query.
+    let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) };
+    (n.max(1) - 1) as usize
 }
 
 /// Height statistics of truth samples: (min, max, mean).

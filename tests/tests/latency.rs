@@ -17,6 +17,26 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
 
 #[test]
 fn lowstate_to_lowcmd_latency_through_estimator_and_daemon() {
+    latency_run(Controller::Stand);
+}
+
+/// The same with the standing MPC answering (its update time is part of the latency; release
+/// binaries for a meaningful figure):
+/// `cargo test --release -p kairos-loopback --test latency -- --ignored --nocapture`
+#[test]
+#[ignore = "MPC update time dominates; ~10 s in release"]
+fn lowstate_to_lowcmd_latency_with_the_standing_mpc() {
+    latency_run(Controller::Mpc);
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Controller {
+    Stand,
+    Mpc,
+}
+
+/// Idle (damping answers), then `kairos stand` and 2000 answered states under `controller`.
+fn latency_run(controller: Controller) {
     let robot = UdpSocket::bind("127.0.0.1:0").unwrap();
     robot
         .set_read_timeout(Some(Duration::from_secs(5)))
@@ -76,6 +96,11 @@ fn lowstate_to_lowcmd_latency_through_estimator_and_daemon() {
                 "500",
                 "--iox-prefix",
                 &prefix,
+                "--controller",
+                match controller {
+                    Controller::Stand => "stand",
+                    Controller::Mpc => "mpc",
+                },
             ],
         ),
     ];
@@ -151,13 +176,38 @@ fn lowstate_to_lowcmd_latency_through_estimator_and_daemon() {
     );
     let o = client(&["stand"]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let (_, standing) = run(&mut exchange, "stand controller", 2000, &mut st);
-    assert!(
-        standing.motors[..12]
-            .iter()
-            .all(|m| (m.kp - 60.0).abs() < 0.1),
-        "answers carry the stand controller's gains"
-    );
+    match controller {
+        Controller::Stand => {
+            let (_, standing) = run(&mut exchange, "stand controller", 2000, &mut st);
+            assert!(
+                standing.motors[..12]
+                    .iter()
+                    .all(|m| (m.kp - 60.0).abs() < 0.1),
+                "answers carry the stand controller's gains"
+            );
+        }
+        Controller::Mpc => {
+            // The stand ramp (1 s of robot time), then the hand-over to the MPC.
+            let t0 = Instant::now();
+            while !String::from_utf8_lossy(&client(&["status"]).stdout).contains("standing MPC") {
+                exchange(&mut st);
+                assert!(t0.elapsed() < Duration::from_secs(120), "no standing MPC");
+            }
+            let (_, standing) = run(&mut exchange, "standing MPC", 2000, &mut st);
+            let status = String::from_utf8_lossy(&client(&["status"]).stdout).into_owned();
+            assert!(
+                status.contains("mode Standing") && status.contains("failsafe None"),
+                "the MPC answered throughout: {status}"
+            );
+            // mpc_gains = "none": pure feed-forward torque, no position gains.
+            assert!(
+                standing.motors[..12].iter().all(|m| m.kp == 0.0)
+                    && standing.motors[..12].iter().any(|m| m.tau != 0.0),
+                "answers carry the MPC's feed-forward torques"
+            );
+            eprintln!("{status}");
+        }
+    }
     for p in procs.iter_mut().rev() {
         // SAFETY: kill(2) on our own child.
         unsafe { libc::kill(p.id() as i32, libc::SIGTERM) };

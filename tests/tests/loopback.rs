@@ -60,6 +60,12 @@ fn stand_holds_the_base_height() {
     assert!(status.contains("mode Standing"), "{status}");
     assert!(status.contains("failsafe None"), "{status}");
     assert!(status.contains("deadline misses 0"), "{status}");
+    // configs/daemon.toml asks for mlockall only; the stand controller has no stage pool.
+    assert!(
+        status.contains("real time: control thread unpinned, SCHED_OTHER; mlockall ")
+            && status.contains("stage pool: none"),
+        "{status}"
+    );
     let bridge = stack.stop();
     assert!(bridge.contains("crc 0"), "bridge counters: {bridge}");
 }
@@ -255,6 +261,10 @@ fn jump_forward_0_6_m_lands_upright_within_0_1_m() {
     assert!(
         status.contains("mode Standing") && status.contains("failsafe None"),
         "{status}"
+    );
+    assert!(
+        status.contains("stage pool: 1 thread (the control thread, no workers)"),
+        "the MPC's pool ([pool] n_threads = 1): {status}"
     );
     eprintln!(
         "loopback jump: {dx:.3} m forward, {dy:.3} m left, landing error {err:.3} m; after \
