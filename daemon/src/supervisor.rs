@@ -269,6 +269,14 @@ impl Supervisor {
                         "standing"
                     };
                 }
+                // The message follows the MPC's phases ("jump requested" is not the state).
+                if self.active == Active::Mpc && info.mode != self.mode {
+                    self.message = match info.mode {
+                        MpcMode::Jumping => "jumping",
+                        MpcMode::Landing => "landing",
+                        _ => "standing MPC",
+                    };
+                }
                 self.info = info;
                 self.mode = info.mode;
                 self.last_valid = Some(self.policy);

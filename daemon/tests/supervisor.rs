@@ -65,6 +65,8 @@ struct Knobs {
     starts: Rc<Cell<u32>>,
     /// `start_nonblocking` answers "still preparing" this many more times.
     start_pending: Rc<Cell<u32>>,
+    /// The mode the fake reports (Standing unless set).
+    mode: Rc<Cell<Option<MpcMode>>>,
 }
 
 /// An "MPC" that holds the stand pose with a feed-forward marker, fails or takes time on demand.
@@ -102,7 +104,7 @@ impl Controller for FakeMpc {
         out.tau_ff = [MARK; 12];
         out.kp = [30.0; 12];
         Ok(ControlInfo {
-            mode: MpcMode::Standing,
+            mode: self.0.mode.get().unwrap_or(MpcMode::Standing),
             iterations: 2,
             kkt_error: 1e-4,
             ..Default::default()
@@ -509,4 +511,26 @@ fn a_transient_hold_during_a_stand_fallback_keeps_saying_why() {
     assert_eq!(sup.message(), "deadline overruns");
     let r = sup.handle(220 * MS, &ClientRequest::jump(0.6, 0.0, 0.0, 0.0, 1, true));
     assert!(r.message().contains("after a failure"), "{}", r.message());
+}
+
+#[test]
+fn the_status_message_follows_the_mpc_through_a_jump() {
+    let k = Knobs::default();
+    let mut sup = supervisor(true, Some(k.clone()));
+    sup.step(0, Some(&state(0)));
+    sup.handle(0, &req(RequestKind::Stand));
+    run(&mut sup, 0, 150 * MS);
+    sup.handle(150 * MS, &ClientRequest::jump(0.6, 0.0, 0.0, 0.0, 1, true));
+    assert_eq!(sup.message(), "jump requested");
+    let mut t = 150 * MS;
+    for (mode, message) in [
+        (MpcMode::Jumping, "jumping"),
+        (MpcMode::Landing, "landing"),
+        (MpcMode::Standing, "standing MPC"),
+    ] {
+        k.mode.set(Some(mode));
+        run(&mut sup, t, t + 2 * MS);
+        t += 2 * MS;
+        assert_eq!((sup.mode(), sup.message()), (mode, message));
+    }
 }
