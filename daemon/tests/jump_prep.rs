@@ -24,6 +24,17 @@ fn standing_state(cfg: &DaemonConfig, t: f64) -> StateView {
     }
 }
 
+/// One 0.6 m forward jump with STO.
+fn forward_jump() -> JumpRequest {
+    JumpRequest {
+        forward: 0.6,
+        lateral: 0.0,
+        yaw: 0.0,
+        count: 1,
+        sto: true,
+    }
+}
+
 #[test]
 fn standing_mpc_keeps_commanding_while_the_jump_is_prepared() {
     let cfg = DaemonConfig {
@@ -39,13 +50,7 @@ fn standing_mpc_keeps_commanding_while_the_jump_is_prepared() {
     c.start(&standing_state(&cfg, t)).unwrap();
     let mut out = Policy::default();
     c.update(&standing_state(&cfg, t), &mut out).unwrap();
-    let jump = JumpRequest {
-        forward: 0.6,
-        lateral: 0.0,
-        yaw: 0.0,
-        count: 1,
-        sto: true,
-    };
+    let jump = forward_jump();
     let t_req = Instant::now();
     c.request_jump(&standing_state(&cfg, t), &jump).unwrap();
     let returned = t_req.elapsed();
@@ -145,13 +150,7 @@ fn realtime_start_solves_on_the_helper_and_then_takes_over() {
     );
     assert!(polls > 0, "the initial solve takes more than one poll");
     // The prepared jump still works after the swap (the old MPC is the spare again).
-    let jump = JumpRequest {
-        forward: 0.6,
-        lateral: 0.0,
-        yaw: 0.0,
-        count: 1,
-        sto: true,
-    };
+    let jump = forward_jump();
     c.request_jump(&standing_state(&cfg, t), &jump).unwrap();
     assert!(c.preparing());
 }

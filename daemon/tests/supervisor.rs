@@ -136,6 +136,16 @@ fn supervisor(realtime: bool, mpc: Option<Knobs>) -> Supervisor {
     Supervisor::new(settings(realtime), stand, mpc).with_clock(fake_clock)
 }
 
+/// A supervisor standing under the fake MPC (stand ramp done, hand-over done) at 150 ms.
+fn standing_under_the_mpc(realtime: bool, k: &Knobs) -> Supervisor {
+    let mut sup = supervisor(realtime, Some(k.clone()));
+    sup.step(0, Some(&state(0)));
+    sup.handle(0, &req(RequestKind::Stand));
+    run(&mut sup, 0, 150 * MS);
+    assert_eq!(sup.active(), Active::Mpc);
+    sup
+}
+
 fn req(kind: RequestKind) -> ClientRequest {
     ClientRequest::new(kind)
 }
@@ -312,11 +322,7 @@ fn stand_hands_over_to_the_mpc_and_a_solver_failure_falls_back_to_stand() {
 #[test]
 fn lost_base_estimate_is_a_controller_fault_for_the_mpc() {
     let k = Knobs::default();
-    let mut sup = supervisor(false, Some(k));
-    sup.step(0, Some(&state(0)));
-    sup.handle(0, &req(RequestKind::Stand));
-    run(&mut sup, 0, 150 * MS);
-    assert_eq!(sup.active(), Active::Mpc);
+    let mut sup = standing_under_the_mpc(false, &k);
     let mut t = 150 * MS;
     for _ in 0..40 {
         let mut s = state(t);
@@ -332,11 +338,7 @@ fn lost_base_estimate_is_a_controller_fault_for_the_mpc() {
 fn overruns_fall_back_in_realtime_but_only_count_in_lockstep() {
     for realtime in [true, false] {
         let k = Knobs::default();
-        let mut sup = supervisor(realtime, Some(k.clone()));
-        sup.step(0, Some(&state(0)));
-        sup.handle(0, &req(RequestKind::Stand));
-        run(&mut sup, 0, 150 * MS);
-        assert_eq!(sup.active(), Active::Mpc);
+        let mut sup = standing_under_the_mpc(realtime, &k);
         k.cost_ns.set(3 * MS);
         run(&mut sup, 150 * MS, 200 * MS);
         let st = sup.status(200 * MS);
@@ -491,11 +493,7 @@ fn the_stand_controller_commands_while_the_mpc_prepares_its_start() {
 #[test]
 fn a_transient_hold_during_a_stand_fallback_keeps_saying_why() {
     let k = Knobs::default();
-    let mut sup = supervisor(true, Some(k.clone()));
-    sup.step(0, Some(&state(0)));
-    sup.handle(0, &req(RequestKind::Stand));
-    run(&mut sup, 0, 150 * MS);
-    assert_eq!(sup.active(), Active::Mpc);
+    let mut sup = standing_under_the_mpc(true, &k);
     k.cost_ns.set(3 * MS);
     run(&mut sup, 150 * MS, 200 * MS);
     assert_eq!(sup.failsafe(), Failsafe::StandFallback);
@@ -516,10 +514,7 @@ fn a_transient_hold_during_a_stand_fallback_keeps_saying_why() {
 #[test]
 fn the_status_message_follows_the_mpc_through_a_jump() {
     let k = Knobs::default();
-    let mut sup = supervisor(true, Some(k.clone()));
-    sup.step(0, Some(&state(0)));
-    sup.handle(0, &req(RequestKind::Stand));
-    run(&mut sup, 0, 150 * MS);
+    let mut sup = standing_under_the_mpc(true, &k);
     sup.handle(150 * MS, &ClientRequest::jump(0.6, 0.0, 0.0, 0.0, 1, true));
     assert_eq!(sup.message(), "jump requested");
     let mut t = 150 * MS;
