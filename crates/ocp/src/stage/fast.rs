@@ -1017,15 +1017,7 @@ impl<R: RobotModel> StageModel<R> {
         if dd.has_sto {
             // Time derivatives as in the generic path (they read tq, wy, w0, gdt).
             self.sto_terms_fast(dd, &l, g, cs, s, next.expect("successor"), ev.cost, lq);
-            if dd.has_cross {
-                for r in 0..nv {
-                    let mut a = 0.0;
-                    for k in 0..nv {
-                        a += dd.cross.at(r, k) * lq.sto.ft[k];
-                    }
-                    lq.sto.hx[r] += a;
-                }
-            }
+            self.add_cross_sto(dd, lq);
         }
         Ok(ev)
     }

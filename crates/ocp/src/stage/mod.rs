@@ -1162,17 +1162,21 @@ impl<R: RobotModel> StageModel<R> {
         cost: f64,
         lq: &mut LqGrid,
     ) {
-        let nv = self.nv;
         self.sto_terms(dd, l, g, cs, s, next, cost, lq);
-        if dd.has_cross {
-            // The cross term's δq' also moves with dD: δqᵀC·ft dD.
-            for r in 0..nv {
-                let mut a = 0.0;
-                for k in 0..nv {
-                    a += dd.cross.at(r, k) * lq.sto.ft[k];
-                }
-                lq.sto.hx[r] += a;
+        self.add_cross_sto(dd, lq);
+    }
+
+    /// Exact-Hessian cross term of the STO row: δq' also moves with dD, δqᵀC·ft dD.
+    pub(crate) fn add_cross_sto(&self, dd: &StageData<R::Data>, lq: &mut LqGrid) {
+        if !dd.has_cross {
+            return;
+        }
+        for r in 0..self.nv {
+            let mut a = 0.0;
+            for k in 0..self.nv {
+                a += dd.cross.at(r, k) * lq.sto.ft[k];
             }
+            lq.sto.hx[r] += a;
         }
     }
 
