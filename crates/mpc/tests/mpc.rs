@@ -29,6 +29,20 @@ fn stand_q(mpc: &JumpMpc) -> Vec<f64> {
     q
 }
 
+/// Standing at t = 0, a forward 0.6 m jump requested, three updates: returns the state and time.
+fn forward_jump_warmed_up(mpc: &mut JumpMpc) -> (Vec<f64>, Vec<f64>, f64) {
+    let q = stand_q(mpc);
+    let v = vec![0.0; 18];
+    mpc.init(0.0, &q, &v).unwrap();
+    mpc.request_jump(0.0, &JumpPattern::forward(0.6)).unwrap();
+    let mut t = 0.0;
+    for _ in 0..3 {
+        t += 0.0025;
+        mpc.update(t, &q, &v).unwrap();
+    }
+    (q, v, t)
+}
+
 #[test]
 fn standing_update_policy_and_gains() {
     let mut mpc = JumpMpc::new(model(), settings()).unwrap();
@@ -180,15 +194,7 @@ fn jump_request_plans_events_and_pops_them() {
 #[test]
 fn update_allocates_nothing_after_warm_up() {
     let mut mpc = JumpMpc::new(model(), settings()).unwrap();
-    let q = stand_q(&mpc);
-    let v = vec![0.0; 18];
-    mpc.init(0.0, &q, &v).unwrap();
-    mpc.request_jump(0.0, &JumpPattern::forward(0.6)).unwrap();
-    let mut t = 0.0;
-    for _ in 0..3 {
-        t += 0.0025;
-        mpc.update(t, &q, &v).unwrap();
-    }
+    let (q, v, mut t) = forward_jump_warmed_up(&mut mpc);
     let allocs = count_allocations(|| {
         for _ in 0..5 {
             t += 0.0025;
@@ -229,15 +235,7 @@ fn failing_warm_start_is_retried_from_a_cold_interior_point() {
             },
         )
         .unwrap();
-        let q = stand_q(&mpc);
-        let v = vec![0.0; 18];
-        mpc.init(0.0, &q, &v).unwrap();
-        mpc.request_jump(0.0, &JumpPattern::forward(0.6)).unwrap();
-        let mut t = 0.0;
-        for _ in 0..3 {
-            t += 0.0025;
-            mpc.update(t, &q, &v).unwrap();
-        }
+        let (q, v, mut t) = forward_jump_warmed_up(&mut mpc);
         assert_eq!(mpc.info().retry_cause, None);
         for i in 0..mpc.solver().n_grids() {
             mpc.solver_mut().solution_mut(i).dual.fill(1e300);
