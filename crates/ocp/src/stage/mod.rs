@@ -17,6 +17,7 @@
 //! Gauss–Newton unless `HessianMode::Exact` adds the multiplier curvature.
 
 pub mod fast;
+mod sto_fast;
 
 use crate::contact::{ContactMask, ContactSequence, MAX_CONTACTS};
 use crate::dense::{DMat, gemm, gemv, invert};
