@@ -17,6 +17,7 @@
 //! Gauss–Newton unless `HessianMode::Exact` adds the multiplier curvature.
 
 pub mod fast;
+mod jacobian;
 mod sto_fast;
 
 use crate::contact::{ContactMask, ContactSequence, MAX_CONTACTS};
