@@ -19,7 +19,7 @@ use crate::kinematics::Placements;
 use crate::kinematics_derivatives::KinematicsDerivatives;
 use crate::model::{FrameIndex, Model};
 use crate::rnea_derivatives::{ExternalForces, RneaDerivatives};
-use crate::spatial::{Mat3, SE3, Vec3};
+use crate::spatial::{Mat3, Motion, SE3, Vec3};
 
 /// Baumgarte gains of eq. (3): `K_v = 2α`, `K_p = β²`.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -223,27 +223,75 @@ impl ContactDynamicsDerivatives {
             self.c_dv[rows.clone()].fill(0.0);
             self.c_da[rows].fill(0.0);
             let (kd, c_dq, c_dv, c_da) = (&self.kd, &mut self.c_dq, &mut self.c_dv, &mut self.c_da);
-            for_each_column(model, data, kd, fid, rf, |d, vq, aq, j, av| {
-                // Classical acceleration a_lin + ω × v_lin.
-                let cq: Vec3 = aq.lin + vq.ang.cross(vel.lin) + vel.ang.cross(vq.lin);
-                let cv: Vec3 = av.lin + j.ang.cross(vel.lin) + vel.ang.cross(j.lin);
-                // Position error: LWA ∂e = Jp; Local ∂(Rᵀ e_w) = Rᵀ (Jp + e_w × ω_d), with Jp the
-                // world point Jacobian; ∂v_lin/∂q is vq.lin, ∂v_lin/∂v = J.
-                let jd = kd.j[d];
-                let de = match rf {
-                    ReferenceFrame::Local => {
-                        let jp = origin.act_inv_motion(&jd).lin;
-                        omf.rot.tr_mul_vec(jp + ew.cross(jd.ang))
-                    }
-                    _ => j.lin,
-                };
+            let mut put = |d: usize, dq: Vec3, dv: Vec3, da: Vec3| {
                 for r in 0..3 {
                     let at = (3 * k + r) * nv + d;
-                    c_dq[at] = cq.0[r] + gains.kv * vq.lin.0[r] + gains.kp * de.0[r];
-                    c_dv[at] = cv.0[r] + gains.kv * j.lin.0[r];
-                    c_da[at] = j.lin.0[r];
+                    c_dq[at] = dq.0[r];
+                    c_dv[at] = dv.0[r];
+                    c_da[at] = da.0[r];
                 }
+            };
+            if rf == ReferenceFrame::Local {
+                local_point_columns(model, kd, fr.parent_joint, &omf, ew, gains, put);
+                continue;
+            }
+            for_each_column(model, data, kd, fid, rf, |d, vq, aq, j, av| {
+                // Classical acceleration a_lin + ω × v_lin; LWA position error ∂e = Jp.
+                let cq: Vec3 = aq.lin + vq.ang.cross(vel.lin) + vel.ang.cross(vq.lin);
+                let cv: Vec3 = av.lin + j.ang.cross(vel.lin) + vel.ang.cross(j.lin);
+                put(
+                    d,
+                    cq + vq.lin * gains.kv + j.lin * gains.kp,
+                    cv + j.lin * gains.kv,
+                    j.lin,
+                );
             });
+        }
+    }
+}
+
+/// The `Local` contact-row columns `(∂r_C/∂q_d, ∂r_C/∂v_d, ∂r_C/∂a_d)` of the point at `omf`
+/// on `joint`, for every dof d supporting it. The `Local` rows are `Rᵀ` times the same
+/// expressions in world axes at the point (`R` commutes with cross products), and there only
+/// linear parts are needed. With `x̄ = x_lin − p × x_ang` (a motion's linear part at p) and
+/// `ω = ov_ang`, the `ψ × ov` and `ω × ∂v` terms of the classical acceleration cancel pairwise:
+/// `∂(a + ω × v)/∂q_d = φ̄_d + 2 ψ_ang × ōv` and `/∂v_d = J̄̇_d + ψ̄_d + 2 J_ang × ōv`;
+/// `∂v/∂q_d = ψ̄_d`, `∂v/∂v_d = J̄_d`; `∂(Rᵀ e)/∂q_d = Rᵀ (J̄_d + e × J_ang)` with `e` the
+/// world position error.
+#[inline(always)]
+fn local_point_columns(
+    model: &Model,
+    kd: &KinematicsDerivatives,
+    joint: usize,
+    omf: &SE3,
+    ew: Vec3,
+    gains: Baumgarte,
+    mut put: impl FnMut(usize, Vec3, Vec3, Vec3),
+) {
+    if joint == 0 {
+        return;
+    }
+    let p = omf.trans;
+    let at_point = |m: &Motion| m.lin - p.cross(m.ang);
+    let ov_lin2 = at_point(&kd.ov[joint]) * 2.0;
+    let rt = |x: Vec3| omf.rot.tr_mul_vec(x);
+    let jm = &model.joints[joint];
+    let mut d = jm.idx_v + jm.nv() - 1;
+    loop {
+        let (jd, psi) = (kd.j[d], kd.dvdq[d]);
+        let (jl, pl) = (at_point(&jd), at_point(&psi));
+        let cq = at_point(&kd.dadq[d]) + psi.ang.cross(ov_lin2);
+        let cv = at_point(&kd.dj[d]) + pl + jd.ang.cross(ov_lin2);
+        let de = jl + ew.cross(jd.ang);
+        put(
+            d,
+            rt(cq + pl * gains.kv + de * gains.kp),
+            rt(cv + jl * gains.kv),
+            rt(jl),
+        );
+        d = model.parent_dof[d];
+        if d == usize::MAX {
+            break;
         }
     }
 }
