@@ -327,7 +327,7 @@ pub fn format_status(s: &MpcStatus) -> String {
     format!(
         "mode {mode}  failsafe {fs}  \"{}\"\n\
          update last {:.1} us  p50 {:.1} us  p99 {:.1} us  iterations {}  KKT {:.2e}\n\
-         cycles {}  deadline misses {}  jumps done {}  STO {}\n\
+         cycles {}  deadline misses {}  jumps done {}  STO {}  retried updates {}{}\n\
          switching times [s]: {}\n{}",
         s.message(),
         s.solve_time_ns as f64 * 1e-3,
@@ -339,6 +339,12 @@ pub fn format_status(s: &MpcStatus) -> String {
         s.deadline_misses,
         s.jumps_done,
         if s.sto_enabled != 0 { "on" } else { "off" },
+        s.retried_updates,
+        match kairos_ipc::RetryCause::from_u8(s.last_retry_cause) {
+            Some(kairos_ipc::RetryCause::None) => String::new(),
+            Some(c) => format!(" (last: {c:?})"),
+            None => " (last: unknown)".into(),
+        },
         if ts.is_empty() {
             "-".into()
         } else {

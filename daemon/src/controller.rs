@@ -2,7 +2,7 @@
 //! MPC (`mpc.rs`, behind the same trait) are interchangeable, so every failsafe works with the
 //! plain stand controller alone.
 
-use kairos_ipc::{EstimatorStatus, MpcMode, NJ, NQ, NV, RobotState};
+use kairos_ipc::{EstimatorStatus, MpcMode, NJ, NQ, NV, RetryCause, RobotState};
 
 /// Joint-level control policy: the motor law is τ = τ_ff + Kp (q_des − q) + Kd (dq_des − dq).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -39,6 +39,8 @@ pub struct ControlInfo {
     pub n_switching_times: usize,
     pub jumps_done: u32,
     pub sto: bool,
+    /// Why this update was retried from a cold interior point (`None`: it was not).
+    pub retry_cause: RetryCause,
 }
 
 impl Default for ControlInfo {
@@ -52,6 +54,7 @@ impl Default for ControlInfo {
             n_switching_times: 0,
             jumps_done: 0,
             sto: false,
+            retry_cause: RetryCause::None,
         }
     }
 }

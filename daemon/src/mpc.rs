@@ -2,8 +2,9 @@
 
 use std::sync::mpsc;
 
-use kairos_ipc::MpcMode;
+use kairos_ipc::{MpcMode, RetryCause};
 use kairos_mpc::{JumpMpc, JumpPattern, MpcError, MpcPhase, MpcSettings};
+use kairos_ocp::status::SolveStatus;
 
 use crate::config::{DaemonConfig, LoopMode, resolve};
 use crate::controller::{
@@ -284,6 +285,7 @@ impl Controller for MpcController {
             n_switching_times: n,
             jumps_done,
             sto: self.sto,
+            retry_cause: retry_cause(info.retry_cause),
         })
     }
 
@@ -441,5 +443,16 @@ impl MpcController {
 
     pub fn phase(&self) -> MpcPhase {
         self.mpc.info().phase
+    }
+}
+
+/// The status code of why an update was retried.
+fn retry_cause(status: Option<SolveStatus>) -> RetryCause {
+    match status {
+        None => RetryCause::None,
+        Some(SolveStatus::MaxIterations) => RetryCause::MaxIterations,
+        Some(SolveStatus::NumericalError) => RetryCause::NumericalError,
+        Some(SolveStatus::LineSearchFailed) => RetryCause::LineSearchFailed,
+        Some(SolveStatus::Unsolved | SolveStatus::Solved) => RetryCause::Other,
     }
 }

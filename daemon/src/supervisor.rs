@@ -11,7 +11,7 @@
 
 use kairos_ipc::{
     ClientReply, ClientRequest, CommandMode, DaemonRt, Failsafe, MpcMode, MpcStatus, ReplyCode,
-    RequestKind,
+    RequestKind, RetryCause,
 };
 use kairos_rt::{DeadlineMonitor, RtReport};
 
@@ -86,6 +86,9 @@ pub struct Supervisor {
     overrun_since: Option<u64>,
     monitor: DeadlineMonitor,
     info: ControlInfo,
+    /// Retried MPC updates since start-up and the latest cause (status).
+    retried_updates: u32,
+    last_retry_cause: RetryCause,
     last_compute_ns: u64,
     message: &'static str,
     last_state: Option<StateView>,
@@ -124,6 +127,8 @@ impl Supervisor {
             overrun_since: None,
             monitor: DeadlineMonitor::new(settings.budget_ns),
             info: ControlInfo::default(),
+            retried_updates: 0,
+            last_retry_cause: RetryCause::None,
             last_compute_ns: 0,
             message: "idle: waiting for a stand request",
             last_state: None,
@@ -278,6 +283,10 @@ impl Supervisor {
                     };
                 }
                 self.info = info;
+                if info.retry_cause != RetryCause::None {
+                    self.retried_updates += 1;
+                    self.last_retry_cause = info.retry_cause;
+                }
                 self.mode = info.mode;
                 self.last_valid = Some(self.policy);
                 self.fault_since = None;
@@ -469,6 +478,8 @@ impl Supervisor {
             mode: self.mode as u8,
             failsafe: self.failsafe as u8,
             sto_enabled: self.info.sto as u8,
+            retried_updates: self.retried_updates,
+            last_retry_cause: self.last_retry_cause as u8,
             ..Default::default()
         };
         let n = self

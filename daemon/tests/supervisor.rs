@@ -11,6 +11,7 @@ use kairos_daemon::{
 };
 use kairos_ipc::{
     ClientRequest, CommandMode, EstimatorStatus, Failsafe, MpcMode, ReplyCode, RequestKind,
+    RetryCause,
 };
 
 const MS: u64 = 1_000_000;
@@ -67,6 +68,8 @@ struct Knobs {
     start_pending: Rc<Cell<u32>>,
     /// The mode the fake reports (Standing unless set).
     mode: Rc<Cell<Option<MpcMode>>>,
+    /// The retry cause the fake reports for its updates.
+    retry: Rc<Cell<RetryCause>>,
 }
 
 /// An "MPC" that holds the stand pose with a feed-forward marker, fails or takes time on demand.
@@ -107,6 +110,7 @@ impl Controller for FakeMpc {
             mode: self.0.mode.get().unwrap_or(MpcMode::Standing),
             iterations: 2,
             kkt_error: 1e-4,
+            retry_cause: self.0.retry.get(),
             ..Default::default()
         })
     }
@@ -528,4 +532,28 @@ fn the_status_message_follows_the_mpc_through_a_jump() {
         t += 2 * MS;
         assert_eq!((sup.mode(), sup.message()), (mode, message));
     }
+}
+
+#[test]
+fn status_counts_retried_updates_and_keeps_the_latest_cause() {
+    let k = Knobs::default();
+    let mut sup = standing_under_the_mpc(true, &k);
+    let st = sup.status(150 * MS);
+    assert_eq!(
+        (st.retried_updates, st.last_retry_cause),
+        (0, RetryCause::None as u8)
+    );
+    k.retry.set(RetryCause::NumericalError);
+    run(&mut sup, 150 * MS, 153 * MS);
+    k.retry.set(RetryCause::None);
+    run(&mut sup, 153 * MS, 160 * MS);
+    let st = sup.status(160 * MS);
+    // Three retried updates; the cause stays reported after the retries stop.
+    assert_eq!(st.retried_updates, 3);
+    assert_eq!(
+        RetryCause::from_u8(st.last_retry_cause),
+        Some(RetryCause::NumericalError)
+    );
+    // A retried update still commands the MPC's policy (no failsafe).
+    assert_eq!(sup.failsafe(), Failsafe::None);
 }

@@ -253,6 +253,17 @@ u8_enum! {
 }
 
 u8_enum! {
+    /// Why the MPC retried an update from a cold interior point (`kairos_ocp::SolveStatus` as u8).
+    pub enum RetryCause { None = 0, MaxIterations = 1, NumericalError = 2, LineSearchFailed = 3, Other = 4 }
+}
+
+impl Default for RetryCause {
+    fn default() -> Self {
+        Self::None
+    }
+}
+
+u8_enum! {
     /// Outcome of one real-time setup step: `kairos_rt::StepStatus` as u8, its errno apart.
     pub enum RtStep { NotRequested = 0, Applied = 1, Degraded = 2, Refused = 3, Invalid = 4 }
 }
@@ -383,7 +394,7 @@ impl DaemonRt {
 /// MPC status, published by the daemon every cycle (or at a lower rate).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("kairos.MpcStatus.v2")]
+#[type_name("kairos.MpcStatus.v3")]
 pub struct MpcStatus {
     pub header: Header,
     pub solve_time_ns: u64,
@@ -400,12 +411,15 @@ pub struct MpcStatus {
     pub phase: u32,
     /// Jumps done of the current request.
     pub jumps_done: u32,
+    /// Updates the MPC retried from a cold interior point since the daemon started.
+    pub retried_updates: u32,
     /// [`MpcMode`] as u8.
     pub mode: u8,
     /// [`Failsafe`] as u8.
     pub failsafe: u8,
     pub sto_enabled: u8,
-    pub _pad: [u8; 5],
+    /// [`RetryCause`] of the latest retried update (sticky; `None` if there was none).
+    pub last_retry_cause: u8,
     /// NUL-padded ASCII.
     pub message: [u8; MSG_LEN],
     /// Real time achieved (set once at start-up, repeated in every sample).
@@ -540,7 +554,7 @@ zeroed_default!(
 message!(LowState, crate::services::LOW_STATE, 1, 8);
 message!(JointCommand, crate::services::JOINT_COMMAND, 1, 2);
 message!(RobotState, crate::services::ROBOT_STATE, 1, 4);
-message!(MpcStatus, crate::services::MPC_STATUS, 2, 4);
+message!(MpcStatus, crate::services::MPC_STATUS, 3, 4);
 message!(ClientRequest, crate::services::CLIENT, 1, 2);
 message!(ClientReply, crate::services::CLIENT, 2, 2);
 
