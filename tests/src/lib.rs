@@ -125,7 +125,9 @@ pub struct StackOptions {
     /// kairosd configuration text instead of configs/daemon.toml.
     pub daemon_config: Option<String>,
     /// Real time: the bridge's and the estimator's loop threads SCHED_FIFO (85, 84) on the
-    /// last core where permitted, as deployed; otherwise SCHED_OTHER like a1-sim.
+    /// last core where permitted, as deployed, and a1-sim's simulation thread above them (86,
+    /// the robot must not be starved by the controller it stands in for); otherwise all
+    /// SCHED_OTHER.
     pub chain_fifo: bool,
     /// Lockstep: control rate of a1-sim and kairosd (Hz). The jump runs at the MPC's 400 Hz
     /// (a1-sim alternates 3 and 2 physics steps, as the in-process closed loop).
@@ -194,6 +196,16 @@ impl Stack {
                     opt.lockstep_rate_hz
                 },
                 truth_udp: Some(truth_addr),
+                extra: if opt.realtime && opt.chain_fifo {
+                    vec![
+                        "--rt-core".into(),
+                        last_core().to_string(),
+                        "--rt-fifo".into(),
+                        "86".into(),
+                    ]
+                } else {
+                    Vec::new()
+                },
                 ..Default::default()
             },
         );

@@ -1,7 +1,8 @@
 //! Real-time mode studies (not lockstep): a1-sim on the wall clock, bridge at 500 Hz, kairosd at
 //! 400 Hz with its control thread pinned to core 0 at SCHED_FIFO 80 and memory locked, the
-//! bridge's and the estimator's loops SCHED_FIFO 85 / 84 on the last core (all where permitted;
-//! the figures say whether it was), a busy loop on every other core. They print
+//! bridge's and the estimator's loops SCHED_FIFO 85 / 84 and a1-sim's simulation thread
+//! SCHED_FIFO 86 on the last core (all where permitted; the figures say whether it was), a busy
+//! loop on every other core. They print
 //! deadline misses, update times and what the failsafes did. Run (release binaries: the MPC's
 //! update time depends on the profile):
 //! `cargo test --release -p kairos-loopback --test realtime -- --ignored --nocapture --test-threads 1`

@@ -72,6 +72,9 @@ pub struct SimConfig {
     pub client_timeout_ms: f64,
     /// Damping gain (N m s/rad) applied on a client timeout.
     pub timeout_damping_kd: f64,
+    /// Real time of the simulation thread (pin, SCHED_FIFO, mlockall): in real-time studies the
+    /// simulated robot must not be starved by the controller it stands in for.
+    pub rt: kairos_rt::RtSettings,
 }
 
 impl Default for SimConfig {
@@ -87,6 +90,7 @@ impl Default for SimConfig {
             physics: SimSettings::default(),
             client_timeout_ms: 2000.0,
             timeout_damping_kd: 4.0,
+            rt: kairos_rt::RtSettings::default(),
         }
     }
 }
@@ -108,6 +112,8 @@ pub enum ConfigError {
     },
     #[error("physics: {0}")]
     Physics(#[from] SettingsError),
+    #[error("rt: {0}")]
+    Rt(#[from] kairos_rt::RtError),
 }
 
 impl SimConfig {
@@ -146,6 +152,7 @@ impl SimConfig {
 
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.physics.validate()?;
+        self.rt.validate()?;
         let r = self.state_rate_hz;
         if !(r.is_finite() && (100.0..=1000.0).contains(&r)) {
             return Err(ConfigError::Invalid {
@@ -214,6 +221,17 @@ mod tests {
         let cfg = SimConfig::from_file(&path).unwrap();
         assert_eq!(cfg, SimConfig::default());
         assert_eq!(cfg.steps_per_period(), 2);
+    }
+
+    #[test]
+    fn rt_section_is_read_and_checked() {
+        let cfg = SimConfig::from_toml_str("[rt]\ncore = 0\nfifo_priority = 86", "t").unwrap();
+        assert_eq!((cfg.rt.core, cfg.rt.fifo_priority), (Some(0), Some(86)));
+        let err = SimConfig::from_toml_str("[rt]\nfifo_priority = 120", "t").unwrap_err();
+        assert!(
+            matches!(err, ConfigError::Rt(kairos_rt::RtError::BadPriority(120))),
+            "{err}"
+        );
     }
 
     #[test]

@@ -36,6 +36,12 @@ struct Args {
     /// Lockstep: damp the motors after this many wall ms without a LowCmd (0 = off).
     #[arg(long)]
     client_timeout_ms: Option<f64>,
+    /// Pin the simulation thread to this core (overrides `rt.core`).
+    #[arg(long)]
+    rt_core: Option<usize>,
+    /// SCHED_FIFO priority of the simulation thread (overrides `rt.fifo_priority`).
+    #[arg(long)]
+    rt_fifo: Option<i32>,
 }
 
 fn run(args: Args) -> Result<RunEnd, Box<dyn std::error::Error>> {
@@ -65,7 +71,21 @@ fn run(args: Args) -> Result<RunEnd, Box<dyn std::error::Error>> {
     if let Some(t) = args.client_timeout_ms {
         cfg.client_timeout_ms = t;
     }
+    if args.rt_core.is_some() {
+        cfg.rt.core = args.rt_core;
+    }
+    if args.rt_fifo.is_some() {
+        cfg.rt.fifo_priority = args.rt_fifo;
+    }
     cfg.validate()?;
+    // The simulation runs on this thread.
+    let rt = kairos_rt::sched::apply(&cfg.rt)?;
+    if cfg.rt != kairos_rt::RtSettings::default() {
+        eprintln!(
+            "a1-sim: real time: pin {:?}, SCHED_FIFO {:?}, mlockall {:?}",
+            rt.thread.pin, rt.thread.fifo, rt.mlock
+        );
+    }
     let mut robot = SimRobot::new(&cfg)?;
     let mut truth = TruthOut::new(&cfg.truth)?;
     let socket = UdpSocket::bind(cfg.bind)?;
