@@ -196,10 +196,71 @@ pub fn store_col_major(src: Block<'_>, dst: faer::MatMut<'_, f64>) {
     );
     let ldd = dst.col_stride() as usize;
     let p = dst.as_ptr_mut();
-    for i in 0..m {
-        for (j, &x) in src.data[i * src.ld..i * src.ld + n].iter().enumerate() {
-            // SAFETY: i < nrows and j < ncols of `dst` (checked above), unit row stride.
-            unsafe { *p.add(i + j * ldd) = x };
+    let (s, lds) = (src.data.as_ptr(), src.ld);
+    let (mut i0, mut j0) = (0, 0);
+    #[cfg(target_arch = "x86_64")]
+    if m >= 4 && n >= 4 && std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 detected; the tiles lie inside both extents (checked above).
+        unsafe { transpose_tiles_avx2(s, lds, p, ldd, m / 4, n / 4) };
+        (i0, j0) = (m - m % 4, n - n % 4);
+    }
+    // SAFETY (both loops): i < m and j < n, inside `src` and `dst` (checked above).
+    // The rows below the tiles, then the columns right of them.
+    for i in i0..m {
+        for j in 0..n {
+            unsafe { *p.add(i + j * ldd) = *s.add(i * lds + j) };
+        }
+    }
+    for j in j0..n {
+        for i in 0..i0 {
+            unsafe { *p.add(i + j * ldd) = *s.add(i * lds + j) };
+        }
+    }
+}
+
+/// The `4·ti × 4·tj` leading part of the row-major `s` (leading dimension `lds`)
+/// into the column-major `d` (column stride `ldd`), by 4 × 4 register transposes.
+///
+/// # Safety
+/// AVX2 available; both extents hold the tiles.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn transpose_tiles_avx2(
+    s: *const f64,
+    lds: usize,
+    d: *mut f64,
+    ldd: usize,
+    ti: usize,
+    tj: usize,
+) {
+    use std::arch::x86_64::*;
+    for bi in 0..ti {
+        for bj in 0..tj {
+            let (i, j) = (4 * bi, 4 * bj);
+            // SAFETY: rows i..i+4 and columns j..j+4 are inside both matrices.
+            unsafe {
+                let r0 = _mm256_loadu_pd(s.add(i * lds + j));
+                let r1 = _mm256_loadu_pd(s.add((i + 1) * lds + j));
+                let r2 = _mm256_loadu_pd(s.add((i + 2) * lds + j));
+                let r3 = _mm256_loadu_pd(s.add((i + 3) * lds + j));
+                let t0 = _mm256_unpacklo_pd(r0, r1);
+                let t1 = _mm256_unpackhi_pd(r0, r1);
+                let t2 = _mm256_unpacklo_pd(r2, r3);
+                let t3 = _mm256_unpackhi_pd(r2, r3);
+                _mm256_storeu_pd(d.add(i + j * ldd), _mm256_permute2f128_pd(t0, t2, 0x20));
+                _mm256_storeu_pd(
+                    d.add(i + (j + 1) * ldd),
+                    _mm256_permute2f128_pd(t1, t3, 0x20),
+                );
+                _mm256_storeu_pd(
+                    d.add(i + (j + 2) * ldd),
+                    _mm256_permute2f128_pd(t0, t2, 0x31),
+                );
+                _mm256_storeu_pd(
+                    d.add(i + (j + 3) * ldd),
+                    _mm256_permute2f128_pd(t1, t3, 0x31),
+                );
+            }
         }
     }
 }
@@ -217,8 +278,26 @@ pub fn mirror_lower(m: faer::MatMut<'_, f64>) {
     );
     let ld = m.col_stride() as usize;
     let p = m.as_ptr_mut();
+    // Column blocks of 4 below the diagonal tiles by the tile transpose (the
+    // source and destination tiles are disjoint), the rest entry by entry.
+    let mut j_done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if n >= 8 && std::arch::is_x86_feature_detected!("avx2") {
+        for bj in 0..n / 4 {
+            let j = 4 * bj;
+            let (i, rows) = (j + 4, (n - j - 4) / 4);
+            // SAFETY: AVX2 detected; rows i..i+4·rows < n and columns j..j+4 < n.
+            // Lower tile (i.., j..) read as row-major with leading dimension ld
+            // is the transpose of the upper tile (j.., i..).
+            unsafe { transpose_tiles_avx2(p.add(i + j * ld), ld, p.add(j + i * ld), ld, 1, rows) };
+        }
+        j_done = n - n % 4;
+    }
     for j in 0..n {
-        for i in j + 1..n {
+        // Rows [j - j % 4 + 4, j_done) of column j went by tiles.
+        let tile_start = if j < j_done { j - j % 4 + 4 } else { n };
+        let rows = (j + 1..tile_start.min(n)).chain(j_done.max(tile_start).max(j + 1)..n);
+        for i in rows {
             // SAFETY: i, j < n inside the n × n view (unit row stride).
             unsafe { *p.add(j + i * ld) = *p.add(i + j * ld) };
         }
@@ -461,6 +540,46 @@ mod tests {
         for i in 0..4 {
             for j in 0..4 {
                 assert_eq!(sq[(i, j)], (10 * i.max(j) + i.min(j)) as f64);
+            }
+        }
+    }
+
+    #[test]
+    fn tiled_transposes_match_indexing_at_solver_sizes() {
+        // Tiles and edges: multiples of 4 and not, above and below the tile size.
+        for (m, n) in [(36, 36), (18, 36), (30, 48), (13, 9), (3, 17), (12, 12)] {
+            let ld = n + 3;
+            let data: Vec<f64> = (0..m * ld).map(|k| k as f64 * 0.25 - 7.0).collect();
+            let src = Block {
+                data: &data,
+                rows: m,
+                cols: n,
+                ld,
+            };
+            let mut dst = faer::Mat::<f64>::from_fn(m, n, |_, _| f64::NAN);
+            store_col_major(src, dst.as_mut());
+            for i in 0..m {
+                for j in 0..n {
+                    assert_eq!(dst[(i, j)], data[i * ld + j], "{m}x{n} ({i},{j})");
+                }
+            }
+        }
+        for n in [5, 8, 12, 13, 18, 36, 39] {
+            let mut sq =
+                faer::Mat::<f64>::from_fn(
+                    n,
+                    n,
+                    |i, j| if i >= j { (100 * i + j) as f64 } else { -1.0 },
+                );
+            mirror_lower(sq.as_mut());
+            for i in 0..n {
+                for j in 0..n {
+                    assert_eq!(
+                        sq[(i, j)],
+                        (100 * i.max(j) + i.min(j)) as f64,
+                        "{n} ({i},{j})"
+                    );
+                }
             }
         }
     }

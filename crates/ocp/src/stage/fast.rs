@@ -180,6 +180,66 @@ fn axpy_idx(y: &mut [f64], a: f64, row: &[f64], idx: &[usize]) {
     }
 }
 
+/// h += w·rowᵀ·row on and above the diagonal over the ascending nonzeros `idx`.
+fn outer_idx_upper(h: &mut DMat, row: &[f64], w: f64, idx: &[usize]) {
+    for (p, &i) in idx.iter().enumerate() {
+        let ri = w * row[i];
+        let hr = h.row_mut(i);
+        for &j in &idx[p..] {
+            hr[j] += ri * row[j];
+        }
+    }
+}
+
+/// The entries of `h` above the diagonal over `idx` into those below it.
+fn mirror_idx(h: &mut DMat, idx: &[usize]) {
+    for (p, &i) in idx.iter().enumerate() {
+        for &j in &idx[p + 1..] {
+            *h.at_mut(j, i) = h.at(i, j);
+        }
+    }
+}
+
+/// Column indices (ascending) within `segs` where any of `rows` of `jac` is
+/// nonzero, into `idx`; returns their count.
+fn union_nonzeros(
+    jac: &DMat,
+    rows: std::ops::Range<usize>,
+    segs: &[(usize, usize)],
+    idx: &mut [usize],
+) -> usize {
+    let mut n = 0;
+    for &(a, b) in segs {
+        for j in a..b {
+            idx[n] = j;
+            n += rows.clone().any(|r| jac.at(r, j) != 0.0) as usize;
+        }
+    }
+    n
+}
+
+/// Residual, complementarity, barrier and KKT terms of inequality row `k`;
+/// returns its Hessian weight z/s, its dual z and its barrier-gradient weight
+/// (z·res − cmpl)/s.
+fn ineq_terms<D>(
+    ev: &mut StageEval,
+    dd: &mut StageData<D>,
+    s: &StageSolution,
+    ri: usize,
+    mu: f64,
+    k: usize,
+) -> (f64, f64, f64) {
+    let (sl, du) = (s.slack[k], s.dual[k]);
+    let res = dd.r[ri + k] + sl;
+    let cm = sl * du - mu;
+    dd.ineq_res[k] = res;
+    dd.cmpl[k] = cm;
+    ev.barrier -= mu * sl.ln();
+    ev.kkt_sq += res * res + cm * cm;
+    ev.violation += res.abs();
+    (du / sl, du, (du * res - cm) / sl)
+}
+
 /// In-place inverse of a matrix that is dense in its leading `nb × nb` block and
 /// diagonal elsewhere (the Lie-group Jacobians of a floating base); any other
 /// structure falls back to the dense inverse.
@@ -192,7 +252,12 @@ fn invert_block_diag(
 ) -> Result<(), Singular> {
     let n = a.rows();
     let nb = nb.min(n);
-    let zero = |x: &[f64]| x.iter().all(|&v| v == 0.0);
+    // Branch-free (vectorizes): ±0 only; NaN is nonzero.
+    let zero = |x: &[f64]| {
+        x.iter()
+            .fold(0u64, |acc, v| acc | (v.to_bits() & !(1u64 << 63)))
+            == 0
+    };
     let structured = (0..n).all(|i| {
         let r = a.row(i);
         if i < nb {
@@ -300,7 +365,6 @@ fn kkt_inverse(
     mul_rows(isa, &mut fd.pm, nf, None, minv, jft, -1.0, false);
     // Q = J_c M⁻¹ (nf × nv), S = J_c P (nf × nf).
     let jc = jac.block(nv, ny, nf, nv);
-    mul_rows(isa, &mut fd.qm, nv, None, jc, minv, 1.0, false);
     // With the forces in the contact frames J_f = J_c: Q = Pᵀ, S is SPD and
     // P S⁻¹ = (S⁻¹Q)ᵀ, so two of the products are transposes.
     let symmetric =
@@ -507,7 +571,15 @@ impl<R: RobotModel> StageModel<R> {
             let rk = dd.r[rc + k];
             ev.cost += 0.5 * wk * rk * rk;
             let row = dd.jac.row(rc + k);
-            let n = nonzeros_in(row, &[self.cost_cols(&l, g.kind, k)], &mut dd.fast.idx);
+            let cols = self.cost_cols(&l, g.kind, k);
+            if cols.1 == cols.0 + 1 {
+                // One column (v, a, u, f costs): a diagonal entry.
+                let (c, x) = (cols.0, row[cols.0]);
+                *dd.h.at_mut(c, c) += wk * x * x;
+                dd.g[c] += wk * rk * x;
+                continue;
+            }
+            let n = nonzeros_in(row, &[cols], &mut dd.fast.idx);
             let idx = &dd.fast.idx[..n];
             outer_idx(&mut dd.h, row, wk, idx);
             axpy_idx(&mut dd.g[..nz], wk * rk, row, idx);
@@ -566,16 +638,16 @@ impl<R: RobotModel> StageModel<R> {
             }
             // afull: q rows = tq·jac_dyn_q (only the q and v columns are nonzero), v rows copied.
             dd.afull.reshape_uninit(nx, nz);
-            dd.afull.as_mut_slice()[..nv * nz].fill(0.0);
             for i in 0..nv {
+                dd.afull.row_mut(i).fill(0.0);
                 let mut b = 0.0;
                 for k in 0..nv {
                     let t = dd.tq.at(i, k);
                     if t != 0.0 {
-                        let src = dd.jac.row(rd + k);
-                        let dst = dd.afull.row_mut(i);
-                        for j in 0..2 * nv {
-                            dst[j] += t * src[j];
+                        let src = &dd.jac.row(rd + k)[..nx];
+                        let dst = &mut dd.afull.row_mut(i)[..nx];
+                        for (x, y) in dst.iter_mut().zip(src) {
+                            *x += t * y;
                         }
                         b += t * dd.r[rd + k];
                     }
@@ -612,19 +684,20 @@ impl<R: RobotModel> StageModel<R> {
         match prev {
             Some(p) => {
                 // ∂(q_prev ⊖ q)/∂q.
-                self.robot.d_difference(&s.q, &p.q, false, &mut dd.fast.dm);
-                dd.fn_prev.reshape(nv, nv);
-                for i in 0..nv {
-                    dd.fn_prev
-                        .row_mut(i)
-                        .copy_from_slice(&dd.fast.dm[i * nv..(i + 1) * nv]);
+                dd.fn_prev.reshape_uninit(nv, nv);
+                let fnp = dd.fn_prev.as_mut_slice();
+                self.robot.d_difference(&s.q, &p.q, false, fnp);
+                // g_q += Fnᵀλ_q, the sum over k in order (row by row of Fn).
+                let a = &mut dd.fast.tv[..nv];
+                a.fill(0.0);
+                for k in 0..nv {
+                    let lk = s.lam[k];
+                    for (x, f) in a.iter_mut().zip(dd.fn_prev.row(k)) {
+                        *x += f * lk;
+                    }
                 }
                 for j in 0..nv {
-                    let mut a = 0.0;
-                    for k in 0..nv {
-                        a += dd.fn_prev.at(k, j) * s.lam[k];
-                    }
-                    dd.g[j] += a;
+                    dd.g[j] += a[j];
                     dd.g[nv + j] -= s.lam[nv + j];
                 }
                 dd.fn_prev_inv.copy_from(&dd.fn_prev);
@@ -641,22 +714,36 @@ impl<R: RobotModel> StageModel<R> {
         // Inequalities: condensed barrier terms.
         let ri = l.row_ineq();
         dd.v1[..nz].fill(0.0);
-        for k in 0..l.n_ineq {
-            let (sl, du) = (s.slack[k], s.dual[k]);
-            let res = dd.r[ri + k] + sl;
-            let cm = sl * du - mu;
-            dd.ineq_res[k] = res;
-            dd.cmpl[k] = cm;
-            ev.barrier -= mu * sl.ln();
-            ev.kkt_sq += res * res + cm * cm;
-            ev.violation += res.abs();
-            // Lagrangian part into g; the barrier condensation into v1 (added after g_kkt).
-            let row = dd.jac.row(ri + k);
-            let n = nonzeros_in(row, &dd.ineq_cols[k], &mut dd.fast.idx);
-            let idx = &dd.fast.idx[..n];
-            axpy_idx(&mut dd.g[..nz], du, row, idx);
-            outer_idx(&mut dd.h, row, du / sl, idx);
-            axpy_idx(&mut dd.v1[..nz], (du * res - cm) / sl, row, idx);
+        let mut k = 0;
+        while k < l.n_ineq {
+            let cols = dd.ineq_cols[k];
+            if cols[0].1 == cols[0].0 + 1 && cols[1].0 == cols[1].1 {
+                // Joint limits: one column, a diagonal entry.
+                let (wh, du, wv) = ineq_terms(&mut ev, dd, s, ri, mu, k);
+                let (c, x) = (cols[0].0, dd.jac.at(ri + k, cols[0].0));
+                dd.g[c] += du * x;
+                *dd.h.at_mut(c, c) += wh * x * x;
+                dd.v1[c] += wv * x;
+                k += 1;
+                continue;
+            }
+            // The rows with these columns (the friction cone of one contact):
+            // one support, their outer products on and above the diagonal,
+            // mirrored once.
+            let mut end = k + 1;
+            while end < l.n_ineq && dd.ineq_cols[end] == cols {
+                end += 1;
+            }
+            let n = union_nonzeros(&dd.jac, ri + k..ri + end, &cols, &mut dd.fast.idx);
+            for k in k..end {
+                let (wh, du, wv) = ineq_terms(&mut ev, dd, s, ri, mu, k);
+                let (row, idx) = (dd.jac.row(ri + k), &dd.fast.idx[..n]);
+                axpy_idx(&mut dd.g[..nz], du, row, idx);
+                outer_idx_upper(&mut dd.h, row, wh, idx);
+                axpy_idx(&mut dd.v1[..nz], wv, row, idx);
+            }
+            mirror_idx(&mut dd.h, &dd.fast.idx[..n]);
+            k = end;
         }
         debug_assert!(
             !gn || within_pattern(&dd.h, nz, &blocks),
@@ -894,8 +981,8 @@ impl<R: RobotModel> StageModel<R> {
             let (b, hc) = (nv + c - c % 3, hff[c]);
             let (w1, w2, w3) = (dd.wy.row(b), dd.wy.row(b + 1), dd.wy.row(b + 2));
             let dst = m1.row_mut(nv + c);
-            for j in 0..ny {
-                dst[j] = hc[0] * w1[j] + hc[1] * w2[j] + hc[2] * w3[j];
+            for (((x, a), b), d) in dst.iter_mut().zip(w1).zip(w2).zip(w3) {
+                *x = hc[0] * a + hc[1] * b + hc[2] * d;
             }
             for (x, y) in dst[..nv].iter_mut().zip(&h.row(cf + c)[..nv]) {
                 *x += y;
@@ -988,8 +1075,8 @@ impl<R: RobotModel> StageModel<R> {
             for i in 0..nv {
                 let d = af.at(nv + i, ny + i);
                 let (src, wr, dst) = (&af.row(nv + i)[..ny], dd.wy.row(i), av.row_mut(i));
-                for j in 0..ny {
-                    dst[j] = src[j] + d * wr[j];
+                for ((x, s), w) in dst.iter_mut().zip(src).zip(wr) {
+                    *x = s + d * w;
                 }
                 lq.defect[i] = dd.defect[i];
                 lq.defect[nv + i] = dd.defect[nv + i] + d * w0[i];
