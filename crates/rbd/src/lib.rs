@@ -53,7 +53,7 @@ pub use kinematics::{
 pub use model::{Axis, Frame, FrameIndex, FrameKind, JointIndex, JointKind, JointModel, Model};
 pub use rnea::{
     compute_generalized_gravity, frame_force_to_joint, non_linear_effects, rnea, rnea_fext,
-    rnea_frame_forces,
+    rnea_frame_forces, rnea_frame_forces_with_placements,
 };
 pub use spatial::{Force, Inertia, Mat3, Mat6, Motion, Quat, SE3, Vec3};
 pub use urdf::RootJoint;

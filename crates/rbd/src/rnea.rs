@@ -3,7 +3,7 @@
 use crate::check_sizes;
 use crate::data::Data;
 use crate::frames::ReferenceFrame;
-use crate::kinematics::joint_motion;
+use crate::kinematics::{Placements, joint_motion, joint_placements};
 use crate::model::{FrameIndex, JointKind, JointModel, Model};
 use crate::spatial::{Force, Motion, Vec3};
 
@@ -18,7 +18,8 @@ pub(crate) fn joint_torque(jm: &JointModel, f: &Force, out: &mut [f64]) {
     }
 }
 
-/// Forward pass: placements, velocities, accelerations with gravity and body forces.
+/// Forward pass: placements (computed or read, as `placements` says), velocities,
+/// accelerations with gravity and body forces.
 #[inline(always)]
 fn forward_pass<const VEL: bool, const ACC: bool>(
     model: &Model,
@@ -26,19 +27,15 @@ fn forward_pass<const VEL: bool, const ACC: bool>(
     q: &[f64],
     v: &[f64],
     a: &[f64],
+    placements: Placements,
 ) {
     let minus_g = -model.gravity;
     data.v[0] = Motion::ZERO;
     data.a_gf[0] = minus_g;
     for i in 1..model.njoints {
         let jm = &model.joints[i];
-        let limi = jm.placed_transform(&model.joint_placements[i], q);
+        let (limi, _) = joint_placements(model, data, q, i, placements);
         let p = model.parents[i];
-        data.omi[i] = if p == 0 {
-            limi
-        } else {
-            data.omi[p].compose(&limi)
-        };
         let mut agf = limi.act_inv_motion(&data.a_gf[p]);
         if ACC {
             agf += joint_motion(jm, a);
@@ -61,7 +58,6 @@ fn forward_pass<const VEL: bool, const ACC: bool>(
             data.f[i] = y.mul_motion(&agf);
         }
         data.a_gf[i] = agf;
-        data.limi[i] = limi;
     }
 }
 
@@ -102,7 +98,7 @@ enum Out {
 #[track_caller]
 pub fn rnea<'d>(model: &Model, data: &'d mut Data, q: &[f64], v: &[f64], a: &[f64]) -> &'d [f64] {
     check_sizes!(model, data, q => model.nq, v => model.nv, a => model.nv);
-    forward_pass::<true, true>(model, data, q, v, a);
+    forward_pass::<true, true>(model, data, q, v, a, Placements::Compute);
     backward_pass::<false>(model, data, Out::Tau);
     &data.tau
 }
@@ -120,7 +116,7 @@ pub fn rnea_fext<'d>(
 ) -> &'d [f64] {
     check_sizes!(model, data, q => model.nq, v => model.nv, a => model.nv, fext => model.njoints);
     data.fext.copy_from_slice(fext);
-    forward_pass::<true, true>(model, data, q, v, a);
+    forward_pass::<true, true>(model, data, q, v, a, Placements::Compute);
     backward_pass::<true>(model, data, Out::Tau);
     &data.tau
 }
@@ -181,9 +177,37 @@ pub fn rnea_frame_forces<'d>(
     forces: &[Vec3],
     rf: ReferenceFrame,
 ) -> &'d [f64] {
+    rnea_frame_forces_with_placements(
+        model,
+        data,
+        q,
+        v,
+        a,
+        frames,
+        forces,
+        rf,
+        Placements::Compute,
+    )
+}
+
+/// [`rnea_frame_forces`], reading the placements at q from `data` if `placements` says
+/// [`Placements::InData`] (the same results).
+#[track_caller]
+#[allow(clippy::too_many_arguments)]
+pub fn rnea_frame_forces_with_placements<'d>(
+    model: &Model,
+    data: &'d mut Data,
+    q: &[f64],
+    v: &[f64],
+    a: &[f64],
+    frames: &[FrameIndex],
+    forces: &[Vec3],
+    rf: ReferenceFrame,
+    placements: Placements,
+) -> &'d [f64] {
     check_sizes!(model, data, q => model.nq, v => model.nv, a => model.nv);
     assert_eq!(frames.len(), forces.len(), "one force per frame");
-    forward_pass::<true, true>(model, data, q, v, a);
+    forward_pass::<true, true>(model, data, q, v, a, placements);
     fill_fext_from_frames(model, data, frames, forces, rf);
     backward_pass::<true>(model, data, Out::Tau);
     &data.tau
@@ -199,7 +223,7 @@ pub fn non_linear_effects<'d>(
     v: &[f64],
 ) -> &'d [f64] {
     check_sizes!(model, data, q => model.nq, v => model.nv);
-    forward_pass::<true, false>(model, data, q, v, &[]);
+    forward_pass::<true, false>(model, data, q, v, &[], Placements::Compute);
     backward_pass::<false>(model, data, Out::Nle);
     &data.nle
 }
@@ -209,7 +233,7 @@ pub fn non_linear_effects<'d>(
 #[track_caller]
 pub fn compute_generalized_gravity<'d>(model: &Model, data: &'d mut Data, q: &[f64]) -> &'d [f64] {
     check_sizes!(model, data, q => model.nq);
-    forward_pass::<false, false>(model, data, q, &[], &[]);
+    forward_pass::<false, false>(model, data, q, &[], &[], Placements::Compute);
     backward_pass::<false>(model, data, Out::G);
     &data.g
 }

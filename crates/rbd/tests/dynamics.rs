@@ -270,3 +270,58 @@ fn redundant_contacts_report_a_singular_schur_complement() {
         "{st:?}"
     );
 }
+
+/// RNEA with point forces reading the placements left in the data by forward kinematics at q
+/// equals the full pass bit for bit; placements left from another q give another result (so
+/// they are read, not recomputed).
+#[test]
+fn rnea_with_placements_in_data_equals_the_full_pass() {
+    for m in common::models() {
+        let frames = if m.has_free_flyer() { feet(&m) } else { vec![] };
+        let mut d = Data::new(&m);
+        let mut rng = common::rng(21);
+        for _ in 0..20 {
+            let q = common::random_q(&m, &mut rng);
+            let q_other = common::random_q(&m, &mut rng);
+            let v = common::random_vec(m.nv, 2.0, &mut rng);
+            let a = common::random_vec(m.nv, 5.0, &mut rng);
+            let forces: Vec<Vec3> = frames
+                .iter()
+                .map(|_| Vec3::from_slice(&common::random_vec(3, 30.0, &mut rng)))
+                .collect();
+            let rf = ReferenceFrame::Local;
+            let full = rnea_frame_forces(&m, &mut d, &q, &v, &a, &frames, &forces, rf).to_vec();
+            forward_kinematics(&m, &mut d, &q);
+            let read = rnea_frame_forces_with_placements(
+                &m,
+                &mut d,
+                &q,
+                &v,
+                &a,
+                &frames,
+                &forces,
+                rf,
+                Placements::InData,
+            )
+            .to_vec();
+            assert!(
+                full.iter()
+                    .zip(&read)
+                    .all(|(x, y)| x.to_bits() == y.to_bits())
+            );
+            forward_kinematics(&m, &mut d, &q_other);
+            let stale = rnea_frame_forces_with_placements(
+                &m,
+                &mut d,
+                &q,
+                &v,
+                &a,
+                &frames,
+                &forces,
+                rf,
+                Placements::InData,
+            );
+            assert!(common::max_abs_diff(stale, &full) > 1e-6);
+        }
+    }
+}
