@@ -421,6 +421,9 @@ fn row_pair(data: &mut [f64], n: usize, p: usize, r: usize) -> (&[f64], &mut [f6
 pub fn invert(a: &mut DMat, work: &mut DMat) -> Result<(), Singular> {
     let n = a.r;
     assert_eq!(a.r, a.c);
+    if n <= SMALL {
+        return invert_small(a);
+    }
     work.set_identity(n);
     let scale = (0..n * n)
         .map(|k| a.data[k].abs())
@@ -468,6 +471,59 @@ pub fn invert(a: &mut DMat, work: &mut DMat) -> Result<(), Singular> {
         }
     }
     a.copy_from(work);
+    Ok(())
+}
+
+/// Largest size [`invert`] eliminates in a stack array.
+const SMALL: usize = 8;
+
+/// [`invert`] for n ≤ [`SMALL`] on the augmented rows `[A | I]` in a stack
+/// array (the same pivots and operations, so the same results, without the
+/// row splitting and bounds checks of the general loop).
+fn invert_small(a: &mut DMat) -> Result<(), Singular> {
+    let n = a.r;
+    let mut m = [[0.0f64; 2 * SMALL]; SMALL];
+    for (i, row) in m.iter_mut().enumerate().take(n) {
+        row[..n].copy_from_slice(a.row(i));
+        row[SMALL + i] = 1.0;
+    }
+    let scale = a
+        .as_slice()
+        .iter()
+        .map(|x| x.abs())
+        .fold(0.0, f64::max)
+        .max(1e-300);
+    for col in 0..n {
+        let mut p = col;
+        let mut best = m[col][col].abs();
+        for r in col + 1..n {
+            let x = m[r][col].abs();
+            if x > best {
+                best = x;
+                p = r;
+            }
+        }
+        if best <= 1e-14 * scale {
+            return Err(Singular { index: col });
+        }
+        m.swap(col, p);
+        let inv = 1.0 / m[col][col];
+        for x in m[col].iter_mut() {
+            *x *= inv;
+        }
+        let pivot = m[col];
+        for (r, row) in m.iter_mut().enumerate().take(n) {
+            let f = row[col];
+            if r != col && f != 0.0 {
+                for (x, y) in row.iter_mut().zip(&pivot) {
+                    *x -= f * y;
+                }
+            }
+        }
+    }
+    for (i, row) in m.iter().enumerate().take(n) {
+        a.row_mut(i).copy_from_slice(&row[SMALL..SMALL + n]);
+    }
     Ok(())
 }
 
