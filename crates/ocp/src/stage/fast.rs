@@ -288,54 +288,37 @@ fn invert_block_diag(
     Ok(())
 }
 
-/// `inv = A⁻¹` (n × n, row-major) of the SPD matrix with rows `a(i)` (its
-/// lower triangle is read), by `A = L Lᵀ`, `X = L⁻¹` and `A⁻¹ = XᵀX`, all on
-/// contiguous rows: n ≤ 18 here, where the column-major kernels' strided
-/// inner loops and the n³ identity solve cost more than these ⅔n³ operations.
-/// `l` is n × n scratch.
+/// `inv = A⁻¹` (n × n) of the SPD matrix with rows `a(i)`: the Cholesky
+/// factor into `l` (n × n scratch), then `I·A⁻¹` by the SIMD triangular solves.
 fn spd_inverse<'a>(
+    isa: Isa,
     n: usize,
     a: impl Fn(usize) -> &'a [f64],
     l: &mut [f64],
     inv: &mut [f64],
 ) -> Result<(), Singular> {
-    let (l, inv) = (&mut l[..n * n], &mut inv[..n * n]);
-    // Row i of L in l[i·n..i·n+i+1].
+    // Symmetric: the row-major rows read column-major are the same matrix.
     for i in 0..n {
-        let ai = a(i);
-        for j in 0..i {
-            let s = ai[j] - dot(&l[i * n..i * n + j], &l[j * n..j * n + j]);
-            l[i * n + j] = s / l[j * n + j];
-        }
-        let d = ai[i] - dot(&l[i * n..i * n + i], &l[i * n..i * n + i]);
-        if !(d > 0.0 && d.is_finite()) {
-            return Err(Singular { index: i });
-        }
-        l[i * n + i] = d.sqrt();
+        l[i * n..(i + 1) * n].copy_from_slice(&a(i)[..n]);
     }
-    // Row i of X = (e_i − Σ_{k<i} L_ik X_k) / L_ii into inv (lower triangle).
+    if !kernels::chol_lower(faer::MatMut::from_column_major_slice_mut(
+        &mut l[..n * n],
+        n,
+        n,
+    )) {
+        return Err(Singular { index: 0 });
+    }
+    let inv = &mut inv[..n * n];
+    inv.fill(0.0);
     for i in 0..n {
-        let (done, xi) = inv.split_at_mut(i * n);
-        let xi = &mut xi[..n];
-        xi.fill(0.0);
-        xi[i] = 1.0;
-        for k in 0..i {
-            axpy(&mut xi[..k + 1], -l[i * n + k], &done[k * n..k * n + k + 1]);
-        }
-        let d = 1.0 / l[i * n + i];
-        for x in &mut xi[..i + 1] {
-            *x *= d;
-        }
+        inv[i * n + i] = 1.0;
     }
-    // A⁻¹ = Σ_k X_kᵀ X_k (row k of X is zero beyond k), into l, then copied.
-    l.fill(0.0);
-    for k in 0..n {
-        let xk = &inv[k * n..k * n + k + 1];
-        for i in 0..=k {
-            axpy(&mut l[i * n..i * n + k + 1], xk[i], xk);
-        }
-    }
-    inv.copy_from_slice(l);
+    let lf = faer::MatRef::from_column_major_slice(&l[..n * n], n, n);
+    kernels::chol_solve_right(
+        isa,
+        lf,
+        faer::MatMut::from_column_major_slice_mut(inv, n, n),
+    );
     Ok(())
 }
 
@@ -352,7 +335,13 @@ fn kkt_inverse(
     out: &mut DMat,
 ) -> Result<(), Singular> {
     let isa = Isa::detect();
-    spd_inverse(nv, |i| &jac.row(i)[ny..ny + nv], &mut fd.chol, &mut fd.minv)?;
+    spd_inverse(
+        isa,
+        nv,
+        |i| &jac.row(i)[ny..ny + nv],
+        &mut fd.chol,
+        &mut fd.minv,
+    )?;
     let mi = &fd.minv;
     out.reshape_uninit(nv + nf, nv + nf);
     if nf == 0 {
@@ -394,7 +383,7 @@ fn kkt_inverse(
     let spd = symmetric && {
         let (sm, sw) = (&fd.sm, &mut fd.sw);
         sw.reshape_uninit(nf, nf);
-        let inv = spd_inverse(nf, |i| sm.row(i), &mut fd.chol, sw.as_mut_slice());
+        let inv = spd_inverse(isa, nf, |i| sm.row(i), &mut fd.chol, sw.as_mut_slice());
         inv.is_ok()
     };
     if spd {

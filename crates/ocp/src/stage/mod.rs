@@ -1509,17 +1509,7 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
 
 fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
     if a != 0.0 {
-        // Blocks of 4 (one AVX2 register; the rows here are 18–78 long, too
-        // short for the compiler's 16-wide unrolled loop).
-        let n = y.len().min(x.len());
-        let (mut y4, x4) = (y[..n].chunks_exact_mut(4), x[..n].chunks_exact(4));
-        let xr = x4.remainder();
-        for (yc, xc) in (&mut y4).zip(x4) {
-            for l in 0..4 {
-                yc[l] += a * xc[l];
-            }
-        }
-        for (yi, xi) in y4.into_remainder().iter_mut().zip(xr) {
+        for (yi, xi) in y.iter_mut().zip(x) {
             *yi += a * xi;
         }
     }
