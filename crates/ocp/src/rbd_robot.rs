@@ -11,7 +11,8 @@ use kairos_rbd::{
     Motion, Placements, ReferenceFrame, Vec3, compute_frame_jacobian, d_difference, d_integrate,
     difference, forward_kinematics, forward_kinematics_acc, forward_kinematics_acc_from_placements,
     frame_classical_acceleration, frame_jacobian, frame_velocity, integrate,
-    jacobian_center_of_mass, rnea_frame_forces, update_frame_placement, update_joint_jacobians,
+    jacobian_center_of_mass, rnea_frame_forces_with_placements, update_frame_placement,
+    update_joint_jacobians,
 };
 
 /// A URDF model with its contact frames (in contact-index order).
@@ -129,8 +130,8 @@ impl RobotModel for RbdRobot {
             n += 1;
         }
         let m = if gravity { &self.model } else { &self.model_ng };
-        // Always the full pass: the first robot call of a grid, at a new q.
-        let t = rnea_frame_forces(
+        let placements = d.placements_for(q);
+        let t = rnea_frame_forces_with_placements(
             m,
             &mut d.data,
             q,
@@ -139,6 +140,7 @@ impl RobotModel for RbdRobot {
             &d.frames[..n],
             &d.forces[..n],
             ReferenceFrame::Local,
+            placements,
         );
         tau.copy_from_slice(t);
         d.placements_computed_at(q);
@@ -280,12 +282,17 @@ impl RobotModel for RbdRobot {
         let c = &d.cdd;
         out.nf = 3 * n;
         out.id.copy_from_slice(&c.id_residual);
-        copy_rm(c.id_dq(), &mut out.id_dq);
-        copy_rm(c.id_dv(), &mut out.id_dv);
-        copy_rm(c.id_da(), &mut out.m);
-        copy_rm(c.contact_dq(), &mut out.c_dq);
-        copy_rm(c.contact_dv(), &mut out.c_dv);
-        copy_rm(c.contact_da(), &mut out.jc);
+        let outs = [
+            &mut out.id_dq,
+            &mut out.id_dv,
+            &mut out.m,
+            &mut out.c_dq,
+            &mut out.c_dv,
+            &mut out.jc,
+        ];
+        for (o, x) in outs.into_iter().zip(c.row_major()) {
+            o[..x.len()].copy_from_slice(x);
+        }
         self.world_force_terms(d, out, world_forces);
         for (k, ci) in mask.iter().enumerate() {
             let fr = &self.model.frames[d.frames[k]];
@@ -354,20 +361,25 @@ impl RobotModel for RbdRobot {
             let m = update_frame_placement(&self.model, &mut d.data, fid);
             let joint = self.model.frames[fid].parent_joint;
             // From the world columns J_j of the supporting dofs: the frame origin's velocity
-            // J_j,lin + J_j,ang × p (world axes) and Rᵀ J_j,ang (local axes).
-            for j in 0..nv {
-                let supports = joint > 0 && self.model.supports(self.model.joint_of_dof[j], joint);
-                let (lin, ang) = if supports {
-                    let jw = &d.data.j[j];
-                    (jw.lin + jw.ang.cross(m.trans), m.rot.tr_mul_vec(jw.ang))
-                } else {
-                    (Vec3::ZERO, Vec3::ZERO)
-                };
+            // J_j,lin + J_j,ang × p (world axes) and Rᵀ J_j,ang (local axes); zero elsewhere.
+            let rows = 3 * k * nv..(3 * k + 3) * nv;
+            lin_world[rows.clone()].fill(0.0);
+            ang_local[rows].fill(0.0);
+            let jm = &self.model.joints[joint];
+            let mut j = if joint > 0 {
+                jm.idx_v + jm.nv() - 1
+            } else {
+                usize::MAX
+            };
+            while j != usize::MAX {
+                let jw = &d.data.j[j];
+                let (lin, ang) = (jw.lin + jw.ang.cross(m.trans), m.rot.tr_mul_vec(jw.ang));
                 for x in 0..3 {
                     let at = (3 * k + x) * nv + j;
                     lin_world[at] = lin.0[x];
                     ang_local[at] = ang.0[x];
                 }
+                j = self.model.parent_dof[j];
             }
             kin[c].position = m.trans.0;
             kin[c].rotation = m.rot.0;

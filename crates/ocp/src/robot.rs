@@ -93,7 +93,7 @@ pub trait RobotModel: Sync {
 
     // Analytical derivative queries for the fast stage evaluation (`stage::fast`).
     // Matrices are row-major slices with `nv` columns; q is perturbed as `q ⊕ δ`.
-    /// `∂(q1 ⊖ q0)/∂q0` (`wrt_q1 = false`) or `/∂q1`, nv × nv.
+    /// `∂(q1 ⊖ q0)/∂q0` (`wrt_q1 = false`) or `/∂q1`, nv × nv (every entry written).
     fn d_difference(&self, q0: &[f64], q1: &[f64], wrt_q1: bool, out: &mut [f64]);
     /// `∂(q ⊕ v)/∂q` (`wrt_v = false`) or `/∂v`, nv × nv (in the tangent space at q ⊕ v).
     fn d_integrate(&self, q: &[f64], v: &[f64], wrt_v: bool, out: &mut [f64]);

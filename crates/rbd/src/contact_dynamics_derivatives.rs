@@ -113,6 +113,21 @@ impl ContactDynamicsDerivatives {
         MatRef::from_row_major_slice(&self.c_da[..3 * self.nc * self.nv], 3 * self.nc, self.nv)
     }
 
+    /// The derivatives as row-major slices with `nv` columns, in the order
+    /// `[∂r_ID/∂q, ∂r_ID/∂v, M, ∂r_C/∂q, ∂r_C/∂v, ∂r_C/∂a]` (nv or 3 nc rows).
+    pub fn row_major(&self) -> [&[f64]; 6] {
+        let (dq, dv) = self.rnea.dq_dv_slices();
+        let n = 3 * self.nc * self.nv;
+        [
+            dq,
+            dv,
+            self.rnea.m_slice(),
+            &self.c_dq[..n],
+            &self.c_dv[..n],
+            &self.c_da[..n],
+        ]
+    }
+
     /// Residual values and all derivatives at (q, v, a, f, τ). `forces[k]` and `p_ref[k]` belong to
     /// `contacts[k]`; `rf` is `Local` or `LocalWorldAligned`.
     #[track_caller]

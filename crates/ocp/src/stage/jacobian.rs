@@ -28,22 +28,6 @@ impl<R: RobotModel> StageModel<R> {
         let (cq, cv, cu, cw) = (0, nv, 2 * nv, ny);
         let acc = &s.w[..nv.min(nw)];
         let f = &s.w[nv.min(nw)..nw];
-        // Values (shared definition with the generic path).
-        self.residuals(
-            &mut dd.robot,
-            &mut dd.kin,
-            &mut dd.tmp_q,
-            &mut dd.tmp_v,
-            &l,
-            g,
-            cs,
-            &s.q,
-            &s.v,
-            &s.u,
-            &s.w,
-            next,
-            &mut dd.r,
-        );
         let m = l.n_rows(nv);
         // Every entry written below is written on every call with the same
         // layout and kind, so the zeros elsewhere survive from the last call:
@@ -123,17 +107,31 @@ impl<R: RobotModel> StageModel<R> {
                     row[cv + i] = 1.0;
                     row[cw + i] = if impact { 1.0 } else { g.dt };
                 }
-                // ∂c_q/∂q' for the Lie-group transformation.
-                dd.tq.reshape(nv, nv);
-                rob.d_difference(qn, &s.q, false, &mut fd.dm);
-                for i in 0..nv {
-                    dd.tq
-                        .row_mut(i)
-                        .copy_from_slice(&fd.dm[i * nv..(i + 1) * nv]);
-                }
+                // ∂c_q/∂q' for the Lie-group transformation (written whole).
+                dd.tq.reshape_uninit(nv, nv);
+                rob.d_difference(qn, &s.q, false, dd.tq.as_mut_slice());
             }
             StageKind::Terminal => {}
         }
+        // Values (shared definition with the generic path), after the linearization at q: its
+        // robot calls read the joint placements that the linearization left in `dd.robot`.
+        self.residuals(
+            &mut dd.robot,
+            &mut dd.kin,
+            &mut dd.tmp_q,
+            &mut dd.tmp_v,
+            &l,
+            g,
+            cs,
+            &s.q,
+            &s.v,
+            &s.u,
+            &s.w,
+            next,
+            &mut dd.r,
+        );
+        let fd = &mut dd.fast;
+        let jac = &mut dd.jac;
         // Switching constraint: p(q ⊕ ((dt1 + dt2) v + dt1 dt2 a)) − target.
         if g.switching.is_some() {
             let (dt1, dt2) = (g.dt, g.dt_next);
