@@ -199,8 +199,9 @@ pub fn store_col_major(src: Block<'_>, dst: faer::MatMut<'_, f64>) {
     let (s, lds) = (src.data.as_ptr(), src.ld);
     let (mut i0, mut j0) = (0, 0);
     #[cfg(target_arch = "x86_64")]
-    if m >= 4 && n >= 4 && std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: AVX2 detected; the tiles lie inside both extents (checked above).
+    if m >= 4 && n >= 4 && crate::riccati::Isa::detect() != crate::riccati::Isa::Portable {
+        // SAFETY: AVX2 available (any level above portable); the tiles lie
+        // inside both extents (checked above).
         unsafe { transpose_tiles_avx2(s, lds, p, ldd, m / 4, n / 4) };
         (i0, j0) = (m - m % 4, n - n % 4);
     }
@@ -282,11 +283,12 @@ pub fn mirror_lower(m: faer::MatMut<'_, f64>) {
     // source and destination tiles are disjoint), the rest entry by entry.
     let mut j_done = 0;
     #[cfg(target_arch = "x86_64")]
-    if n >= 8 && std::arch::is_x86_feature_detected!("avx2") {
+    if n >= 8 && crate::riccati::Isa::detect() != crate::riccati::Isa::Portable {
         for bj in 0..n / 4 {
             let j = 4 * bj;
             let (i, rows) = (j + 4, (n - j - 4) / 4);
-            // SAFETY: AVX2 detected; rows i..i+4·rows < n and columns j..j+4 < n.
+            // SAFETY: AVX2 available (above portable); rows i..i+4·rows < n
+            // and columns j..j+4 < n.
             // Lower tile (i.., j..) read as row-major with leading dimension ld
             // is the transpose of the upper tile (j.., i..).
             unsafe { transpose_tiles_avx2(p.add(i + j * ld), ld, p.add(j + i * ld), ld, 1, rows) };

@@ -24,6 +24,9 @@ use crate::settings::HessianMode;
 /// [`StageModel::residuals`]: LOCAL contact frames (`false`) or world-aligned.
 pub const WORLD_FORCES: bool = false;
 
+/// Dense leading block of the Lie-group Jacobians (tq, Fn): a floating base.
+const BASE_DOFS: usize = 6;
+
 /// Scratch of the fast path (part of [`StageData`]).
 pub struct FastData {
     pub eq: EqLinearization,
@@ -242,14 +245,15 @@ fn ineq_terms<D>(
 
 /// In-place inverse of a matrix that is dense in its leading `nb × nb` block and
 /// diagonal elsewhere (the Lie-group Jacobians of a floating base); any other
-/// structure falls back to the dense inverse.
+/// structure falls back to the dense inverse. Returns whether the inverse has
+/// that structure (`false` after the fallback).
 fn invert_block_diag(
     a: &mut DMat,
     nb: usize,
     blk: &mut DMat,
     blkw: &mut DMat,
     work: &mut DMat,
-) -> Result<(), Singular> {
+) -> Result<bool, Singular> {
     let n = a.rows();
     let nb = nb.min(n);
     // Branch-free (vectorizes): ±0 only; NaN is nonzero.
@@ -267,7 +271,7 @@ fn invert_block_diag(
         }
     });
     if !structured {
-        return invert(a, work);
+        return invert(a, work).map(|_| false);
     }
     blk.reshape(nb, nb);
     for i in 0..nb {
@@ -285,7 +289,7 @@ fn invert_block_diag(
         }
         *a.at_mut(i, i) = 1.0 / d;
     }
-    Ok(())
+    Ok(true)
 }
 
 /// `inv = A⁻¹` (n × n) of the SPD matrix with rows `a(i)`: the Cholesky
@@ -629,8 +633,9 @@ impl<R: RobotModel> StageModel<R> {
         if l.has_dyn {
             let rd = l.row_dyn();
             let f = &mut dd.fast;
-            invert_block_diag(&mut dd.tq, 6, &mut f.blk, &mut f.blkw, &mut dd.m3)
-                .map_err(|_| fail)?;
+            let block =
+                invert_block_diag(&mut dd.tq, BASE_DOFS, &mut f.blk, &mut f.blkw, &mut dd.m3)
+                    .map_err(|_| fail)?;
             for i in 0..nv {
                 for x in dd.tq.row_mut(i) {
                     *x = -*x;
@@ -641,9 +646,16 @@ impl<R: RobotModel> StageModel<R> {
             for i in 0..nv {
                 dd.afull.row_mut(i).fill(0.0);
                 let mut b = 0.0;
-                for k in 0..nv {
+                // The known nonzeros of tq's row (no data-dependent branch).
+                let nb = BASE_DOFS.min(nv);
+                let ks = match (block, i < nb) {
+                    (true, true) => 0..nb,
+                    (true, false) => i..i + 1,
+                    (false, _) => 0..nv,
+                };
+                for k in ks {
                     let t = dd.tq.at(i, k);
-                    if t != 0.0 {
+                    if block || t != 0.0 {
                         let src = &dd.jac.row(rd + k)[..nx];
                         let dst = &mut dd.afull.row_mut(i)[..nx];
                         for (x, y) in dst.iter_mut().zip(src) {
@@ -702,8 +714,14 @@ impl<R: RobotModel> StageModel<R> {
                 }
                 dd.fn_prev_inv.copy_from(&dd.fn_prev);
                 let f = &mut dd.fast;
-                invert_block_diag(&mut dd.fn_prev_inv, 6, &mut f.blk, &mut f.blkw, &mut dd.m3)
-                    .map_err(|_| fail)?;
+                invert_block_diag(
+                    &mut dd.fn_prev_inv,
+                    BASE_DOFS,
+                    &mut f.blk,
+                    &mut f.blkw,
+                    &mut dd.m3,
+                )
+                .map_err(|_| fail)?;
             }
             None => {
                 for j in 0..nx {
@@ -802,9 +820,8 @@ impl<R: RobotModel> StageModel<R> {
                 let pk = dd.jac.at(row, ny + k);
                 if pk != 0.0 {
                     b += pk * dd.w0[k];
-                    let src = dd.wy.row(k);
-                    for j in 0..ny {
-                        dd.v1[j] += pk * src[j];
+                    for (x, w) in dd.v1[..ny].iter_mut().zip(dd.wy.row(k)) {
+                        *x += pk * w;
                     }
                 }
             }
