@@ -36,6 +36,9 @@ pub struct RunSettings {
     /// Overrides of the first lift-off / touch-down guesses relative to the
     /// request time (the study's grid); None = the pattern's times.
     pub guess: Option<(f64, f64)>,
+    /// Base position offset (m) of the start from the standing pose on the
+    /// floor; a positive z drops the robot from that height (perturbation runs).
+    pub start_offset: [f64; 3],
 }
 
 impl Default for RunSettings {
@@ -53,6 +56,7 @@ impl Default for RunSettings {
             jump_at: 0.1,
             feedback_delay: true,
             guess: None,
+            start_offset: [0.0; 3],
         }
     }
 }
@@ -111,6 +115,13 @@ fn run_into(rs: &RunSettings, log: &mut RunLog) -> Result<(), LoopError> {
         JumpMpc::new(model, rs.mpc.clone()).map_err(|e| LoopError::Mpc { t: 0.0, source: e })?;
     let mut sim = Sim::a1(rs.sim.clone())?;
     sim.reset_on_floor(&rs.mpc.stand_joints, 0.0);
+    if rs.start_offset != [0.0; 3] {
+        let mut q = sim.state().q;
+        for (x, d) in q.iter_mut().zip(rs.start_offset) {
+            *x += d;
+        }
+        sim.reset(&q, &[0.0; kairos_sim::NV]);
+    }
     let dt = rs.mpc.sample_period;
     let h = sim.timestep();
     let st = sim.state();
@@ -161,7 +172,11 @@ fn run_into(rs: &RunSettings, log: &mut RunLog) -> Result<(), LoopError> {
 #[derive(Clone, Debug, PartialEq)]
 pub struct JumpOutcome {
     pub landed: bool,
+    /// Lift-off: the first sample of the flight phase in the MPC plan (NaN: none).
+    pub liftoff_time: f64,
     pub touchdown_time: f64,
+    /// Tilt at the touch-down sample (deg).
+    pub tilt_at_touchdown_deg: f64,
     /// Base displacement from the request to the end, in the start yaw frame.
     pub travel: [f64; 2],
     pub yaw_change: f64,
@@ -189,6 +204,10 @@ pub fn judge(log: &RunLog, hold: f64, tol: f64) -> JumpOutcome {
         None => (false, r.len() - 1),
     };
     let t_td = r[itd].t;
+    let liftoff_time = r
+        .iter()
+        .find(|x| matches!(x.phase, MpcPhase::Jumping { phase: 1, .. }))
+        .map_or(f64::NAN, |x| x.t);
     let after: Vec<&Record> = r
         .iter()
         .filter(|x| x.t >= t_td && x.t <= t_td + hold)
@@ -210,7 +229,9 @@ pub fn judge(log: &RunLog, hold: f64, tol: f64) -> JumpOutcome {
     let success = landed && long_enough && min_h > 0.15 && tilt < 30.0 && landing_error <= tol;
     JumpOutcome {
         landed,
+        liftoff_time,
         touchdown_time: t_td,
+        tilt_at_touchdown_deg: r[itd].tilt_deg(),
         travel,
         yaw_change: end.yaw() - yaw0,
         landing_error,

@@ -7,14 +7,17 @@ use kairos_mpc::settings::FailureRetry;
 use kairos_mpc::{JumpPattern, MpcError};
 
 fn jump(p: JumpPattern, duration: f64, guess: Option<(f64, f64)>) -> JumpOutcome {
-    let rs = RunSettings {
+    judged_run(&RunSettings {
         jump: Some(p),
         jump_at: 0.1,
         duration,
         guess,
         ..Default::default()
-    };
-    let log = run(&rs).expect("closed loop runs");
+    })
+}
+
+fn judged_run(rs: &RunSettings) -> JumpOutcome {
+    let log = run(rs).expect("closed loop runs");
     let o = judge(&log, 1.0, 0.1);
     eprintln!("{o:?}");
     // eq. 16: the last event in the horizon never passes t + T − Δ_last.
@@ -58,17 +61,26 @@ fn forward_sto_jump_lands_0_6m_ahead_upright() {
     assert!((o.travel[0] - 0.6).abs() <= 0.05, "travel {:?}", o.travel);
 }
 
-/// Lands rolled ~15° on the left feet; with the stance contact targets on the
-/// ground (`stance_feet_on_ground`) the right feet reach it. FRAGILE: passes with
-/// the ocp of ede158f (travel 0.415 m, tilt 16°), turns over (tilt 153°) with the
-/// ocp of a37a68f, whose speed-ups change the rounding; the flight's roll swing
-/// (ANALYSIS.md) is the open cause. Ignored until that is fixed:
-/// `cargo test -p kairos-closed-loop --test closed_loop lateral -- --ignored`
+/// With `jump_cost`'s joint-acceleration weight (1e-3) the legs' swing in the
+/// flight rolled the base to −15° at touch-down and the jump turned over on
+/// ±0.02 s guesses (`sideways_joint_acceleration_weight`, docs/study/ANALYSIS.md).
 #[test]
-#[ignore]
 fn lateral_0_4m_jump_succeeds() {
     let o = jump(JumpPattern::lateral(0.4), 2.3, None);
-    assert!(o.success, "{o:?}");
+    assert!(o.success && o.max_tilt_after_deg < 20.0, "{o:?}");
+}
+
+/// The lateral jump with its guesses 0.02 s early and the robot dropped from 3 mm.
+#[test]
+fn lateral_jump_lands_from_a_perturbed_start() {
+    let o = judged_run(&RunSettings {
+        jump: Some(JumpPattern::lateral(0.4)),
+        guess: Some((0.18, 0.48)),
+        start_offset: [0.0, 0.0, 0.003],
+        duration: 2.3,
+        ..Default::default()
+    });
+    assert!(o.success && o.max_tilt_after_deg < 20.0, "{o:?}");
 }
 
 #[test]

@@ -102,6 +102,8 @@ pub struct JumpMpc {
     stance: JumpTarget,
     standing_cost: CostSettings,
     jump_cost: CostSettings,
+    /// `jump_cost` adapted to the requested pattern (`MpcSettings::sideways_joint_acceleration_weight`).
+    pattern_cost: CostSettings,
     prev: Vec<StageSolution>,
     prev_tag: Vec<GridTag>,
     /// Inequality layout of each previous grid, and per new grid the layout its
@@ -241,6 +243,7 @@ impl JumpMpc {
             targets: Vec::with_capacity(settings.max_jumps as usize),
             stance: JumpTarget::from_stance(&q[..3], &q[3..7], &feet),
             standing_cost,
+            pattern_cost: jump_cost.clone(),
             jump_cost,
             prev,
             prev_tag: vec![GridTag::default(); cap],
@@ -332,7 +335,7 @@ impl JumpMpc {
         target.q_ref(&self.settings.stand_joints, &mut self.q_ref);
         self.solver.model.q_ref.copy_from_slice(&self.q_ref);
         let src = if jumping {
-            &self.jump_cost
+            &self.pattern_cost
         } else {
             &self.standing_cost
         };
@@ -411,6 +414,7 @@ impl JumpMpc {
             return Err(MpcError::Busy(self.info.phase));
         }
         pattern.validate(self.settings.horizon, self.settings.max_jumps)?;
+        self.adapt_jump_cost(pattern);
         let (q0, v0) = (self.last_q.clone(), self.last_v.clone());
         let feet = self.measured_feet(&q0);
         let mut start = JumpTarget::from_stance(&q0[..3], &q0[3..7], &feet);
@@ -443,6 +447,24 @@ impl JumpMpc {
         }
         self.last_t = t;
         Ok(())
+    }
+
+    /// `pattern_cost` = `jump_cost` with the joint-acceleration weights moved
+    /// towards `sideways_joint_acceleration_weight` by the sideways share of the
+    /// jump vector: in a sideways flight the legs' swing to the landing targets
+    /// rolls the base (ANALYSIS.md, session 5).
+    fn adapt_jump_cost(&mut self, pattern: &JumpPattern) {
+        set_weights(&mut self.pattern_cost, &self.jump_cost);
+        let length = pattern.forward.hypot(pattern.lateral);
+        let share = if length > 0.0 {
+            pattern.lateral.abs() / length
+        } else {
+            0.0
+        };
+        let sideways = self.settings.sideways_joint_acceleration_weight;
+        for w in &mut self.pattern_cost.a_weight[6..] {
+            *w += share * (sideways - *w);
+        }
     }
 
     /// Mirrors the plan's events into the solver's contact sequence (phases after

@@ -100,6 +100,12 @@ pub struct MpcSettings {
     pub stance_feet_on_ground: bool,
     /// Retry of an update whose Newton iterations failed (default `ColdIpm`).
     pub failure_retry: FailureRetry,
+    /// Joint-acceleration weight (`a_weight` of the joints) of a purely sideways
+    /// jump; a jump's weight goes from `jump_cost`'s towards it by the sideways
+    /// share |lateral| / |(forward, lateral)| of its jump vector (default 1e-2;
+    /// forward and back jumps keep `jump_cost`'s 1e-3). Damps the legs' swing
+    /// in a sideways flight, which rolls the base before the landing.
+    pub sideways_joint_acceleration_weight: f64,
     /// Everything else of the OCP solver (Hessian mode, STO regularization, ...);
     /// `max_iter`, `barrier`, `n_threads`, `fd_step` are taken from the fields above.
     pub solver: SolverSettings,
@@ -154,6 +160,7 @@ impl Default for MpcSettings {
             sto_time_weight: 0.0,
             stance_feet_on_ground: true,
             failure_retry: FailureRetry::default(),
+            sideways_joint_acceleration_weight: 1e-2,
             // robotoc's MPC updates run without the §III-C penalty (its
             // initial solve freezes the times by construction here).
             solver: SolverSettings {
@@ -198,6 +205,10 @@ impl MpcSettings {
             ("fixed_kp", self.fixed_kp),
             ("fixed_kd", self.fixed_kd),
             ("sto_time_weight", self.sto_time_weight),
+            (
+                "sideways_joint_acceleration_weight",
+                self.sideways_joint_acceleration_weight,
+            ),
         ] {
             if !(v >= 0.0 && v.is_finite()) {
                 return bad(f, v, "must be >= 0 and finite");

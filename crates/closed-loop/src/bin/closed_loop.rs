@@ -43,6 +43,9 @@ struct Args {
     /// Initial guess: lift-off and touch-down after the request (s), e.g. 0.35,0.65.
     #[arg(long, value_delimiter = ',')]
     guess: Option<Vec<f64>>,
+    /// Base offset of the start from the standing pose (m): x,y,z (z > 0 drops it).
+    #[arg(long, value_delimiter = ',')]
+    start_offset: Option<Vec<f64>>,
     /// Threads of the stage-parallel evaluation.
     #[arg(long, default_value_t = 1)]
     threads: usize,
@@ -120,6 +123,14 @@ fn main() {
         p.sto = a.sto;
     }
     rs.jump = p;
+    match a.start_offset.as_deref() {
+        None => {}
+        Some(&[x, y, z]) => rs.start_offset = [x, y, z],
+        Some(o) => {
+            eprintln!("--start-offset needs X,Y,Z (3 values), got {}", o.len());
+            std::process::exit(2);
+        }
+    }
     rs.guess = match a.guess.as_deref() {
         None => None,
         Some([l, t]) => Some((*l, *t)),

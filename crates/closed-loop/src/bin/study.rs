@@ -270,6 +270,17 @@ fn main() {
                             o.travel[0].hypot(o.travel[1])
                         ),
                     };
+                    // Where it went wrong: the jump's actual events and the landing attitude.
+                    let note = if o.landed && !o.success {
+                        format!(
+                            "{note} (lift-off {:.3} s, touch-down {:.3} s after the request, tilt {:.0}° at touch-down)",
+                            o.liftoff_time - log.request_time,
+                            o.touchdown_time - log.request_time,
+                            o.tilt_at_touchdown_deg
+                        )
+                    } else {
+                        note
+                    };
                     let note = match log.retried_updates() {
                         0 => note,
                         n => format!("{note}; {n} updates retried"),
