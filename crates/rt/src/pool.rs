@@ -161,17 +161,24 @@ impl Shared {
     }
 
     fn work(&self, generation: u32) {
-        while let Some(i) = self.claim(generation) {
-            // SAFETY: the claim succeeded, so the dispatch that stored this job is still running
-            // and its closure is alive (the caller waits for `completed`).
-            let job = unsafe { (*self.job.get()).unwrap_unchecked() };
-            // SAFETY: see above.
-            let r = catch_unwind(AssertUnwindSafe(|| unsafe { (*job)(i) }));
-            if let Err(p) = r {
-                self.record_panic(p);
-            }
-            self.completed.0.fetch_add(1, Ordering::Release);
+        while self.work_one(generation) {}
+    }
+
+    /// Claims and runs one task of `generation`; false when none is left.
+    fn work_one(&self, generation: u32) -> bool {
+        let Some(i) = self.claim(generation) else {
+            return false;
+        };
+        // SAFETY: the claim succeeded, so the dispatch that stored this job is still running
+        // and its closure is alive (the caller waits for `completed`).
+        let job = unsafe { (*self.job.get()).unwrap_unchecked() };
+        // SAFETY: see above.
+        let r = catch_unwind(AssertUnwindSafe(|| unsafe { (*job)(i) }));
+        if let Err(p) = r {
+            self.record_panic(p);
         }
+        self.completed.0.fetch_add(1, Ordering::Release);
+        true
     }
 
     #[cold]
@@ -331,11 +338,25 @@ impl WorkerPool {
     /// # Panics
     /// If `n_tasks > MAX_TASKS`, if `f` panicked, or if called concurrently or re-entrantly.
     pub fn run(&self, n_tasks: usize, f: &(dyn Fn(usize) + Sync)) {
+        self.run_with(n_tasks, f, &mut || {});
+    }
+
+    /// [`Self::run`], with the caller also running `between()` after each task it ran and while
+    /// it waits for the workers' last tasks: caller-side work that depends on finished tasks
+    /// (e.g. a serial recursion over their results) overlaps the rest. `between` should return
+    /// quickly when it has nothing to do; it runs on the caller's thread only.
+    ///
+    /// # Panics
+    /// As [`Self::run`]; a panic in `between` propagates after the workers' tasks finished.
+    pub fn run_with(&self, n_tasks: usize, f: &(dyn Fn(usize) + Sync), between: &mut dyn FnMut()) {
         if n_tasks == 0 {
             return;
         }
         if self.threads.is_empty() {
-            (0..n_tasks).for_each(f);
+            for i in 0..n_tasks {
+                f(i);
+                between();
+            }
             return;
         }
         assert!(
@@ -363,10 +384,19 @@ impl WorkerPool {
             .store(pack(generation, n_tasks, 0), Ordering::SeqCst);
         self.prewake();
 
-        sh.work(generation);
-
+        // `between` may panic: finish the dispatch first (the workers still use `f`).
+        let mut between_panic = None;
+        let mut call_between = || {
+            if between_panic.is_none() {
+                between_panic = catch_unwind(AssertUnwindSafe(&mut *between)).err();
+            }
+        };
+        while sh.work_one(generation) {
+            call_between();
+        }
         let mut spins = 0u32;
         while sh.completed.0.load(Ordering::Acquire) < n_tasks {
+            call_between();
             std::hint::spin_loop();
             spins = spins.wrapping_add(1);
             // Let a worker that shares this core run (e.g. more threads than cores).
@@ -382,6 +412,9 @@ impl WorkerPool {
                 .unwrap_or_else(|e| e.into_inner())
                 .take();
             resume_unwind(p.unwrap_or_else(|| Box::new("WorkerPool task panicked")));
+        }
+        if let Some(p) = between_panic {
+            resume_unwind(p);
         }
     }
 }

@@ -206,3 +206,59 @@ fn first_run_after_new_uses_the_worker() {
         });
     }
 }
+
+#[test]
+fn run_with_calls_between_on_the_caller_after_its_tasks_and_while_waiting() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for n in [1, 2] {
+        let p = pool(n);
+        for _ in 0..50 {
+            let out: Vec<AtomicU64> = (0..23).map(|_| AtomicU64::new(0)).collect();
+            let caller = std::thread::current().id();
+            // `between` follows the finished prefix of the results in order, as a serial
+            // recursion over task results would.
+            let mut followed = 0;
+            let mut calls = 0;
+            p.run_with(
+                23,
+                &|i| out[i].store(work(i), Ordering::Release),
+                &mut || {
+                    assert_eq!(std::thread::current().id(), caller);
+                    calls += 1;
+                    while followed < 23 && out[followed].load(Ordering::Acquire) != 0 {
+                        followed += 1;
+                    }
+                },
+            );
+            let expected: Vec<u64> = (0..23).map(work).collect();
+            let got: Vec<u64> = out.iter().map(|a| a.load(Ordering::Relaxed)).collect();
+            assert_eq!(got, expected, "n_threads {n}");
+            assert!(calls >= 1, "between never ran");
+            if n == 1 {
+                // after every task: the whole prefix is done
+                assert_eq!((calls, followed), (23, 23));
+            }
+        }
+    }
+}
+
+#[test]
+fn run_with_propagates_a_panic_in_between_after_the_tasks() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let p = pool(2);
+    let ran = AtomicUsize::new(0);
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        p.run_with(
+            23,
+            &|_| {
+                ran.fetch_add(1, Ordering::Relaxed);
+            },
+            &mut || panic!("between failed"),
+        )
+    }));
+    let err = r.expect_err("panic must propagate");
+    assert_eq!(err.downcast_ref::<&str>().copied(), Some("between failed"));
+    assert_eq!(ran.load(Ordering::Relaxed), 23, "every task still ran");
+    let expected: Vec<u64> = (0..23).map(work).collect();
+    assert_eq!(run_collect(&p, 23), expected);
+}
