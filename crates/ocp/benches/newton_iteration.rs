@@ -1,6 +1,7 @@
 //! One Newton iteration of the offline A1 forward jump (23 grids), 1 and 2
 //! threads: evaluation (the fast analytical path, `Evaluation::Fast`),
-//! Riccati, and the expansion/step, each timed on its own and together.
+//! Riccati, and the expansion/step, each timed on its own and together, and the iteration
+//! with the Riccati pass overlapping the evaluation against the serial order.
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -131,6 +132,36 @@ fn bench(c: &mut Criterion) {
                 1e3 * r.1,
                 1e3 * e.0,
                 1e3 * e.1
+            );
+        }
+    }
+    // The iteration with the Riccati pass overlapping the evaluation (`newton_direction`)
+    // against the serial order it replaced (evaluation, whole Riccati pass, expansion),
+    // interleaved in one process so that both see the same load.
+    for threads in [1, 2] {
+        for sto in [false, true] {
+            let mut s = jump(threads, sto);
+            let clock = if threads == 1 { thread_cpu } else { wall };
+            let (mut serial, mut overlapped) = (Vec::new(), Vec::new());
+            for _ in 0..300 {
+                let t0 = clock();
+                s.evaluate().unwrap();
+                s.riccati_pass().unwrap();
+                black_box(s.expand_pass());
+                let t1 = clock();
+                black_box(s.newton_direction().unwrap());
+                let t2 = clock();
+                serial.push(t1 - t0);
+                overlapped.push(t2 - t1);
+            }
+            let (a, b) = (median_p10(&mut serial), median_p10(&mut overlapped));
+            eprintln!(
+                "{} median (p10), {threads} thread(s), sto {sto}: serial evaluation + riccati + expand {:.3} ms ({:.3}), newton_iteration (overlapped) {:.3} ms ({:.3})",
+                if threads == 1 { "thread-CPU" } else { "wall" },
+                1e3 * a.0,
+                1e3 * a.1,
+                1e3 * b.0,
+                1e3 * b.1
             );
         }
     }

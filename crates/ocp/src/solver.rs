@@ -13,7 +13,7 @@ use crate::contact::ContactSequence;
 use crate::grid::{GridError, StageKind, TimeDiscretization};
 use crate::interpolate::{GridPoint, InterpSettings, Interpolator};
 use crate::lq::{GridKind, LqDims, LqError, LqProblem, LqSolution};
-use crate::riccati::{RiccatiSettings, RiccatiSolver};
+use crate::riccati::{BackwardPass, LqTimes, RiccatiSettings, RiccatiSolver, RiccatiStatus};
 use crate::robot::RobotModel;
 use crate::settings::{
     BarrierMode, Evaluation, HessianMode, LineSearchMode, OcpSettings, SettingsError,
@@ -26,6 +26,7 @@ use crate::sto::{DwellTimes, QuadraticStoCost, StoRegSettings, SwitchingTimes};
 use kairos_rt::pool::{PoolSettings, WorkerPool};
 /// What a pool worker got of its real-time request (see [`OcpSolver::worker_reports`]).
 pub use kairos_rt::sched::ThreadRtReport;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
 use thiserror::Error;
 
@@ -71,6 +72,8 @@ pub struct OcpSolver<R: RobotModel> {
     /// caller): claimed per task by `try_lock`, so a worker reuses a warm set.
     fast_scratch: Vec<std::sync::Mutex<FastScratch<R::Data>>>,
     evals: Vec<StageEval>,
+    /// Per grid: evaluated in the running dispatch (the overlapped Riccati pass waits for it).
+    evaluated: Vec<AtomicBool>,
     steps: Vec<(f64, f64)>,
     lq: LqProblem,
     lqsol: LqSolution,
@@ -176,6 +179,7 @@ where
                 .map(|_| std::sync::Mutex::new(model.new_fast_scratch()))
                 .collect(),
             evals: vec![StageEval::default(); cap],
+            evaluated: (0..cap).map(|_| AtomicBool::new(false)).collect(),
             steps: vec![(1.0, 1.0); cap],
             kinds: Vec::with_capacity(cap),
             q0: q_init.to_vec(),
@@ -488,6 +492,51 @@ where
 
     /// Stage-parallel evaluation and condensing of every grid; returns the KKT error.
     pub fn evaluate(&mut self) -> Result<f64, SolveStatus> {
+        self.evaluate_overlapped(None).map(|(kkt, _)| kkt)
+    }
+
+    /// [`Self::evaluate`], then [`Self::riccati`]; the backward pass follows the evaluation
+    /// grid by grid on the caller's thread (the grids are evaluated last first), so on 2
+    /// threads it overlaps the evaluation instead of following it. Same operations on the same
+    /// data in the same order as the two calls: the same bits. Returns the KKT error and when
+    /// the evaluation ended.
+    fn evaluate_and_riccati(&mut self) -> Result<(f64, Instant), SolveStatus> {
+        let reg = self.sto_reg();
+        let (kkt, backward) = self.evaluate_overlapped(Some(reg))?;
+        let evaluated = Instant::now();
+        let mut backward = backward.expect("a pass was requested");
+        if let Ok(pass) = &mut backward {
+            // the grids the pass has not reached yet
+            while let Some(i) = pass.next_grid() {
+                if let Err(e) =
+                    self.riccati
+                        .backward_step(pass, LqTimes::of(&self.lq), &self.lq.grids[i])
+                {
+                    backward = Err(e);
+                    break;
+                }
+            }
+        }
+        let status = backward.and_then(|pass| {
+            self.lq.validate()?;
+            Ok(self.riccati.finish_backward(pass, LqTimes::of(&self.lq)))
+        });
+        let status = status.inspect(|st| {
+            if st.is_solved() {
+                self.riccati.forward(&self.lq, &mut self.lqsol);
+            }
+        });
+        self.riccati_outcome(reg, status)?;
+        Ok((kkt, evaluated))
+    }
+
+    /// The evaluation, grids last first; with `riccati = Some(sto_reg)` the caller runs the
+    /// backward pass on the evaluated grids while the others are evaluated (the steps it has
+    /// not taken yet are left to the caller).
+    fn evaluate_overlapped(
+        &mut self,
+        riccati: Option<f64>,
+    ) -> Result<(f64, Option<Result<BackwardPass, crate::lq::LqError>>), SolveStatus> {
         let n = self.td.len();
         let nv = self.model.nv;
         // dx0 = [q_meas ⊖ q_0, v_meas − v_0]: exact for the initial condition.
@@ -498,17 +547,24 @@ where
             self.lq.dx0[j] = self.tmp_v[j];
             self.lq.dx0[nv + j] = self.v0[j] - self.sols[0].v[j];
         }
+        let sto = self.sto_enabled();
+        // The switching-time terms depend on the times only; a backward pass reads them.
+        let sto_ok = !sto || self.sto_lq_terms();
+        let mut backward = riccati.map(|reg| self.riccati.begin_backward(&self.lq, reg));
+        for e in &self.evaluated[..n] {
+            e.store(false, Ordering::Relaxed);
+        }
         let datas = Shared(self.datas.as_mut_ptr());
         let lqg = Shared(self.lq.grids.as_mut_ptr());
         let evals = Shared(self.evals.as_mut_ptr());
-        let fail = std::sync::atomic::AtomicUsize::new(usize::MAX);
-        let sto = self.sto_enabled();
+        let fail = AtomicUsize::new(usize::MAX);
         {
             let (model, td, cs, sols) = (&self.model, &self.td, &self.cs, &self.sols);
-            let scratch = &self.fast_scratch;
+            let (scratch, evaluated) = (&self.fast_scratch, &self.evaluated);
             // The fast path covers STO and the exact Hessian too (tests/stage_fast.rs).
             let fast = self.settings.evaluation == Evaluation::Fast;
-            let task = |i: usize| {
+            let task = |t: usize| {
+                let i = n - 1 - t;
                 let g = td.grid(i);
                 let next = if g.kind == StageKind::Terminal {
                     None
@@ -533,13 +589,37 @@ where
                 match res {
                     Ok(e) => *ev = e,
                     Err(_) => {
-                        fail.fetch_min(i, std::sync::atomic::Ordering::Relaxed);
+                        fail.fetch_min(i, Ordering::Relaxed);
+                    }
+                }
+                evaluated[i].store(true, Ordering::Release);
+            };
+            let ricc = &mut self.riccati;
+            // The phase and event terms, apart from the grids the tasks write.
+            let times = LqTimes {
+                phases: &self.lq.phases,
+                events: &self.lq.events[..self.lq.num_events()],
+            };
+            let mut between = || {
+                let Some(Ok(pass)) = &mut backward else {
+                    return;
+                };
+                while let Some(i) = pass.next_grid() {
+                    if !evaluated[i].load(Ordering::Acquire) {
+                        return;
+                    }
+                    // SAFETY: grid i's task has finished (its flag, Acquire above) and no
+                    // other task of this dispatch touches grid i.
+                    let g = unsafe { &*lqg.0.add(i) };
+                    if let Err(e) = ricc.backward_step(pass, times, g) {
+                        backward = Some(Err(e));
+                        return;
                     }
                 }
             };
-            self.pool.run(n, &task);
+            self.pool.run_with(n, &task, &mut between);
         }
-        if fail.load(std::sync::atomic::Ordering::Relaxed) != usize::MAX {
+        if fail.load(Ordering::Relaxed) != usize::MAX || !sto_ok {
             return Err(SolveStatus::NumericalError);
         }
         let mut kkt = (0..2 * nv)
@@ -550,20 +630,19 @@ where
         }
         self.kkt_trajectory = kkt.sqrt();
         if sto {
-            kkt += self.sto_terms();
+            kkt += self.sto_kkt_sq();
         }
         let kkt = kkt.sqrt();
         if !kkt.is_finite() {
             return Err(SolveStatus::NumericalError);
         }
-        Ok(kkt)
+        Ok((kkt, backward))
     }
 
     /// Event and phase terms of the switching times (STO cost, dwell-time
-    /// barrier) into the LQ problem; returns their squared KKT residual:
-    /// per optimized event ∂L/∂t_e = Σ_phase e ∂L/∂D − Σ_phase e+1 ∂L/∂D + cost,
-    /// plus the dwell-time residuals and complementarity.
-    fn sto_terms(&mut self) -> f64 {
+    /// barrier) into the LQ problem; false when the dwell rows cannot be
+    /// evaluated.
+    fn sto_lq_terms(&mut self) -> bool {
         let mu = self.model.barrier;
         let ne = self.lq.num_events();
         self.sync_times();
@@ -578,9 +657,19 @@ where
             *p = Default::default();
         }
         if self.dwell.evaluate(&self.times).is_err() {
-            return f64::NAN;
+            return false;
         }
         self.dwell.condense_into(&mut self.lq, mu);
+        true
+    }
+
+    /// Squared KKT residual of the switching times after an evaluation (and
+    /// [`Self::sto_lq_terms`]): per optimized event ∂L/∂t_e = Σ_phase e ∂L/∂D
+    /// − Σ_phase e+1 ∂L/∂D + cost, plus the dwell-time residuals and
+    /// complementarity.
+    fn sto_kkt_sq(&self) -> f64 {
+        let mu = self.model.barrier;
+        let ne = self.lq.num_events();
         let n = self.td.len();
         let mut sq = 0.0;
         for e in 0..ne {
@@ -607,21 +696,36 @@ where
         sq + p + c
     }
 
-    /// Riccati pass on the condensed LQ problem.
-    fn riccati(&mut self) -> Result<(), SolveStatus> {
-        // Once released (the iterate came near a solution), the penalty stays
-        // off until the next (re)initialization.
-        let reg = if self.sto_enabled() && !self.sto_released {
-            let r = self
-                .settings
+    /// The §III-C penalty on the switching times for this iteration's pass.
+    fn sto_reg(&self) -> f64 {
+        if self.sto_enabled() && !self.sto_released {
+            self.settings
                 .sto_reg
-                .regularization(self.inner_iter, self.last_kkt_trajectory);
-            self.sto_released = r == 0.0;
-            r
+                .regularization(self.inner_iter, self.last_kkt_trajectory)
         } else {
             0.0
-        };
-        match self.riccati.solve(&self.lq, reg, &mut self.lqsol) {
+        }
+    }
+
+    /// Riccati pass on the condensed LQ problem.
+    fn riccati(&mut self) -> Result<(), SolveStatus> {
+        let reg = self.sto_reg();
+        let first = self.riccati.solve(&self.lq, reg, &mut self.lqsol);
+        self.riccati_outcome(reg, first)
+    }
+
+    /// Accepts the pass with penalty `reg` that gave `first`, or retries it as the settings say.
+    fn riccati_outcome(
+        &mut self,
+        reg: f64,
+        first: Result<RiccatiStatus, crate::lq::LqError>,
+    ) -> Result<(), SolveStatus> {
+        // Once released (the iterate came near a solution), the penalty stays
+        // off until the next (re)initialization.
+        if self.sto_enabled() && reg == 0.0 {
+            self.sto_released = true;
+        }
+        match first {
             Ok(st) if st.is_solved() => Ok(()),
             _ if reg == 0.0 && self.settings.sto_freeze_on_failure && self.sto_enabled() => {
                 // An indefinite reduced Hessian with the times free: the iterate
@@ -814,8 +918,7 @@ where
     /// Evaluates and computes the Newton direction without applying it; returns
     /// (KKT error, max primal step, max dual step). For tests and studies.
     pub fn newton_direction(&mut self) -> Result<(f64, f64, f64), SolveStatus> {
-        let kkt = self.evaluate()?;
-        self.riccati()?;
+        let (kkt, _) = self.evaluate_and_riccati()?;
         let (ap, ad) = self.expand();
         Ok((kkt, ap, ad))
     }
@@ -848,9 +951,10 @@ where
         } else {
             HessianMode::GaussNewton
         };
-        let mut kkt = self.evaluate()?;
-        let t1 = Instant::now();
+        let (mut kkt, t1);
         if exact {
+            kkt = self.evaluate()?;
+            t1 = Instant::now();
             // Levenberg–Marquardt-like shift: grows while the exact model is
             // indefinite, shrinks after each accepted step.
             let mut ok = self.riccati().is_ok();
@@ -876,7 +980,7 @@ where
             self.model.hessian_reg =
                 (self.model.hessian_reg / 3.0).max(self.settings.hessian_regularization);
         } else {
-            self.riccati()?;
+            (kkt, t1) = self.evaluate_and_riccati()?;
         }
         let t2 = Instant::now();
         let (mut ap, ad) = self.expand();

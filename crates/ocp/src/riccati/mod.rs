@@ -171,6 +171,55 @@ pub struct StoPolicy {
     pub grid: usize,
 }
 
+/// What the backward pass reads besides the grids: the phase and event terms. Apart from the
+/// grids, so that a pass can run while other threads still write the grids it has not reached.
+#[derive(Clone, Copy, Debug)]
+pub struct LqTimes<'a> {
+    /// Per-phase terms (at least `events.len() + 1`).
+    pub phases: &'a [PhaseLq],
+    /// The active events.
+    pub events: &'a [EventLq],
+}
+
+impl<'a> LqTimes<'a> {
+    /// The phase and event terms of `lq`.
+    pub fn of(lq: &'a LqProblem) -> Self {
+        Self {
+            phases: &lq.phases,
+            events: &lq.events[..lq.num_events()],
+        }
+    }
+
+    /// [`LqProblem::phase_sto`] on these events.
+    fn phase_sto(&self, k: usize) -> bool {
+        let e = self.events;
+        (k > 0 && e.get(k - 1).is_some_and(|e| e.optimized))
+            || e.get(k).is_some_and(|e| e.optimized)
+    }
+}
+
+/// [`RiccatiSolver::backward`] taken one grid at a time, last grid first, so that it can follow
+/// an evaluation that finishes the grids in that order: the same operations in the same order
+/// (the same bits) as the whole pass.
+#[derive(Debug)]
+pub struct BackwardPass {
+    /// Grids of the problem.
+    n: usize,
+    /// Grids `remaining..n` are done.
+    remaining: usize,
+    capped: usize,
+    sto_reg: f64,
+    failed: Option<RiccatiStatus>,
+}
+
+impl BackwardPass {
+    /// The grid the next [`RiccatiSolver::backward_step`] needs (`None` when all are done or a
+    /// step failed).
+    pub fn next_grid(&self) -> Option<usize> {
+        (self.failed.is_none() && self.remaining > 0).then(|| self.remaining - 1)
+    }
+}
+
 struct Work {
     /// `[H; G]`, `(nx+nu) × nu`; G's Cholesky factor replaces G in place.
     hg: Mat<f64>,
@@ -386,80 +435,128 @@ impl RiccatiSolver {
     /// Backward pass. `sto_reg` is added to the curvature of every optimized switching time (the
     /// heuristic large STO penalty of paper §III-C; 0 for the exact Newton step). Allocates nothing.
     pub fn backward(&mut self, lq: &LqProblem, sto_reg: f64) -> Result<RiccatiStatus, LqError> {
-        self.check_dims(lq)?;
+        let mut pass = self.begin_backward(lq, sto_reg)?;
         lq.validate()?;
+        let times = LqTimes::of(lq);
+        while let Some(i) = pass.next_grid() {
+            self.backward_step(&mut pass, times, &lq.grids[i])?;
+        }
+        Ok(self.finish_backward(pass, times))
+    }
+
+    /// Starts a [`BackwardPass`] over the grids of `lq` (checks its dimensions only: run
+    /// [`LqProblem::validate`] before trusting the result).
+    pub fn begin_backward(&self, lq: &LqProblem, sto_reg: f64) -> Result<BackwardPass, LqError> {
+        self.check_dims(lq)?;
         let n = lq.num_grids();
-        let ne = lq.num_events();
-        let max_dts = self.settings.max_dts;
-        let mut capped = 0;
-        let w = &mut self.w;
-        // terminal
-        {
-            let g = &lq.grids[n - 1];
-            let f = &mut self.factors[n - 1];
+        if n < 2 {
+            return Err(LqError::Structure {
+                grid: 0,
+                reason: "need at least one stage and a terminal grid",
+            });
+        }
+        Ok(BackwardPass {
+            n,
+            remaining: n,
+            capped: 0,
+            sto_reg,
+            failed: None,
+        })
+    }
+
+    /// Backward step of grid [`BackwardPass::next_grid`], whose data is `g` (a no-op once the
+    /// pass failed or is complete). Allocates nothing.
+    pub fn backward_step(
+        &mut self,
+        pass: &mut BackwardPass,
+        times: LqTimes<'_>,
+        g: &LqGrid,
+    ) -> Result<(), LqError> {
+        let Some(i) = pass.next_grid() else {
+            return Ok(());
+        };
+        if g.nc > self.nc_max {
+            return Err(LqError::Structure {
+                grid: i,
+                reason: "nc exceeds nc_max",
+            });
+        }
+        pass.remaining = i;
+        if i + 1 == pass.n {
+            // terminal
+            let f = &mut self.factors[i];
             f.v.P.copy_from(&g.qxx);
             symmetrize(f.v.P.as_mut());
             f.v.s.copy_from(&g.lx);
             zero_sto(&mut f.v);
+            return Ok(());
         }
-        for i in (0..n - 1).rev() {
-            let g = &lq.grids[i];
-            let k = g.phase;
-            let sto = lq.phase_sto(k);
-            let stob = k < ne && lq.events[k].optimized;
-            let (head, tail) = self.factors.split_at_mut(i + 1);
-            let f = &mut head[i];
-            let next_is_vm = g.kind.ends_phase();
-            if next_is_vm {
-                let k1 = k + 1;
-                let end_opt = k1 < ne && lq.events[k1].optimized;
-                let ev = if k1 < ne {
-                    lq.events[k1]
-                } else {
-                    EventLq::default()
-                };
-                let pol = if end_opt {
-                    Some(&mut self.policies[k1])
-                } else {
-                    None
-                };
-                let c = transition(
-                    &tail[0].v,
-                    lq.phases[k1],
-                    lq.phase_sto(k1),
-                    end_opt,
-                    stob,
-                    ev,
-                    sto_reg,
-                    max_dts,
-                    &mut self.vm,
-                    &mut self.vtmp,
-                    pol,
-                    self.isa,
-                );
-                if end_opt {
-                    self.policies[k1].grid = i + 1;
-                }
-                capped += c as usize;
+        let ne = times.events.len();
+        let k = g.phase;
+        let sto = times.phase_sto(k);
+        let stob = k < ne && times.events[k].optimized;
+        let (head, tail) = self.factors.split_at_mut(i + 1);
+        let f = &mut head[i];
+        let next_is_vm = g.kind.ends_phase();
+        if next_is_vm {
+            let k1 = k + 1;
+            let end_opt = k1 < ne && times.events[k1].optimized;
+            let ev = if k1 < ne {
+                times.events[k1]
+            } else {
+                EventLq::default()
+            };
+            let pol = if end_opt {
+                Some(&mut self.policies[k1])
+            } else {
+                None
+            };
+            let c = transition(
+                &tail[0].v,
+                times.phases[k1],
+                times.phase_sto(k1),
+                end_opt,
+                stob,
+                ev,
+                pass.sto_reg,
+                self.settings.max_dts,
+                &mut self.vm,
+                &mut self.vtmp,
+                pol,
+                self.isa,
+            );
+            if end_opt {
+                self.policies[k1].grid = i + 1;
             }
-            let vn = if next_is_vm { &self.vm } else { &tail[0].v };
-            let status = step(g, vn, f, w, sto, stob, i, self.isa);
-            if let Some(s) = status {
-                return Ok(s);
-            }
+            pass.capped += c as usize;
         }
-        // eliminate the first switching time at grid 0 (phase 0 starts at the fixed horizon start)
-        let end_opt = ne > 0 && lq.events[0].optimized;
-        if lq.phase_sto(0) && end_opt {
+        let vn = if next_is_vm { &self.vm } else { &tail[0].v };
+        pass.failed = step(g, vn, f, &mut self.w, sto, stob, i, self.isa);
+        Ok(())
+    }
+
+    /// Ends a pass whose grids are all done: eliminates the first switching time at grid 0
+    /// (phase 0 starts at the fixed horizon start).
+    ///
+    /// # Panics
+    /// If grids remain (see [`BackwardPass::next_grid`]).
+    pub fn finish_backward(&mut self, pass: BackwardPass, times: LqTimes<'_>) -> RiccatiStatus {
+        if let Some(s) = pass.failed {
+            return s;
+        }
+        assert!(pass.remaining == 0, "finish_backward: grids remain");
+        let mut capped = pass.capped;
+        let end_opt = !times.events.is_empty() && times.events[0].optimized;
+        if times.phase_sto(0) && end_opt {
             let c = transition(
                 &self.factors[0].v,
-                lq.phases[0],
+                times.phases[0],
                 true,
                 true,
                 false,
-                lq.events[0],
-                sto_reg,
-                max_dts,
+                times.events[0],
+                pass.sto_reg,
+                self.settings.max_dts,
                 &mut self.vm,
                 &mut self.vtmp,
                 Some(&mut self.policies[0]),
@@ -468,9 +565,9 @@ impl RiccatiSolver {
             self.policies[0].grid = 0;
             capped += c as usize;
         }
-        Ok(RiccatiStatus::Solved {
+        RiccatiStatus::Solved {
             capped_events: capped,
-        })
+        }
     }
 
     /// Forward pass after a successful [`RiccatiSolver::backward`]: fills `sol`. Allocates nothing.
