@@ -330,6 +330,7 @@ fn spd_inverse<'a>(
 /// ny.. of `jac`) by the Schur complement `S = J_c M⁻¹ J_fᵀ`, with the Cholesky
 /// factor of the mass matrix:
 /// `E_w⁻¹ = [[M⁻¹ − P S⁻¹ Q, P S⁻¹], [−S⁻¹ Q, S⁻¹]]`, `P = M⁻¹J_fᵀ`, `Q = J_c M⁻¹`.
+#[inline(always)] // into eval_fast's AVX2 build
 fn kkt_inverse(
     jac: &DMat,
     ny: usize,
@@ -522,6 +523,48 @@ impl<R: RobotModel> StageModel<R> {
     /// Jacobians, sparse-aware condensing.
     #[allow(clippy::too_many_arguments)]
     pub fn eval_fast(
+        &self,
+        dd: &mut StageData<R::Data>,
+        g: &GridInfo,
+        cs: &ContactSequence,
+        prev: Option<&StageSolution>,
+        s: &StageSolution,
+        next: Option<&StageSolution>,
+        lq: &mut LqGrid,
+    ) -> Result<StageEval, StageFailure> {
+        #[cfg(target_arch = "x86_64")]
+        if Isa::detect() != Isa::Portable {
+            // SAFETY: AVX2 and FMA are available above the portable level.
+            return unsafe { self.eval_fast_avx2(dd, g, cs, prev, s, next, lq) };
+        }
+        self.eval_fast_body(dd, g, cs, prev, s, next, lq)
+    }
+
+    /// [`Self::eval_fast_body`] compiled for AVX2: its many short row loops
+    /// in 4-wide instead of 2-wide (SSE2) vectors. Rust does not contract
+    /// a·b + c into FMAs, so the results are the same as the portable build's.
+    ///
+    /// # Safety
+    /// The CPU supports AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn eval_fast_avx2(
+        &self,
+        dd: &mut StageData<R::Data>,
+        g: &GridInfo,
+        cs: &ContactSequence,
+        prev: Option<&StageSolution>,
+        s: &StageSolution,
+        next: Option<&StageSolution>,
+        lq: &mut LqGrid,
+    ) -> Result<StageEval, StageFailure> {
+        self.eval_fast_body(dd, g, cs, prev, s, next, lq)
+    }
+
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn eval_fast_body(
         &self,
         dd: &mut StageData<R::Data>,
         g: &GridInfo,
@@ -962,6 +1005,7 @@ impl<R: RobotModel> StageModel<R> {
     /// into `lq` through the SIMD kernels, without products with zero blocks.
     /// With `T = [I; wy]`: Hyy = H_yy + wyᵀ(H_wy + H_ww wy) + H_yw wy, where
     /// H_yw wy is nonzero in the q rows only (H_qf wy_f).
+    #[inline(always)] // into eval_fast's AVX2 build
     fn condense_gn(&self, dd: &mut StageData<R::Data>, l: &StageLayout, lq: &mut LqGrid) {
         let (nv, nx) = (self.nv, 2 * self.nv);
         let (ny, nw) = (l.ny, l.nw);
