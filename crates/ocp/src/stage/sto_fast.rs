@@ -1,32 +1,43 @@
 //! STO terms of the fast path: the switching-time derivatives of a grid
 //! (h, its gradient, Qtt and the switching constraint's time terms), written
 //! for [`StageModel::eval_fast`](super::StageModel::eval_fast).
+//!
+//! The switching constraint is P = p(q ⊕ ξ) − target with
+//! ξ = (dt1 + dt2)·v + dt1·dt2·a, and dt1, dt2 both move with dt. Its time
+//! terms come from the analytical Jacobian ∂p/∂ξ (no finite differences of
+//! kinematics): ∂P/∂dt = ∂p/∂ξ·(2v + (dt1 + dt2)·a) exactly, and the second
+//! order (Qtt and ∂²(ξᵀP)/∂z∂dt) as a central difference in dt of those
+//! exact first derivatives, two Jacobian evaluations per iteration.
 
+use super::fast::FastData;
 use super::{StageData, StageLayout, StageModel, StageSolution};
 use crate::contact::{ContactSequence, MAX_CONTACTS};
 use crate::grid::GridInfo;
 use crate::lq::LqGrid;
 use crate::robot::RobotModel;
 
+/// Step in dt of the central difference of the first time derivatives: the
+/// truncation error (∝ step², third derivatives of the feet's kinematics along
+/// the ξ path) and the round-off (∝ ε/step) balance near 1e-6 s for the A1.
+const DT_STEP: f64 = 1e-6;
+
 impl<R: RobotModel> StageModel<R> {
-    /// [`StageModel::sto_terms`] with the switching-constraint rows evaluated
-    /// alone ([`Self::p_rows_fast`]: the same arithmetic as in
-    /// [`StageModel::residuals`], so the same values) instead of the whole
-    /// residual stack, and without the columns P does not depend on.
+    /// [`StageModel::sto_terms`] with the switching constraint's time terms
+    /// from the Jacobian rows `analytic_jacobian` wrote into `dd.jac`.
     #[allow(clippy::too_many_arguments)]
     pub(super) fn sto_terms_fast(
         &self,
         dd: &mut StageData<R::Data>,
         l: &StageLayout,
         g: &GridInfo,
-        cs: &ContactSequence,
+        _cs: &ContactSequence,
         s: &StageSolution,
         next: &StageSolution,
         cost: f64,
         lq: &mut LqGrid,
     ) {
         let nv = self.nv;
-        let (nz, ny) = (l.nz, l.ny);
+        let ny = l.ny;
         let nk = g.n_grids_in_phase as f64;
         let ln = &next.lam;
         // ∂c/∂dt = [v; a] (untransformed), so λ'ᵀ[v; a] and its z-gradient.
@@ -38,75 +49,97 @@ impl<R: RobotModel> StageModel<R> {
         }
         let mut qtt = 0.0;
         if l.ns > 0 {
-            let nxt = Some((&next.q[..], &next.v[..]));
-            let e = 1e-5;
-            let mut pt = [0.0; 3 * MAX_CONTACTS];
-            let p0 = self.p_rows_fast(dd, l, g, cs, s, nxt, usize::MAX, 0.0, 0.0);
-            let pp = self.p_rows_fast(dd, l, g, cs, s, nxt, usize::MAX, 0.0, e);
-            let pm = self.p_rows_fast(dd, l, g, cs, s, nxt, usize::MAX, 0.0, -e);
-            let e2 = 1e-4;
-            let pp2 = self.p_rows_fast(dd, l, g, cs, s, nxt, usize::MAX, 0.0, e2);
-            let pm2 = self.p_rows_fast(dd, l, g, cs, s, nxt, usize::MAX, 0.0, -e2);
+            let (dt1, dt2) = (g.dt, g.dt_next);
+            // The v columns of the P rows are (dt1 + dt2)·∂p/∂ξ, so
+            // ∂P/∂dt = row_v·(2v/(dt1 + dt2) + a).
             for r in 0..l.ns {
-                pt[r] = (pp[r] - pm[r]) / (2.0 * e);
-                h += s.xi[r] * pt[r];
-                qtt += s.xi[r] * (pp2[r] - 2.0 * p0[r] + pm2[r]) / (e2 * e2);
-                lq.sc.phit[r] = pt[r] / nk;
+                let row_v = &dd.jac.row(l.row_p() + r)[nv..2 * nv];
+                let mut pt = 0.0;
+                for j in 0..nv {
+                    pt += row_v[j] * (2.0 * s.v[j] / (dt1 + dt2) + s.w[j]);
+                }
+                h += s.xi[r] * pt;
+                lq.sc.phit[r] = pt / nk;
             }
-            // z-gradient of ξᵀ∂P/∂dt.
-            let hz = self.fd_step.max(1e-6);
-            for k in 0..nz {
-                // P depends on (q, v, a) only: the u and f columns add exact zeros there.
-                if (2 * nv..ny).contains(&k) || k >= ny + nv {
-                    continue;
-                }
-                let mut acc = 0.0;
-                for (sz, sgn) in [(hz, 1.0), (-hz, -1.0)] {
-                    let a = self.p_rows_fast(dd, l, g, cs, s, nxt, k, sz, e);
-                    let b = self.p_rows_fast(dd, l, g, cs, s, nxt, k, sz, -e);
-                    for r in 0..l.ns {
-                        acc += sgn * s.xi[r] * (a[r] - b[r]) / (2.0 * e);
-                    }
-                }
-                dd.gdt[k] += acc / (2.0 * hz);
+            let e = DT_STEP;
+            let w = 1.0 / (2.0 * e);
+            let pp = self.switch_time_terms(dd, l, s, dt1 + e, dt2 + e, w);
+            let pm = self.switch_time_terms(dd, l, s, dt1 - e, dt2 - e, -w);
+            for r in 0..l.ns {
+                qtt += s.xi[r] * (pp[r] - pm[r]) * w;
             }
         }
         self.sto_condense(dd, l, s, nk, h, qtt, lq);
     }
 
-    /// The switching-constraint rows of [`StageModel::residuals`] alone, at z
-    /// (+ `hz`·e_k) with dt and dt_next shifted by `edt`.
-    #[allow(clippy::too_many_arguments)]
-    fn p_rows_fast(
+    /// At the steps (dt1, dt2): returns ∂P/∂dt and adds `weight`·ξᵀ∂P/∂z to
+    /// `dd.gdt` (P depends on the q, v and a columns only), with the same
+    /// robot queries as the P rows of `analytic_jacobian`.
+    fn switch_time_terms(
         &self,
         dd: &mut StageData<R::Data>,
         l: &StageLayout,
-        g: &GridInfo,
-        cs: &ContactSequence,
         s: &StageSolution,
-        _next: Option<(&[f64], &[f64])>,
-        k: usize,
-        hz: f64,
-        edt: f64,
+        dt1: f64,
+        dt2: f64,
+        weight: f64,
     ) -> [f64; 3 * MAX_CONTACTS] {
         let nv = self.nv;
-        let e = g.switching.expect("grid with a switching constraint");
-        self.perturb(dd, l, s, k, hz);
-        let (dt1, dt2) = (g.dt + edt, g.dt_next + edt);
-        let acc = &dd.pw[..nv.min(l.nw)];
+        let ny = l.ny;
+        let rob = &self.robot;
+        let FastData {
+            jl,
+            ja,
+            dm,
+            dm2,
+            tv,
+            qp,
+            kin,
+            j3,
+            ..
+        } = &mut dd.fast;
+        let acc = &s.w[..nv];
         for j in 0..nv {
-            dd.tmp_v[j] = (dt1 + dt2) * dd.pv[j] + dt1 * dt2 * acc[j];
+            tv[j] = (dt1 + dt2) * s.v[j] + dt1 * dt2 * acc[j];
         }
-        self.robot.integrate(&dd.pq, &dd.tmp_v, &mut dd.tmp_q);
-        self.robot
-            .contact_placements(&mut dd.robot, &dd.tmp_q, l.switch_mask, &mut dd.kin);
-        let mut out = [0.0; 3 * MAX_CONTACTS];
-        for (i, c) in l.switch_mask.iter().enumerate() {
-            let target = cs.touchdown_position(e, c);
-            for a in 0..3 {
-                out[3 * i + a] = dd.kin[c].position[a] - target[a];
+        rob.integrate(&s.q, tv, qp);
+        rob.contact_jacobians(&mut dd.robot, qp, l.switch_mask, jl, ja, kin);
+        rob.d_integrate(&s.q, tv, false, dm);
+        rob.d_integrate(&s.q, tv, true, dm2);
+        // ∂ξ/∂dt, then its image in the tangent space at q ⊕ ξ (dm2·∂ξ/∂dt).
+        for j in 0..nv {
+            tv[j] = 2.0 * s.v[j] + (dt1 + dt2) * acc[j];
+        }
+        let mut pt = [0.0; 3 * MAX_CONTACTS];
+        for k in 0..nv {
+            let dk = &dm2[k * nv..(k + 1) * nv];
+            let tk: f64 = dk.iter().zip(&tv[..nv]).map(|(a, b)| a * b).sum();
+            for r in 0..l.ns {
+                pt[r] += jl[r * nv + k] * tk;
             }
         }
-        out
+        // ξᵀ J_lin (the multiplier-weighted rows), then through dm and dm2.
+        let xj = &mut j3[..nv];
+        xj.fill(0.0);
+        for r in 0..l.ns {
+            let x = s.xi[r];
+            for k in 0..nv {
+                xj[k] += x * jl[r * nv + k];
+            }
+        }
+        let (sv, sa) = (weight * (dt1 + dt2), weight * dt1 * dt2);
+        for k in 0..nv {
+            let x = xj[k];
+            if x == 0.0 {
+                continue;
+            }
+            let (rq, rb) = (&dm[k * nv..(k + 1) * nv], &dm2[k * nv..(k + 1) * nv]);
+            for j in 0..nv {
+                dd.gdt[j] += weight * x * rq[j];
+                dd.gdt[nv + j] += sv * x * rb[j];
+                dd.gdt[ny + j] += sa * x * rb[j];
+            }
+        }
+        pt
     }
 }
