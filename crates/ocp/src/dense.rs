@@ -498,8 +498,8 @@ fn invert_small(a: &mut DMat) -> Result<(), Singular> {
     for col in 0..n {
         let mut p = col;
         let mut best = m[col][col].abs();
-        for r in col + 1..n {
-            let x = m[r][col].abs();
+        for (r, row) in m.iter().enumerate().take(n).skip(col + 1) {
+            let x = row[col].abs();
             if x > best {
                 best = x;
                 p = r;
