@@ -495,12 +495,19 @@ where
         self.evaluate_overlapped(None).map(|(kkt, _)| kkt)
     }
 
-    /// [`Self::evaluate`], then [`Self::riccati`]; the backward pass follows the evaluation
-    /// grid by grid on the caller's thread (the grids are evaluated last first), so on 2
-    /// threads it overlaps the evaluation instead of following it. Same operations on the same
+    /// [`Self::evaluate`], then [`Self::riccati`]; on 2 or more threads the backward pass
+    /// follows the evaluation grid by grid on the caller's thread (the grids are evaluated
+    /// last first), so it overlaps the evaluation instead of following it. Same operations on the same
     /// data in the same order as the two calls: the same bits. Returns the KKT error and when
     /// the evaluation ended.
     fn evaluate_and_riccati(&mut self) -> Result<(f64, Instant), SolveStatus> {
+        if self.pool.n_threads() == 1 {
+            // nothing to overlap with
+            let kkt = self.evaluate()?;
+            let evaluated = Instant::now();
+            self.riccati()?;
+            return Ok((kkt, evaluated));
+        }
         let reg = self.sto_reg();
         let (kkt, backward) = self.evaluate_overlapped(Some(reg))?;
         let evaluated = Instant::now();
@@ -530,9 +537,9 @@ where
         Ok((kkt, evaluated))
     }
 
-    /// The evaluation, grids last first; with `riccati = Some(sto_reg)` the caller runs the
-    /// backward pass on the evaluated grids while the others are evaluated (the steps it has
-    /// not taken yet are left to the caller).
+    /// The evaluation; with `riccati = Some(sto_reg)` the grids go last first and the caller
+    /// runs the backward pass on the evaluated grids while the others are evaluated (the steps
+    /// it has not taken yet are left to the caller).
     fn evaluate_overlapped(
         &mut self,
         riccati: Option<f64>,
@@ -563,8 +570,10 @@ where
             let (scratch, evaluated) = (&self.fast_scratch, &self.evaluated);
             // The fast path covers STO and the exact Hessian too (tests/stage_fast.rs).
             let fast = self.settings.evaluation == Evaluation::Fast;
+            // Last grid first when a backward pass follows the evaluation.
+            let reverse = backward.is_some();
             let task = |t: usize| {
-                let i = n - 1 - t;
+                let i = if reverse { n - 1 - t } else { t };
                 let g = td.grid(i);
                 let next = if g.kind == StageKind::Terminal {
                     None
