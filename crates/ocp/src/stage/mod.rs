@@ -1490,6 +1490,7 @@ fn add_outer(h: &mut DMat, row: &[f64], w: f64) {
 }
 
 /// `aᵀb` with four partial sums (they vectorize; one sum is a chain of dependent adds).
+#[inline] // into the AVX2 build of eval_fast
 fn dot(a: &[f64], b: &[f64]) -> f64 {
     let n = a.len().min(b.len());
     let (a4, b4) = (a[..n].chunks_exact(4), b[..n].chunks_exact(4));
@@ -1507,6 +1508,7 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     s
 }
 
+#[inline] // into the AVX2 build of eval_fast
 fn axpy(y: &mut [f64], a: f64, x: &[f64]) {
     if a != 0.0 {
         for (yi, xi) in y.iter_mut().zip(x) {
