@@ -72,6 +72,18 @@ pub fn pattern_with_guess(p: &JumpPattern, horizon: f64, lift: f64, td: f64) -> 
     q
 }
 
+/// CPU time of the calling thread (s): an update's own cost, without the time
+/// other processes took the core (the machine is shared).
+fn thread_cpu_s() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: valid pointer to a timespec.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + 1e-9 * ts.tv_nsec as f64
+}
+
 fn command(p: &Policy) -> MotorCommand {
     MotorCommand {
         mode: [MotorMode::Servo; NJ],
@@ -145,10 +157,12 @@ fn run_into(rs: &RunSettings, log: &mut RunLog) -> Result<(), LoopError> {
             log.request_time = t;
             requested = true;
         }
+        let cpu0 = thread_cpu_s();
         let fresh = match mpc.update(t, &st.q, &st.v) {
             Ok(p) => *p,
             Err(e) => return Err(LoopError::Mpc { t, source: e }),
         };
+        let update_cpu_s = thread_cpu_s() - cpu0;
         if !rs.feedback_delay {
             applied = fresh;
         }
@@ -156,6 +170,7 @@ fn run_into(rs: &RunSettings, log: &mut RunLog) -> Result<(), LoopError> {
         let forces = sim.foot_forces();
         let dwell_last = mpc.min_dwell_times().last().copied().unwrap_or(f64::NAN);
         log.push(t, &st.q, &st.v, mpc.info(), &forces, dwell_last);
+        log.records.last_mut().unwrap().update_cpu_s = update_cpu_s;
         applied = fresh;
         // Physics at 1 kHz up to the next MPC sample (2 or 3 steps: 2.5 ms).
         let target = ((k + 1) as f64 * dt / h).round() as usize;

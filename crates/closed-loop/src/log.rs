@@ -20,6 +20,8 @@ pub struct Record {
     pub solve_time_s: f64,
     /// Of which in the Newton iterations.
     pub iteration_time_s: f64,
+    /// Thread CPU time of the update (the MPC runs on the loop's thread).
+    pub update_cpu_s: f64,
     /// Normal force per foot (simulator order FL, FR, RL, RR).
     pub foot_fz: [f64; 4],
     /// Minimum dwell time of the last phase in the horizon (eq. 16 bound).
@@ -94,6 +96,7 @@ impl RunLog {
             n_switching: info.n_switching_times,
             solve_time_s: info.solve_time_s,
             iteration_time_s: info.iteration_time_s,
+            update_cpu_s: f64::NAN,
             foot_fz: [0.0; 4],
             dwell_last,
             retried: info.retry_cause.is_some(),
@@ -143,12 +146,12 @@ impl RunLog {
 
     /// Update wall-time percentile (0..=1) in seconds.
     pub fn solve_time_percentile(&self, p: f64) -> f64 {
-        let mut v: Vec<f64> = self.records.iter().map(|r| r.solve_time_s).collect();
-        if v.is_empty() {
-            return f64::NAN;
-        }
-        v.sort_by(f64::total_cmp);
-        v[((v.len() - 1) as f64 * p).round() as usize]
+        percentile(self.records.iter().map(|r| r.solve_time_s).collect(), p)
+    }
+
+    /// Update thread-CPU-time percentile (0..=1) in seconds.
+    pub fn update_cpu_percentile(&self, p: f64) -> f64 {
+        percentile(self.records.iter().map(|r| r.update_cpu_s).collect(), p)
     }
 
     pub fn write_csv(&self, path: &Path) -> std::io::Result<()> {
@@ -162,7 +165,7 @@ impl RunLog {
         }
         writeln!(
             f,
-            ",fz_FL,fz_FR,fz_RL,fz_RR,dwell_last,iteration_time_s,retried"
+            ",fz_FL,fz_FR,fz_RL,fz_RR,dwell_last,iteration_time_s,retried,update_cpu_s"
         )?;
         for r in &self.records {
             write!(f, "{:.4}", r.t)?;
@@ -195,8 +198,8 @@ impl RunLog {
             }
             writeln!(
                 f,
-                ",{:.4},{:.6},{}",
-                r.dwell_last, r.iteration_time_s, r.retried as u8
+                ",{:.4},{:.6},{},{:.6}",
+                r.dwell_last, r.iteration_time_s, r.retried as u8, r.update_cpu_s
             )?;
         }
         f.flush()
@@ -292,4 +295,13 @@ impl RunLog {
         )?;
         Ok(())
     }
+}
+
+/// Percentile (0..=1) of `v` (nearest rank); NaN when empty.
+fn percentile(mut v: Vec<f64>, p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
 }

@@ -152,7 +152,7 @@ fn main() {
     }
     let end = log.records.last().unwrap();
     println!(
-        "simulated {:.2} s in {:.1} s wall; final base ({:.3}, {:.3}, {:.3}); update p50 {:.3} ms p99 {:.3} ms, {:.1}% outside the iterations; {} updates retried",
+        "simulated {:.2} s in {:.1} s wall; final base ({:.3}, {:.3}, {:.3}); update wall p50 {:.3} ms p99 {:.3} ms, thread CPU p50 {:.3} ms p99 {:.3} ms, {:.1}% outside the iterations; {} updates retried",
         end.t,
         t0.elapsed().as_secs_f64(),
         end.q[0],
@@ -160,6 +160,8 @@ fn main() {
         end.q[2],
         log.solve_time_percentile(0.5) * 1e3,
         log.solve_time_percentile(0.99) * 1e3,
+        log.update_cpu_percentile(0.5) * 1e3,
+        log.update_cpu_percentile(0.99) * 1e3,
         100.0 * log.overhead_share(),
         log.retried_updates()
     );
