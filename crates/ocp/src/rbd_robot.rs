@@ -8,11 +8,11 @@ use faer::MatMut;
 use kairos_rbd::joint_configuration::ArgumentPosition;
 use kairos_rbd::{
     Baumgarte, ContactDynamicsDerivatives, Data, FrameIndex, ImpulseDynamicsDerivatives, Model,
-    Motion, Placements, ReferenceFrame, Vec3, compute_frame_jacobian, d_difference, d_integrate,
-    difference, forward_kinematics, forward_kinematics_acc, forward_kinematics_acc_from_placements,
-    frame_classical_acceleration, frame_jacobian, frame_velocity, integrate,
-    jacobian_center_of_mass, rnea_frame_forces_with_placements, update_frame_placement,
-    update_joint_jacobians,
+    Motion, Placements, ReferenceFrame, Vec3, compute_frame_jacobian, d_difference,
+    d_difference_both, d_integrate, difference, forward_kinematics, forward_kinematics_acc,
+    forward_kinematics_acc_from_placements, frame_classical_acceleration, frame_jacobian,
+    frame_velocity, integrate, jacobian_center_of_mass, rnea_frame_forces_with_placements,
+    update_frame_placement, update_joint_jacobians,
 };
 
 /// A URDF model with its contact frames (in contact-index order).
@@ -232,6 +232,12 @@ impl RobotModel for RbdRobot {
         };
         let m = MatMut::from_row_major_slice_mut(&mut out[..nv * nv], nv, nv);
         d_difference(&self.model, q0, q1, arg, m);
+    }
+    fn d_difference_both(&self, q0: &[f64], q1: &[f64], dq0: &mut [f64], dq1: &mut [f64]) {
+        let nv = self.model.nv;
+        let m0 = MatMut::from_row_major_slice_mut(&mut dq0[..nv * nv], nv, nv);
+        let m1 = MatMut::from_row_major_slice_mut(&mut dq1[..nv * nv], nv, nv);
+        d_difference_both(&self.model, q0, q1, m0, m1);
     }
     fn d_integrate(&self, q: &[f64], v: &[f64], wrt_v: bool, out: &mut [f64]) {
         let nv = self.model.nv;

@@ -95,6 +95,12 @@ pub trait RobotModel: Sync {
     // Matrices are row-major slices with `nv` columns; q is perturbed as `q ⊕ δ`.
     /// `∂(q1 ⊖ q0)/∂q0` (`wrt_q1 = false`) or `/∂q1`, nv × nv (every entry written).
     fn d_difference(&self, q0: &[f64], q1: &[f64], wrt_q1: bool, out: &mut [f64]);
+    /// [`Self::d_difference`] w.r.t. q0 into `dq0` and w.r.t. q1 into `dq1` (the same values);
+    /// models share the work of the two.
+    fn d_difference_both(&self, q0: &[f64], q1: &[f64], dq0: &mut [f64], dq1: &mut [f64]) {
+        self.d_difference(q0, q1, false, dq0);
+        self.d_difference(q0, q1, true, dq1);
+    }
     /// `∂(q ⊕ v)/∂q` (`wrt_v = false`) or `/∂v`, nv × nv (in the tangent space at q ⊕ v).
     fn d_integrate(&self, q: &[f64], v: &[f64], wrt_v: bool, out: &mut [f64]);
     /// Lifted contact dynamics `E` and its derivatives (see [`EqLinearization`]); `p_ref` indexed

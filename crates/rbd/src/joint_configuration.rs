@@ -259,39 +259,69 @@ pub fn d_difference(
     q0: &[f64],
     q1: &[f64],
     arg: ArgumentPosition,
-    mut out: MatMut<'_, f64>,
+    out: MatMut<'_, f64>,
+) {
+    match arg {
+        ArgumentPosition::Arg0 => d_difference_impl(model, q0, q1, Some(out), None),
+        ArgumentPosition::Arg1 => d_difference_impl(model, q0, q1, None, Some(out)),
+    }
+}
+
+/// [`d_difference`] w.r.t. q0 into `dq0` and w.r.t. q1 into `dq1` (the same values), sharing
+/// the free flyer's `Jlog6`.
+#[track_caller]
+pub fn d_difference_both<'a>(
+    model: &Model,
+    q0: &[f64],
+    q1: &[f64],
+    dq0: MatMut<'a, f64>,
+    dq1: MatMut<'a, f64>,
+) {
+    d_difference_impl(model, q0, q1, Some(dq0), Some(dq1));
+}
+
+#[track_caller]
+fn d_difference_impl<'a>(
+    model: &Model,
+    q0: &[f64],
+    q1: &[f64],
+    mut dq0: Option<MatMut<'a, f64>>,
+    mut dq1: Option<MatMut<'a, f64>>,
 ) {
     assert_eq!((q0.len(), q1.len()), (model.nq, model.nq));
-    assert_eq!((out.nrows(), out.ncols()), (model.nv, model.nv));
-    out.fill(0.0);
+    for out in [&mut dq0, &mut dq1].into_iter().flatten() {
+        assert_eq!((out.nrows(), out.ncols()), (model.nv, model.nv));
+        out.fill(0.0);
+    }
     for jm in &model.joints[1..] {
         let (iq, iv) = (jm.idx_q, jm.idx_v);
         match jm.kind {
             JointKind::FreeFlyer => {
                 let m = ff_se3(&q0[iq..]).inv_compose(&ff_se3(&q1[iq..]));
                 let jl = jlog6(&m);
-                let b = match arg {
-                    ArgumentPosition::Arg0 => {
-                        // −Jlog6(M) Ad(M⁻¹) blockwise, with M = (R, p) and
-                        // Ad(M⁻¹) = [[Rᵀ, −Rᵀ[p]], [0, Rᵀ]]: the zero block skipped.
-                        let rt = m.rot.transpose();
-                        let (ji, tr) = (jl.block(0, 0), jl.block(0, 3));
-                        let a = ji * rt;
-                        let upper_right = tr * rt - a * m.trans.skew();
-                        let mut b = Mat6::ZERO;
-                        b.set_block(0, 0, &a.scale(-1.0));
-                        b.set_block(0, 3, &upper_right.scale(-1.0));
-                        b.set_block(3, 3, &a.scale(-1.0));
-                        b
-                    }
-                    ArgumentPosition::Arg1 => jl,
-                };
-                write_block(&mut out, iv, &b);
+                if let Some(out) = &mut dq0 {
+                    // −Jlog6(M) Ad(M⁻¹) blockwise, with M = (R, p) and
+                    // Ad(M⁻¹) = [[Rᵀ, −Rᵀ[p]], [0, Rᵀ]]: the zero block skipped.
+                    let rt = m.rot.transpose();
+                    let (ji, tr) = (jl.block(0, 0), jl.block(0, 3));
+                    let a = ji * rt;
+                    let upper_right = tr * rt - a * m.trans.skew();
+                    let mut b = Mat6::ZERO;
+                    b.set_block(0, 0, &a.scale(-1.0));
+                    b.set_block(0, 3, &upper_right.scale(-1.0));
+                    b.set_block(3, 3, &a.scale(-1.0));
+                    write_block(out, iv, &b);
+                }
+                if let Some(out) = &mut dq1 {
+                    write_block(out, iv, &jl);
+                }
             }
             _ => {
-                out[(iv, iv)] = match arg {
-                    ArgumentPosition::Arg0 => -1.0,
-                    ArgumentPosition::Arg1 => 1.0,
+                if let Some(out) = &mut dq0 {
+                    out[(iv, iv)] = -1.0;
+                }
+                if let Some(out) = &mut dq1 {
+                    out[(iv, iv)] = 1.0;
                 }
             }
         }

@@ -5,8 +5,8 @@ mod common;
 
 use faer::Mat;
 use kairos_rbd::{
-    ArgumentPosition, d_difference, d_integrate, d_integrate_transport, difference, integrate,
-    interpolate, is_normalized, neutral, normalize,
+    ArgumentPosition, d_difference, d_difference_both, d_integrate, d_integrate_transport,
+    difference, integrate, interpolate, is_normalized, neutral, normalize,
 };
 
 const EPS: f64 = 1e-7;
@@ -205,6 +205,17 @@ fn d_difference_matches_finite_differences() {
                 "d1 {}",
                 mat_max_diff(&j1, &fd1)
             );
+            // Both at once: the same bits (into matrices holding garbage).
+            let mut b0 = Mat::from_fn(m.nv, m.nv, |_, _| f64::NAN);
+            let mut b1 = Mat::from_fn(m.nv, m.nv, |_, _| f64::NAN);
+            d_difference_both(&m, &q0, &q1, b0.as_mut(), b1.as_mut());
+            for (a, b) in [(&j0, &b0), (&j1, &b1)] {
+                for c in 0..m.nv {
+                    for r in 0..m.nv {
+                        assert_eq!(a[(r, c)].to_bits(), b[(r, c)].to_bits());
+                    }
+                }
+            }
         }
     }
 }

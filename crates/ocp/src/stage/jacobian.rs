@@ -96,7 +96,9 @@ impl<R: RobotModel> StageModel<R> {
                     row[cw..cw + nv].copy_from_slice(&eq.jc[c * nv..(c + 1) * nv]);
                 }
                 let (qn, _) = next.expect("grid with dynamics has a successor");
-                rob.d_difference(qn, &s.q, true, &mut fd.dm);
+                // ∂c_q/∂q into the rows, ∂c_q/∂q' (whole) into tq for the Lie-group transformation.
+                dd.tq.reshape_uninit(nv, nv);
+                rob.d_difference_both(qn, &s.q, dd.tq.as_mut_slice(), &mut fd.dm);
                 for i in 0..nv {
                     let row = jac.row_mut(rd + i);
                     row[cq..cq + nv].copy_from_slice(&fd.dm[i * nv..(i + 1) * nv]);
@@ -107,9 +109,6 @@ impl<R: RobotModel> StageModel<R> {
                     row[cv + i] = 1.0;
                     row[cw + i] = if impact { 1.0 } else { g.dt };
                 }
-                // ∂c_q/∂q' for the Lie-group transformation (written whole).
-                dd.tq.reshape_uninit(nv, nv);
-                rob.d_difference(qn, &s.q, false, dd.tq.as_mut_slice());
             }
             StageKind::Terminal => {}
         }
