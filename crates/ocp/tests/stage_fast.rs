@@ -205,7 +205,11 @@ fn compare(
         );
         for ((name, a), (_, b)) in lq_vec(&la).into_iter().zip(lq_vec(&lb)) {
             let e = rel_err(&a, &b);
-            assert!(e < 1e-6, "{ctx}: LqGrid.{name} differs by {e:e}");
+            // The generic STO terms of a switching grid are nested central
+            // differences (P in z and dt: round-off ~ε/(h_z·h_t), ~2e-6 here;
+            // larger steps trade it for truncation), the fast ones analytical.
+            let tol = if name.starts_with("sto.") { 1e-5 } else { 1e-6 };
+            assert!(e < tol, "{ctx}: LqGrid.{name} differs by {e:e}");
         }
         assert_eq!(la.nc, lb.nc);
         for (name, a, b) in [

@@ -1226,15 +1226,17 @@ impl<R: RobotModel> StageModel<R> {
                 qtt += s.xi[r] * (pp2[r] - 2.0 * p0[r] + pm2[r]) / (e2 * e2);
                 lq.sc.phit[r] = pt[r] / nk;
             }
-            // z-gradient of ξᵀ∂P/∂dt.
-            let hz = self.fd_step.max(1e-6);
+            // z-gradient of ξᵀ∂P/∂dt: a mixed second difference, whose
+            // round-off grows as ε/(h_z·h_t): steps near ε^¼ (with the 1e-5
+            // steps the condensed hu was off by ~1e-5 relative).
+            let (hz, ht) = (1e-4, 1e-4);
             for k in 0..nz {
                 let mut acc = 0.0;
                 for (sz, sgn) in [(hz, 1.0), (-hz, -1.0)] {
-                    let a = self.p_rows(dd, l, g, cs, s, nxt, k, sz, e);
-                    let b = self.p_rows(dd, l, g, cs, s, nxt, k, sz, -e);
+                    let a = self.p_rows(dd, l, g, cs, s, nxt, k, sz, ht);
+                    let b = self.p_rows(dd, l, g, cs, s, nxt, k, sz, -ht);
                     for r in 0..l.ns {
-                        acc += sgn * s.xi[r] * (a[r] - b[r]) / (2.0 * e);
+                        acc += sgn * s.xi[r] * (a[r] - b[r]) / (2.0 * ht);
                     }
                 }
                 dd.gdt[k] += acc / (2.0 * hz);
