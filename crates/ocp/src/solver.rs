@@ -457,8 +457,8 @@ where
                     );
                     for (k, c) in l.mask.iter().enumerate() {
                         let r = &kin[c].rotation;
-                        for a in 0..3 {
-                            s.w[nv + 3 * k + a] = r[2][a] * fz;
+                        for (a, &rz) in r[2].iter().enumerate() {
+                            s.w[nv + 3 * k + a] = rz * fz;
                         }
                     }
                 }

@@ -22,7 +22,7 @@ fn run(threads: usize, sto: bool) -> Vec<Vec<f64>> {
     let (mut solver, q, _) = jump.solver(settings, |o| {
         o.constraints.impulse_friction_cone = true;
     });
-    solver.solve(&q, &vec![0.0; 18]);
+    solver.solve(&q, &[0.0; 18]);
     (0..solver.n_grids())
         .map(|i| {
             let s = solver.solution(i);
@@ -82,7 +82,7 @@ fn overlapped_riccati_pass_equals_the_serial_pass() {
                 ..Jump::short(0.3)
             };
             let (mut solver, q, _) = jump.solver(settings, |_| {});
-            solver.solve(&q, &vec![0.0; 18]);
+            solver.solve(&q, &[0.0; 18]);
             for _ in 0..20 {
                 // the backward pass runs on the caller while the grids are evaluated
                 solver.newton_direction().unwrap();

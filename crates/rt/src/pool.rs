@@ -210,7 +210,7 @@ fn worker_loop(sh: &Shared, k: usize) {
             }
             std::hint::spin_loop();
             spins = spins.wrapping_add(1);
-            if spins % 64 == 0 && t0.elapsed() >= sh.spin {
+            if spins.is_multiple_of(64) && t0.elapsed() >= sh.spin {
                 // Dekker pairing with `run`: flag first, then re-check the word (both SeqCst).
                 sh.parked[k].0.store(true, Ordering::SeqCst);
                 if generation_of(sh.word.0.load(Ordering::SeqCst)) == seen
@@ -400,7 +400,7 @@ impl WorkerPool {
             std::hint::spin_loop();
             spins = spins.wrapping_add(1);
             // Let a worker that shares this core run (e.g. more threads than cores).
-            if spins % 4096 == 0 {
+            if spins.is_multiple_of(4096) {
                 std::thread::yield_now();
             }
         }
