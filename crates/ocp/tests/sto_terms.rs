@@ -230,3 +230,80 @@ fn switching_time_terms_match_finite_differences_of_p() {
         check(seed);
     }
 }
+
+fn cpu_now() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: valid pointer to a timespec; the clock id is supported on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + 1e-9 * ts.tv_nsec as f64
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    v[v.len() / 2]
+}
+
+/// What the STO terms add to the fast evaluation, per grid: the A1 forward
+/// jump with both events optimized (as the `newton_iteration` bench), each
+/// grid evaluated at the same iterate with its `sto` flag on and off,
+/// interleaved; thread-CPU medians.
+/// `cargo test -p kairos-ocp --release --test sto_terms -- --ignored --nocapture`
+#[test]
+#[ignore = "timing study"]
+fn sto_evaluation_overhead_cpu_time() {
+    let jump = Jump {
+        sto: true,
+        ..Jump::FORWARD
+    };
+    let settings = SolverSettings {
+        max_iter: 5,
+        ..Default::default()
+    };
+    let (mut solver, q0, _) = jump.solver(settings, |_| {});
+    solver.solve(&q0, &[0.0; 18]);
+    let reps = 400;
+    let (n, m, cs) = (solver.n_grids(), &solver.model, solver.contact_sequence());
+    let (mut total_on, mut total_off) = (0.0, 0.0);
+    for i in 0..n {
+        let g_on = *solver.grids().grid(i);
+        let g_off = GridInfo { sto: false, ..g_on };
+        let next = (i + 1 < n).then(|| solver.solution(i + 1));
+        let prev = (i > 0).then(|| solver.solution(i - 1));
+        let s = solver.solution(i);
+        let (mut d_on, mut d_off) = (m.new_data(), m.new_data());
+        let (mut lq_on, mut lq_off) = (solver.lq().grids[i].clone(), solver.lq().grids[i].clone());
+        let (mut t_on, mut t_off) = (Vec::new(), Vec::new());
+        for _ in 0..reps {
+            let t0 = cpu_now();
+            m.eval_fast(&mut d_on, &g_on, cs, prev, s, next, &mut lq_on)
+                .unwrap();
+            let t1 = cpu_now();
+            m.eval_fast(&mut d_off, &g_off, cs, prev, s, next, &mut lq_off)
+                .unwrap();
+            let t2 = cpu_now();
+            t_on.push(t1 - t0);
+            t_off.push(t2 - t1);
+        }
+        let (on, off) = (median(t_on), median(t_off));
+        total_on += on;
+        total_off += off;
+        eprintln!(
+            "grid {i:2} {:?} sto {} switching {:?}: {:.1} us with STO terms, {:.1} us without (+{:.1})",
+            g_on.kind,
+            d_on.has_sto,
+            g_on.switching,
+            1e6 * on,
+            1e6 * off,
+            1e6 * (on - off)
+        );
+    }
+    eprintln!(
+        "sum over {n} grids: {:.3} ms with STO terms, {:.3} ms without (+{:.3} ms)",
+        1e3 * total_on,
+        1e3 * total_off,
+        1e3 * (total_on - total_off)
+    );
+}

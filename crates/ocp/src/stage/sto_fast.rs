@@ -54,10 +54,9 @@ impl<R: RobotModel> StageModel<R> {
             // ∂P/∂dt = row_v·(2v/(dt1 + dt2) + a).
             for r in 0..l.ns {
                 let row_v = &dd.jac.row(l.row_p() + r)[nv..2 * nv];
-                let mut pt = 0.0;
-                for j in 0..nv {
-                    pt += row_v[j] * (2.0 * s.v[j] / (dt1 + dt2) + s.w[j]);
-                }
+                let pt: f64 = (row_v.iter().zip(&s.v).zip(&s.w))
+                    .map(|((p, v), a)| p * (2.0 * v / (dt1 + dt2) + a))
+                    .sum();
                 h += s.xi[r] * pt;
                 lq.sc.phit[r] = pt / nk;
             }
