@@ -628,7 +628,7 @@ where
             };
             self.pool.run_with(n, &task, &mut between);
         }
-        if fail.load(Ordering::Relaxed) != usize::MAX || !sto_ok {
+        if fail.load(Ordering::Relaxed) != usize::MAX {
             return Err(SolveStatus::NumericalError);
         }
         let mut kkt = (0..2 * nv)
@@ -639,7 +639,8 @@ where
         }
         self.kkt_trajectory = kkt.sqrt();
         if sto {
-            kkt += self.sto_kkt_sq();
+            // dwell rows that cannot be evaluated make the error NaN (a numerical error)
+            kkt += if sto_ok { self.sto_kkt_sq() } else { f64::NAN };
         }
         let kkt = kkt.sqrt();
         if !kkt.is_finite() {
