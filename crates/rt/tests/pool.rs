@@ -233,7 +233,8 @@ fn run_with_calls_between_on_the_caller_after_its_tasks_and_while_waiting() {
             let expected: Vec<u64> = (0..23).map(work).collect();
             let got: Vec<u64> = out.iter().map(|a| a.load(Ordering::Relaxed)).collect();
             assert_eq!(got, expected, "n_threads {n}");
-            assert!(calls >= 1, "between never ran");
+            // (on 2 threads the worker may take every task before the caller claims one:
+            // then `between` need not run at all)
             if n == 1 {
                 // after every task: the whole prefix is done
                 assert_eq!((calls, followed), (23, 23));
