@@ -16,9 +16,9 @@ use crate::grid::GridInfo;
 use crate::lq::LqGrid;
 use crate::robot::RobotModel;
 
-/// Step in dt of the central difference of the first time derivatives: the
-/// truncation error (∝ step², third derivatives of the feet's kinematics along
-/// the ξ path) and the round-off (∝ ε/step) balance near 1e-6 s for the A1.
+/// Step in dt of the central difference of the exact first time derivatives
+/// (truncation ∝ step², round-off ∝ ε/step): at 1e-6 s the A1's terms agree
+/// with fourth-order differences of P to ~1e-10 relative (`tests/sto_terms.rs`).
 const DT_STEP: f64 = 1e-6;
 
 impl<R: RobotModel> StageModel<R> {
