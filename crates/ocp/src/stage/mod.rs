@@ -1271,11 +1271,16 @@ impl<R: RobotModel> StageModel<R> {
         }
         // Condense: hy = Tᵀ gdt, h += gdt_wᵀ w0.
         let nx = 2 * nv;
-        for j in 0..ny {
-            let mut a = dd.gdt[j];
-            for k in 0..nw {
-                a += dd.wy.at(k, j) * dd.gdt[ny + k];
+        // By rows of wy (contiguous), each entry summed in the same order over k.
+        let hy = &mut dd.v2[..ny];
+        hy.copy_from_slice(&dd.gdt[..ny]);
+        for k in 0..nw {
+            let c = dd.gdt[ny + k];
+            for (h, w) in hy.iter_mut().zip(dd.wy.row(k)) {
+                *h += w * c;
             }
+        }
+        for (j, a) in hy.iter().enumerate() {
             if j < nx {
                 lq.sto.hx[j] = a / nk;
             } else {
