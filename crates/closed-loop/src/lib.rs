@@ -72,17 +72,9 @@ pub fn pattern_with_guess(p: &JumpPattern, horizon: f64, lift: f64, td: f64) -> 
     q
 }
 
-/// CPU time of the calling thread (s): an update's own cost, without the time
-/// other processes took the core (the machine is shared).
-fn thread_cpu_s() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: valid pointer to a timespec.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    ts.tv_sec as f64 + 1e-9 * ts.tv_nsec as f64
-}
+// CPU time of the calling thread (s): an update's own cost, without the time
+// other processes took the core (the machine is shared).
+use kairos_rt::clock::thread_cpu_s;
 
 fn command(p: &Policy) -> MotorCommand {
     MotorCommand {

@@ -49,17 +49,9 @@ fn jump(threads: usize, sto: bool) -> OcpSolver<RbdRobot> {
     s
 }
 
-/// Thread CPU time in seconds (robust on a loaded machine; 1 thread only, the
-/// caller does all the work there).
-fn thread_cpu() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: valid pointer to a timespec; the clock id is supported on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    ts.tv_sec as f64 + 1e-9 * ts.tv_nsec as f64
-}
+// Thread CPU time in seconds (robust on a loaded machine; 1 thread only, the
+// caller does all the work there).
+use kairos_rt::clock::thread_cpu_s as thread_cpu;
 
 /// Monotonic wall time in seconds.
 fn wall() -> f64 {

@@ -19,13 +19,7 @@ use std::hint::black_box;
 struct CpuTime;
 
 fn thread_cpu_ns() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: valid pointer to a timespec; the clock id is supported on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64
+    1e9 * kairos_rt::clock::thread_cpu_s()
 }
 
 struct NsFormatter;

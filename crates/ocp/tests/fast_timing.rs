@@ -14,14 +14,7 @@ use kairos_ocp::settings::{CostSettings, OcpSettings, SolverSettings};
 use kairos_ocp::solver::OcpSolver;
 use kairos_rbd::RootJoint;
 
-fn cpu_now() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    ts.tv_sec as f64 + 1e-9 * ts.tv_nsec as f64
-}
+use kairos_rt::clock::thread_cpu_s as cpu_now;
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.partial_cmp(b).unwrap());

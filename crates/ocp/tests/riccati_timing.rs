@@ -11,13 +11,7 @@ use kairos_ocp::riccati::{Isa, RiccatiSettings, RiccatiSolver};
 use riccati_common::{Spec, impose_config_rows, kinds, random_problem};
 
 fn cpu_ns() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: valid pointer; the clock id exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    ts.tv_sec as f64 * 1e9 + ts.tv_nsec as f64
+    1e9 * kairos_rt::clock::thread_cpu_s()
 }
 
 #[test]

@@ -3,6 +3,18 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
+/// CPU time of the calling thread, s (CLOCK_THREAD_CPUTIME_ID): a computation's own cost,
+/// without the time other processes took the core — the figure to compare on a shared machine.
+pub fn thread_cpu_s() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: valid pointer to a timespec; the clock id is supported on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + 1e-9 * ts.tv_nsec as f64
+}
+
 /// CLOCK_MONOTONIC in ns. System-wide, so stamps compare across processes.
 #[inline]
 pub fn monotonic_ns() -> u64 {
@@ -83,6 +95,21 @@ impl Clock for AnyClock {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn thread_cpu_time_counts_work_not_sleep() {
+        let (c0, w0) = (thread_cpu_s(), monotonic_ns());
+        let mut x = 0u64;
+        while monotonic_ns() - w0 < 20_000_000 {
+            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+        }
+        let (c1, w1) = (thread_cpu_s(), monotonic_ns());
+        // Busy: some CPU time, never more than the wall time that passed.
+        assert!(c1 > c0 && c1 - c0 <= (w1 - w0) as f64 * 1e-9 + 1e-3, "{c0} {c1}");
+        std::thread::sleep(std::time::Duration::from_millis(30));
+        // Asleep: (almost) none.
+        assert!(thread_cpu_s() - c1 < 5e-3);
+    }
 
     #[test]
     fn monotonic_is_non_decreasing_and_advances() {

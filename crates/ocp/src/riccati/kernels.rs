@@ -1057,15 +1057,7 @@ mod speed {
     use super::*;
     use faer::Mat;
 
-    fn cpu() -> f64 {
-        let mut ts = libc::timespec {
-            tv_sec: 0,
-            tv_nsec: 0,
-        };
-        // SAFETY: valid pointer; the clock id exists on Linux.
-        unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-        ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
-    }
+    use kairos_rt::clock::thread_cpu_s as cpu;
 
     /// Throughput of the kernel shapes of one Riccati step (ignored study).
     #[test]
