@@ -1198,17 +1198,9 @@ impl<R: RobotModel> StageModel<R> {
         cost: f64,
         lq: &mut LqGrid,
     ) {
-        let nv = self.nv;
-        let (nz, ny) = (l.nz, l.ny);
+        let nz = l.nz;
         let nk = g.n_grids_in_phase as f64;
-        let ln = &next.lam;
-        // ∂c/∂dt = [v; a] (untransformed), so λ'ᵀ[v; a] and its z-gradient.
-        let mut h = cost / g.dt;
-        for j in 0..nv {
-            h += ln[j] * s.v[j] + ln[nv + j] * s.w[j];
-            dd.gdt[nv + j] += ln[j];
-            dd.gdt[ny + j] += ln[nv + j];
-        }
+        let mut h = self.sto_h_dynamics(dd, l, g, s, next, cost);
         let mut qtt = 0.0;
         if l.ns > 0 {
             let nxt = Some((&next.q[..], &next.v[..]));
@@ -1243,6 +1235,29 @@ impl<R: RobotModel> StageModel<R> {
             }
         }
         self.sto_condense(dd, l, s, nk, h, qtt, lq);
+    }
+
+    /// The common start of both STO evaluations: ∂L/∂dt of the cost and the
+    /// state equation. ∂c/∂dt = [v; a] (untransformed), so λ'ᵀ[v; a]; its
+    /// z-gradient goes into `gdt`.
+    pub(crate) fn sto_h_dynamics(
+        &self,
+        dd: &mut StageData<R::Data>,
+        l: &StageLayout,
+        g: &GridInfo,
+        s: &StageSolution,
+        next: &StageSolution,
+        cost: f64,
+    ) -> f64 {
+        let (nv, ny) = (self.nv, l.ny);
+        let ln = &next.lam;
+        let mut h = cost / g.dt;
+        for j in 0..nv {
+            h += ln[j] * s.v[j] + ln[nv + j] * s.w[j];
+            dd.gdt[nv + j] += ln[j];
+            dd.gdt[ny + j] += ln[nv + j];
+        }
+        h
     }
 
     /// The common end of both STO evaluations: ft, the condensed hx/hu, h and Qtt

@@ -37,16 +37,8 @@ impl<R: RobotModel> StageModel<R> {
         lq: &mut LqGrid,
     ) {
         let nv = self.nv;
-        let ny = l.ny;
         let nk = g.n_grids_in_phase as f64;
-        let ln = &next.lam;
-        // ∂c/∂dt = [v; a] (untransformed), so λ'ᵀ[v; a] and its z-gradient.
-        let mut h = cost / g.dt;
-        for j in 0..nv {
-            h += ln[j] * s.v[j] + ln[nv + j] * s.w[j];
-            dd.gdt[nv + j] += ln[j];
-            dd.gdt[ny + j] += ln[nv + j];
-        }
+        let mut h = self.sto_h_dynamics(dd, l, g, s, next, cost);
         let mut qtt = 0.0;
         if l.ns > 0 {
             let (dt1, dt2) = (g.dt, g.dt_next);
