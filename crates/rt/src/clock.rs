@@ -105,7 +105,10 @@ mod tests {
         }
         let (c1, w1) = (thread_cpu_s(), monotonic_ns());
         // Busy: some CPU time, never more than the wall time that passed.
-        assert!(c1 > c0 && c1 - c0 <= (w1 - w0) as f64 * 1e-9 + 1e-3, "{c0} {c1}");
+        assert!(
+            c1 > c0 && c1 - c0 <= (w1 - w0) as f64 * 1e-9 + 1e-3,
+            "{c0} {c1}"
+        );
         std::thread::sleep(std::time::Duration::from_millis(30));
         // Asleep: (almost) none.
         assert!(thread_cpu_s() - c1 < 5e-3);
