@@ -39,6 +39,12 @@ fn jump(threads: usize, sto: bool) -> OcpSolver<RbdRobot> {
     let settings = SolverSettings {
         max_iter: 5,
         n_threads: threads,
+        // KAIROS_BENCH_PIN=1: the caller on core 0, worker k on core k + 1.
+        worker_cores: if pinned() {
+            (1..threads).collect()
+        } else {
+            Vec::new()
+        },
         evaluation: Evaluation::Fast,
         ..Default::default()
     };
@@ -47,6 +53,11 @@ fn jump(threads: usize, sto: bool) -> OcpSolver<RbdRobot> {
     s.solve(&q, &[0.0; 18]);
     assert_eq!(s.n_grids(), 23);
     s
+}
+
+/// `KAIROS_BENCH_PIN=1` pins the caller and the workers one per core.
+fn pinned() -> bool {
+    std::env::var("KAIROS_BENCH_PIN").is_ok_and(|v| v == "1")
 }
 
 // Thread CPU time in seconds (robust on a loaded machine; 1 thread only, the
@@ -82,6 +93,9 @@ fn cpu_median(reps: usize, mut f: impl FnMut()) -> (f64, f64) {
 }
 
 fn bench(c: &mut Criterion) {
+    if pinned() {
+        kairos_rt::sched::pin_current_thread(0);
+    }
     for sto in [false, true] {
         let mut s = jump(1, sto);
         let it = cpu_median(200, || {
