@@ -7,20 +7,17 @@ use crate::robot::{ContactKinematics, EqLinearization, RobotModel};
 use faer::MatMut;
 use kairos_rbd::joint_configuration::ArgumentPosition;
 use kairos_rbd::{
-    Baumgarte, ContactDynamicsDerivatives, Data, FrameIndex, ImpulseDynamicsDerivatives, Model,
-    Motion, Placements, ReferenceFrame, Vec3, compute_frame_jacobian, d_difference,
-    d_difference_both, d_integrate, difference, forward_kinematics, forward_kinematics_acc,
-    forward_kinematics_acc_from_placements, frame_classical_acceleration, frame_jacobian,
-    frame_velocity, integrate, jacobian_center_of_mass, rnea_frame_forces_with_placements,
-    update_frame_placement, update_joint_jacobians,
+    Baumgarte, ContactDynamicsDerivatives, Data, ExternalForces, FrameIndex,
+    ImpulseDynamicsDerivatives, Model, Placements, ReferenceFrame, Vec3, compute_frame_jacobian,
+    compute_world_kinematics_derivatives, d_difference, d_difference_both, d_integrate, difference,
+    forward_kinematics, frame_jacobian, integrate, jacobian_center_of_mass, update_frame_placement,
+    update_joint_jacobians,
 };
 
 /// A URDF model with its contact frames (in contact-index order).
 #[derive(Clone, Debug)]
 pub struct RbdRobot {
     pub model: Model,
-    /// The same model without gravity (impulse dynamics).
-    model_ng: Model,
     pub contact_frames: Vec<FrameIndex>,
     nu: usize,
 }
@@ -38,6 +35,8 @@ pub struct RbdData {
     // Derivative workspaces (fast stage evaluation).
     cdd: ContactDynamicsDerivatives,
     idd: ImpulseDynamicsDerivatives,
+    /// What `rnea` and `contact_kinematics` may take from the last sweep.
+    memo: SweepMemo,
     zeros: Vec<f64>,
     /// 6 × nv frame Jacobian, row-major.
     j6: Vec<f64>,
@@ -48,8 +47,6 @@ impl RbdRobot {
     /// If more than [`MAX_CONTACTS`] frames are given.
     pub fn new(model: Model, contact_frames: Vec<FrameIndex>) -> Self {
         assert!(contact_frames.len() <= MAX_CONTACTS);
-        let mut model_ng = model.clone();
-        model_ng.gravity = Motion::ZERO;
         let nu = if model.has_free_flyer() {
             model.nv - 6
         } else {
@@ -57,7 +54,6 @@ impl RbdRobot {
         };
         Self {
             model,
-            model_ng,
             contact_frames,
             nu,
         }
@@ -84,6 +80,7 @@ impl RobotModel for RbdRobot {
             rots: [[[0.0; 3]; 3]; MAX_CONTACTS],
             cdd: ContactDynamicsDerivatives::new(&self.model, MAX_CONTACTS),
             idd: ImpulseDynamicsDerivatives::new(&self.model, MAX_CONTACTS),
+            memo: SweepMemo::new(self.model.nq + 3 * self.model.nv + 3 * MAX_CONTACTS + 1),
             zeros: vec![0.0; self.model.nv],
             j6: vec![0.0; 6 * self.model.nv],
         }
@@ -129,21 +126,27 @@ impl RobotModel for RbdRobot {
             d.forces[n] = Vec3([f[3 * n], f[3 * n + 1], f[3 * n + 2]]);
             n += 1;
         }
-        let m = if gravity { &self.model } else { &self.model_ng };
-        let placements = d.placements_for(q);
-        let t = rnea_frame_forces_with_placements(
-            m,
-            &mut d.data,
-            q,
-            v,
-            a,
-            &d.frames[..n],
-            &d.forces[..n],
-            ReferenceFrame::Local,
-            placements,
-        );
-        tau.copy_from_slice(t);
-        d.placements_computed_at(q);
+        let tag = SweepMemo::tau_tag(mask, gravity);
+        let parts = [q, v, a, &f[..3 * n]];
+        if !d.memo.tau.holds(&parts, tag) {
+            // World-frame RNEA with the sweep's arithmetic: equal to a sweep's τ at these
+            // arguments, so a later hit returns what this miss would compute.
+            let placements = d.placements_for(q);
+            let fx = ExternalForces::Frames {
+                frames: &d.frames[..n],
+                forces: &d.forces[..n],
+                rf: ReferenceFrame::Local,
+            };
+            d.cdd
+                .rnea
+                .compute_tau(&self.model, &mut d.data, q, v, a, fx, gravity, placements);
+            d.placements_computed_at(q);
+            d.memo.tau.set(&parts, tag, Source::Contact);
+        }
+        tau.copy_from_slice(match d.memo.tau.source {
+            Source::Contact => &d.cdd.rnea.tau,
+            Source::Impulse => &d.idd.rnea.tau,
+        });
     }
     fn contact_kinematics(
         &self,
@@ -157,23 +160,45 @@ impl RobotModel for RbdRobot {
         if mask.count() == 0 {
             return;
         }
-        if d.has_placements_at(q) {
-            forward_kinematics_acc_from_placements(&self.model, &mut d.data, v, a);
-        } else {
-            forward_kinematics_acc(&self.model, &mut d.data, q, v, a);
+        let at_rest = v.iter().chain(a).all(|x| *x == 0.0);
+        let parts = [q, v, a];
+        if !at_rest && !d.memo.kinematics.holds(&parts, 0) {
+            // The world pass of the sweep's kinematics (the same sums), so a later hit
+            // returns what this miss would compute.
+            let placements = d.placements_for(q);
+            compute_world_kinematics_derivatives(
+                &self.model,
+                &mut d.data,
+                &mut d.cdd.kd,
+                q,
+                v,
+                a,
+                placements,
+            );
             d.placements_computed_at(q);
+            d.memo.kinematics.set(&parts, 0, Source::Contact);
         }
+        self.ensure_placements(d, q);
+        let kd = match d.memo.kinematics.source {
+            Source::Contact => &d.cdd.kd,
+            Source::Impulse => &d.idd.kd,
+        };
         for c in mask.iter() {
             let fid = self.contact_frames[c];
             let m = update_frame_placement(&self.model, &mut d.data, fid);
-            let vel = frame_velocity(&self.model, &d.data, fid, ReferenceFrame::Local);
-            let acc =
-                frame_classical_acceleration(&self.model, &d.data, fid, ReferenceFrame::Local);
             let k = &mut out[c];
             k.position = m.trans.0;
             k.rotation = m.rot.0;
+            if at_rest {
+                k.velocity = [0.0; 3];
+                k.acceleration = [0.0; 3];
+                continue;
+            }
+            let joint = self.model.frames[fid].parent_joint;
+            let (vel, acc) =
+                kd.frame_velocity_classical_acceleration(joint, &m, ReferenceFrame::Local);
             k.velocity = vel.lin.0;
-            k.acceleration = acc.lin.0;
+            k.acceleration = acc.0;
         }
     }
     fn contact_placements(
@@ -285,6 +310,12 @@ impl RobotModel for RbdRobot {
             placements,
         );
         d.placements_computed_at(q);
+        d.memo.record_sweep(
+            Source::Contact,
+            [q, v, a],
+            (!world_forces).then_some((f, mask, true)),
+            n > 0,
+        );
         let c = &d.cdd;
         out.nf = 3 * n;
         out.id.copy_from_slice(&c.id_residual);
@@ -338,6 +369,21 @@ impl RobotModel for RbdRobot {
             ReferenceFrame::Local,
         );
         d.placements_computed_at(q);
+        d.memo.record_sweep(
+            Source::Impulse,
+            [q, &d.zeros, dv],
+            (!world_forces).then_some((lam, mask, false)),
+            false,
+        );
+        // The kinematics of the velocity rows: at (q, v + δv, 0), with the same sums.
+        let kin = &mut d.memo.kinematics;
+        kin.key.clear();
+        kin.key.extend(q.iter().map(|x| x.to_bits()));
+        kin.key
+            .extend(v.iter().zip(dv).map(|(x, y)| (x + y).to_bits()));
+        kin.key.extend(d.zeros.iter().map(|x| x.to_bits()));
+        kin.key.push(0);
+        kin.source = Source::Impulse;
         let c = &d.idd;
         out.nf = 3 * n;
         out.id.copy_from_slice(&c.impulse_residual);
@@ -421,6 +467,96 @@ impl RobotModel for RbdRobot {
         }
         d.placements_computed_at(q);
         d.data.com[0].0
+    }
+}
+
+/// Which workspace holds a memoized result.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Source {
+    Contact,
+    Impulse,
+}
+
+/// The arguments (bit patterns, then a tag) of one memoized result; an empty key holds nothing.
+struct MemoEntry {
+    key: Vec<u64>,
+    source: Source,
+}
+
+impl MemoEntry {
+    fn new(cap: usize) -> Self {
+        Self {
+            key: Vec::with_capacity(cap),
+            source: Source::Contact,
+        }
+    }
+    fn holds(&self, parts: &[&[f64]], tag: u64) -> bool {
+        let n: usize = parts.iter().map(|p| p.len()).sum();
+        self.key.len() == n + 1
+            && self.key[n] == tag
+            && parts
+                .iter()
+                .flat_map(|p| p.iter())
+                .zip(&self.key)
+                .all(|(x, k)| x.to_bits() == *k)
+    }
+    fn set(&mut self, parts: &[&[f64]], tag: u64, source: Source) {
+        self.key.clear();
+        for p in parts {
+            self.key.extend(p.iter().map(|x| x.to_bits()));
+        }
+        self.key.push(tag);
+        self.source = source;
+    }
+    fn clear(&mut self) {
+        self.key.clear();
+    }
+}
+
+/// The residual values a derivative sweep computes on the way: τ (RNEA with the contact
+/// forces) and the world kinematics of every joint, with the arguments they belong to, so
+/// that `rnea` and `contact_kinematics` at the same arguments copy them instead of running
+/// their own pass. Their own passes use the sweep's arithmetic, so hit and miss give the
+/// same bits (the cache tests below check it).
+struct SweepMemo {
+    /// `(q, v, a, f)` and [`Self::tau_tag`].
+    tau: MemoEntry,
+    /// `(q, v, a)`, tag 0.
+    kinematics: MemoEntry,
+}
+
+impl SweepMemo {
+    fn new(cap: usize) -> Self {
+        Self {
+            tau: MemoEntry::new(cap),
+            kinematics: MemoEntry::new(cap),
+        }
+    }
+    fn tau_tag(mask: ContactMask, gravity: bool) -> u64 {
+        ((mask.0 as u64) << 1) | gravity as u64
+    }
+    /// A sweep at `(q, v, a)` in `source`: its τ belongs to `forces` (LOCAL, with the mask and
+    /// gravity flag) if given, its kinematics to `(q, v, a)` if `kinematics`.
+    fn record_sweep(
+        &mut self,
+        source: Source,
+        [q, v, a]: [&[f64]; 3],
+        forces: Option<(&[f64], ContactMask, bool)>,
+        kinematics: bool,
+    ) {
+        match forces {
+            Some((f, mask, gravity)) => {
+                let n = 3 * mask.count();
+                self.tau
+                    .set(&[q, v, a, &f[..n]], Self::tau_tag(mask, gravity), source);
+            }
+            None => self.tau.clear(),
+        }
+        if kinematics {
+            self.kinematics.set(&[q, v, a], 0, source);
+        } else {
+            self.kinematics.clear();
+        }
     }
 }
 
@@ -610,7 +746,7 @@ mod tests {
         }
     }
 
-    const N_CALLS: usize = 9;
+    const N_CALLS: usize = 11;
 
     fn same_bits(a: &[f64], b: &[f64]) -> bool {
         a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
@@ -673,6 +809,18 @@ mod tests {
                 r.impulse_linearization(d, &s.q, &s.v, &s.a, mask, f, false, &mut e);
                 flat_eq(&e)
             }
+            // The impact grid's residual calls: RNEA at v = 0 without gravity, the contact
+            // velocities at v + δv (what `impulse_linearization` at (q, v, a) holds).
+            9 => {
+                let mut tau = vec![0.0; nv];
+                r.rnea(d, &s.q, &vec![0.0; nv], &s.a, mask, f, false, &mut tau);
+                tau
+            }
+            10 => {
+                let vp: Vec<f64> = s.v.iter().zip(&s.a).map(|(x, y)| x + y).collect();
+                r.contact_kinematics(d, &s.q, &vp, &vec![0.0; nv], mask, &mut kin);
+                flat_kin(&kin)
+            }
             7 => {
                 let (mut lin, mut ang) = (vec![0.0; 9 * nv], vec![0.0; 9 * nv]);
                 r.contact_jacobians(d, &s.q, mask, &mut lin, &mut ang, &mut kin);
@@ -727,6 +875,62 @@ mod tests {
             );
         }
         assert!(hits > 100 && misses > 50, "hits {hits}, misses {misses}");
+    }
+
+    /// After a linearization the residual calls at its arguments are memo hits; a one-bit
+    /// change of v, a or a force is a miss (and gives the fresh values at the changed state).
+    #[test]
+    fn residual_calls_reuse_the_sweep_only_at_its_arguments() {
+        let model = Model::from_urdf_file(URDF, RootJoint::FreeFlyer).unwrap();
+        let r = RbdRobot::from_names(model, &FEET).unwrap();
+        let mut rng = Lcg(13);
+        let s = state(&r, &mut rng);
+        let mut d = r.new_data();
+        let mask = ContactMask::from_indices(&[0, 2, 3]);
+        let zeros = vec![0.0; r.nv()];
+        let vp: Vec<f64> = s.v.iter().zip(&s.a).map(|(x, y)| x + y).collect();
+        call(&r, &mut d, 4, &s);
+        let tau_parts = [&s.q[..], &s.v, &s.a, &s.f[..9]];
+        assert!(d.memo.tau.holds(&tau_parts, SweepMemo::tau_tag(mask, true)));
+        assert!(d.memo.kinematics.holds(&[&s.q, &s.v, &s.a], 0));
+        call(&r, &mut d, 6, &s);
+        let tau_parts = [&s.q[..], &zeros, &s.a, &s.f[..9]];
+        assert!(
+            d.memo
+                .tau
+                .holds(&tau_parts, SweepMemo::tau_tag(mask, false))
+        );
+        assert!(d.memo.kinematics.holds(&[&s.q, &vp, &zeros], 0));
+        let flip = |x: &mut f64| *x = f64::from_bits(x.to_bits() ^ (1 << 20));
+        for (what, linearization, residual_calls) in [
+            ("v", 4, [0, 1]),
+            ("a", 4, [0, 1]),
+            ("f", 4, [0, 1]),
+            ("v", 6, [9, 10]),
+            ("a", 6, [9, 10]),
+            ("f", 6, [9, 10]),
+        ] {
+            let mut s2 = State {
+                q: s.q.clone(),
+                v: s.v.clone(),
+                a: s.a.clone(),
+                f: s.f.clone(),
+            };
+            match what {
+                "v" => flip(&mut s2.v[10]),
+                "a" => flip(&mut s2.a[4]),
+                _ => flip(&mut s2.f[7]),
+            }
+            for c in residual_calls {
+                let want = call(&r, &mut r.new_data(), c, &s2);
+                call(&r, &mut d, linearization, &s);
+                let got = call(&r, &mut d, c, &s2);
+                assert!(
+                    same_bits(&got, &want),
+                    "{what}: call {c} after {linearization}"
+                );
+            }
+        }
     }
 
     /// A configuration that differs from the cached one in one low mantissa bit of one joint

@@ -19,7 +19,7 @@ use crate::kinematics::Placements;
 use crate::kinematics_derivatives::KinematicsDerivatives;
 use crate::model::{FrameIndex, Model};
 use crate::rnea_derivatives::{ExternalForces, RneaDerivatives};
-use crate::spatial::{Mat3, Motion, SE3, Vec3};
+use crate::spatial::{Motion, SE3, Vec3};
 
 /// Baumgarte gains of eq. (3): `K_v = 2α`, `K_p = β²`.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -215,14 +215,9 @@ impl ContactDynamicsDerivatives {
             let fr = &model.frames[fid];
             let omf: SE3 = data.omi[fr.parent_joint].compose(&fr.placement);
             // Value: classical acceleration, velocity and position error in rf.
-            let ov = self.kd.ov[fr.parent_joint];
-            let oa = self.kd.oa[fr.parent_joint];
-            let origin = SE3::new(Mat3::IDENTITY, omf.trans);
-            let (vel, acc) = match rf {
-                ReferenceFrame::Local => (omf.act_inv_motion(&ov), omf.act_inv_motion(&oa)),
-                _ => (origin.act_inv_motion(&ov), origin.act_inv_motion(&oa)),
-            };
-            let acl = acc.lin + vel.ang.cross(vel.lin);
+            let (vel, acl) =
+                self.kd
+                    .frame_velocity_classical_acceleration(fr.parent_joint, &omf, rf);
             let ew = omf.trans - p_ref[k];
             let e = match rf {
                 ReferenceFrame::Local => omf.rot.tr_mul_vec(ew),

@@ -14,6 +14,7 @@
 
 use crate::check_sizes;
 use crate::data::Data;
+use crate::frames::ReferenceFrame;
 use crate::kinematics::{Placements, joint_placements};
 use crate::model::{JointKind, JointModel, Model};
 use crate::spatial::{Force, Inertia, Mat3, Motion, SE3, Vec3};
@@ -131,6 +132,30 @@ impl KinematicsDerivatives {
             dvdq: vec![Motion::ZERO; nv],
             dadq: vec![Motion::ZERO; nv],
         }
+    }
+}
+
+impl KinematicsDerivatives {
+    /// Spatial velocity at the origin of a frame placed at `omf` on `joint` (axes of `rf`:
+    /// `Local` or `LocalWorldAligned`) and the classical linear acceleration of that origin,
+    /// from [`Self::ov`], [`Self::oa`]. The one definition of these values for the contact
+    /// residuals and the contact kinematics built on this pass.
+    #[inline(always)]
+    pub fn frame_velocity_classical_acceleration(
+        &self,
+        joint: usize,
+        omf: &SE3,
+        rf: ReferenceFrame,
+    ) -> (Motion, Vec3) {
+        let (ov, oa) = (self.ov[joint], self.oa[joint]);
+        let (vel, acc) = match rf {
+            ReferenceFrame::Local => (omf.act_inv_motion(&ov), omf.act_inv_motion(&oa)),
+            _ => {
+                let origin = SE3::new(Mat3::IDENTITY, omf.trans);
+                (origin.act_inv_motion(&ov), origin.act_inv_motion(&oa))
+            }
+        };
+        (vel, acc.lin + vel.ang.cross(vel.lin))
     }
 }
 

@@ -230,7 +230,7 @@ impl RneaDerivatives {
         fext: ExternalForces<'_>,
         gravity: bool,
     ) {
-        self.compute_impl(
+        self.compute_impl::<true>(
             model,
             data,
             q,
@@ -241,6 +241,27 @@ impl RneaDerivatives {
             None,
             Placements::Compute,
         );
+    }
+
+    /// `τ = RNEA(q, v, a, fext)` alone into [`Self::tau`], with the sweep's world-frame
+    /// arithmetic: bit for bit the `tau` that [`Self::compute_with_kinematics`] leaves at the same
+    /// arguments (so a caller may keep either). Leaves the derivatives of the last sweep in place
+    /// (not its per-joint workspace); fills `data.limi, omi` unless `placements` says
+    /// [`Placements::InData`].
+    #[track_caller]
+    #[allow(clippy::too_many_arguments)]
+    pub fn compute_tau(
+        &mut self,
+        model: &Model,
+        data: &mut Data,
+        q: &[f64],
+        v: &[f64],
+        a: &[f64],
+        fext: ExternalForces<'_>,
+        gravity: bool,
+        placements: Placements,
+    ) {
+        self.compute_impl::<false>(model, data, q, v, a, fext, gravity, None, placements);
     }
 
     /// [`Self::compute_with`] that also fills `kd` with the kinematics derivatives at the same
@@ -269,12 +290,12 @@ impl RneaDerivatives {
                 "KinematicsDerivatives built for another model"
             );
         }
-        self.compute_impl(model, data, q, v, a, fext, gravity, kd, placements);
+        self.compute_impl::<true>(model, data, q, v, a, fext, gravity, kd, placements);
     }
 
     #[track_caller]
     #[allow(clippy::too_many_arguments)]
-    fn compute_impl(
+    fn compute_impl<const DERIVATIVES: bool>(
         &mut self,
         model: &Model,
         data: &mut Data,
@@ -291,7 +312,7 @@ impl RneaDerivatives {
         let nv = self.nv;
         // Every entry of a dof pair on one chain is written below; the others stay zero for
         // the tree the matrices were last filled for.
-        if self.zero_pattern_of != model.parent_dof {
+        if DERIVATIVES && self.zero_pattern_of != model.parent_dof {
             self.dq.fill(0.0);
             self.dv.fill(0.0);
             self.m.fill(0.0);
@@ -326,11 +347,13 @@ impl RneaDerivatives {
             for k in 0..jm.nv() {
                 let d = iv + k;
                 let jc = self.j[d];
-                let psi = ovp.cross(&jc);
                 let dj = ov.cross(&jc);
-                self.psi[d] = psi;
-                self.phi[d] = ovp.cross(&psi) + oap.cross(&jc);
-                self.djpsi[d] = dj + psi;
+                if DERIVATIVES {
+                    let psi = ovp.cross(&jc);
+                    self.psi[d] = psi;
+                    self.phi[d] = ovp.cross(&psi) + oap.cross(&jc);
+                    self.djpsi[d] = dj + psi;
+                }
                 oa += dj.scale(v[d]);
             }
             if let Some(kd) = kd.as_deref_mut() {
@@ -356,7 +379,9 @@ impl RneaDerivatives {
             let y = WorldInertia::from_local(&model.inertias[i], &omi);
             let h = y.mul_motion(&ov);
             self.of[i] = y.mul_motion(&oa) + ov.cross_force(&h);
-            self.ob[i] = Coriolis::new(&y, &ov, &h);
+            if DERIVATIVES {
+                self.ob[i] = Coriolis::new(&y, &ov, &h);
+            }
             self.oy[i] = y;
             self.ov[i] = ov;
             self.oa[i] = oa;
@@ -385,6 +410,22 @@ impl RneaDerivatives {
                     self.of[fr.parent_joint] -= Force::new(fl, omf.trans.cross(fl));
                 }
             }
+        }
+
+        if !DERIVATIVES {
+            // The same subtree sums and products as the backward pass below.
+            for i in (1..model.njoints).rev() {
+                let jm = &model.joints[i];
+                let f = self.of[i];
+                for c in jm.idx_v..jm.idx_v + jm.nv() {
+                    self.tau[c] = dot(&self.j[c], &f);
+                }
+                let p = model.parents[i];
+                if p > 0 {
+                    self.of[p] += f;
+                }
+            }
+            return;
         }
 
         // Backward pass. The pairs (c, d) of the inner loop read the per-dof columns packed
