@@ -375,6 +375,7 @@ pub fn gemm(out: &mut DMat, beta: f64, alpha: f64, a: &DMat, ta: bool, b: &DMat,
 
 /// y = alpha·op(a)·x + beta·y.
 #[track_caller]
+#[inline] // into the AVX2 builds of the stage evaluation and expansion
 pub fn gemv(y: &mut [f64], beta: f64, alpha: f64, a: &DMat, ta: bool, x: &[f64]) {
     let (m, k) = if ta { (a.c, a.r) } else { (a.r, a.c) };
     assert!(x.len() == k && y.len() == m, "gemv dims");

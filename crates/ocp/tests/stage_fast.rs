@@ -239,7 +239,6 @@ fn compare(
         }
         let rel = |a: f64, b: f64| (a - b).abs() / a.abs().max(1.0);
         assert!(rel(ea.cost, eb.cost) < 1e-12, "{ctx}: cost");
-        assert!(rel(ea.barrier, eb.barrier) < 1e-12, "{ctx}: barrier");
         assert!(rel(ea.violation, eb.violation) < 1e-12, "{ctx}: violation");
         assert!(rel(ea.kkt_sq, eb.kkt_sq) < 1e-6, "{ctx}: kkt");
         assert_eq!(da.has_sto, db.has_sto, "{ctx}: has_sto");

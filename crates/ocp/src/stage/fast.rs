@@ -39,11 +39,19 @@ pub struct FastData {
     pub(super) qp: Vec<f64>,
     pub(super) idx: Vec<usize>,
     pub(super) kin: [ContactKinematics; MAX_CONTACTS],
+    /// Inequality rows that share one support (`n` columns, `m` rows),
+    /// gathered: R and (W R)ᵀ, their Gram matrix Rᵀ W R and the g and v1 sums.
+    support_rows: Vec<f64>,
+    gram: Vec<f64>,
+    support_sums: Vec<f64>,
     /// ny × ny accumulator of the condensed Hessian.
     hyy: DMat,
     // KKT inverse by the Schur complement: Cholesky factor of M, M⁻¹, M⁻¹J_fᵀ, J_c M⁻¹, S.
     chol: Vec<f64>,
     minv: Vec<f64>,
+    /// X = D⁻¹Bᵀ and X Sb⁻¹ of [`tree_mass_inverse`] (rows of 6).
+    tree_x: Vec<[f64; BASE_DOFS]>,
+    tree_y: Vec<[f64; BASE_DOFS]>,
     pm: Vec<f64>,
     qm: Vec<f64>,
     bot: Vec<f64>,
@@ -58,7 +66,14 @@ pub struct FastData {
 }
 
 impl FastData {
-    pub fn new(nq: usize, nv: usize, nu: usize, nf_max: usize, nz_max: usize) -> Self {
+    pub fn new(
+        nq: usize,
+        nv: usize,
+        nu: usize,
+        nf_max: usize,
+        nz_max: usize,
+        ng_max: usize,
+    ) -> Self {
         let ny = 2 * nv + nu;
         Self {
             eq: EqLinearization::new(nv, nf_max),
@@ -71,9 +86,14 @@ impl FastData {
             qp: vec![0.0; nq],
             idx: vec![0; nz_max],
             kin: [ContactKinematics::default(); MAX_CONTACTS],
+            support_rows: vec![0.0; 2 * ng_max * nz_max],
+            gram: vec![0.0; nz_max * nz_max],
+            support_sums: vec![0.0; 2 * nz_max],
             hyy: DMat::with_capacity(ny, ny),
             chol: vec![0.0; nv * nv],
             minv: vec![0.0; nv * nv],
+            tree_x: vec![[0.0; BASE_DOFS]; nv],
+            tree_y: vec![[0.0; BASE_DOFS]; nv],
             pm: vec![0.0; nv * nf_max],
             qm: vec![0.0; nv * nf_max],
             bot: vec![0.0; nf_max * (nv + nf_max)],
@@ -183,17 +203,6 @@ fn axpy_idx(y: &mut [f64], a: f64, row: &[f64], idx: &[usize]) {
     }
 }
 
-/// h += w·rowᵀ·row on and above the diagonal over the ascending nonzeros `idx`.
-fn outer_idx_upper(h: &mut DMat, row: &[f64], w: f64, idx: &[usize]) {
-    for (p, &i) in idx.iter().enumerate() {
-        let ri = w * row[i];
-        let hr = h.row_mut(i);
-        for &j in &idx[p..] {
-            hr[j] += ri * row[j];
-        }
-    }
-}
-
 /// The entries of `h` above the diagonal over `idx` into those below it.
 fn mirror_idx(h: &mut DMat, idx: &[usize]) {
     for (p, &i) in idx.iter().enumerate() {
@@ -221,23 +230,24 @@ fn union_nonzeros(
     n
 }
 
-/// Residual, complementarity, barrier and KKT terms of inequality row `k`;
-/// returns its Hessian weight z/s, its dual z and its barrier-gradient weight
-/// (z·res − cmpl)/s.
-fn ineq_terms<D>(
+/// Residual, complementarity and KKT terms of inequality row `k` (its residual
+/// `r_k` given) into `ineq_res`, `cmpl` and `ev`; returns its Hessian weight
+/// z/s, its dual z and its barrier-gradient weight (z·res − cmpl)/s.
+#[inline(always)] // into eval_fast's AVX2 build
+fn ineq_terms(
     ev: &mut StageEval,
-    dd: &mut StageData<D>,
+    ineq_res: &mut [f64],
+    cmpl: &mut [f64],
+    r_k: f64,
     s: &StageSolution,
-    ri: usize,
     mu: f64,
     k: usize,
 ) -> (f64, f64, f64) {
     let (sl, du) = (s.slack[k], s.dual[k]);
-    let res = dd.r[ri + k] + sl;
+    let res = r_k + sl;
     let cm = sl * du - mu;
-    dd.ineq_res[k] = res;
-    dd.cmpl[k] = cm;
-    ev.barrier -= mu * sl.ln();
+    ineq_res[k] = res;
+    cmpl[k] = cm;
     ev.kkt_sq += res * res + cm * cm;
     ev.violation += res.abs();
     (du / sl, du, (du * res - cm) / sl)
@@ -326,6 +336,185 @@ fn spd_inverse<'a>(
     Ok(())
 }
 
+/// Largest diagonal block (one limb) of the joint part of the mass matrix
+/// that [`tree_mass_inverse`] inverts on its own.
+const MAX_LIMB_DOFS: usize = BASE_DOFS;
+
+/// `out = A⁻¹` (row-major, leading dimension `ldo`) of the small SPD matrix
+/// `a(i, j)` (n ≤ [`MAX_LIMB_DOFS`]): Cholesky A = LLᵀ, L⁻¹, A⁻¹ = L⁻ᵀL⁻¹.
+#[inline(always)] // into eval_fast's AVX2 build
+fn small_spd_inverse(
+    n: usize,
+    a: impl Fn(usize, usize) -> f64,
+    out: &mut [f64],
+    ldo: usize,
+) -> Result<(), Singular> {
+    const N: usize = MAX_LIMB_DOFS;
+    debug_assert!(n <= N);
+    let mut l = [[0.0; N]; N];
+    for j in 0..n {
+        let mut d = a(j, j);
+        for k in 0..j {
+            d -= l[j][k] * l[j][k];
+        }
+        if !(d > 0.0) {
+            return Err(Singular { index: j });
+        }
+        let d = d.sqrt();
+        l[j][j] = d;
+        for i in j + 1..n {
+            let mut x = a(i, j);
+            for k in 0..j {
+                x -= l[i][k] * l[j][k];
+            }
+            l[i][j] = x / d;
+        }
+    }
+    let mut li = [[0.0; N]; N];
+    for j in 0..n {
+        li[j][j] = 1.0 / l[j][j];
+        for i in j + 1..n {
+            let mut x = 0.0;
+            for k in j..i {
+                x += l[i][k] * li[k][j];
+            }
+            li[i][j] = -x / l[i][i];
+        }
+    }
+    for i in 0..n {
+        for j in 0..=i {
+            let mut x = 0.0;
+            for k in i..n {
+                x += li[k][i] * li[k][j];
+            }
+            out[i * ldo + j] = x;
+            out[j * ldo + i] = x;
+        }
+    }
+    Ok(())
+}
+
+/// `inv = M⁻¹` (nv × nv) for the mass matrix of a floating base with limbs,
+/// rows `m(i)`: M = [[A, B], [Bᵀ, D]] with A the base block and D
+/// block-diagonal, one small block per limb (read from M's zeros; the A1:
+/// four legs of 3). By the Schur complement of D, Sb = A − B D⁻¹Bᵀ:
+/// M⁻¹ = [[Sb⁻¹, −(X Sb⁻¹)ᵀ], [−X Sb⁻¹, D⁻¹ + X Sb⁻¹ Xᵀ]], X = D⁻¹Bᵀ; a few
+/// thousand flops instead of the dense factor and triangular solves.
+/// `mc` (nv × nv scratch) takes a contiguous copy of M. `None` for any other
+/// structure.
+#[inline(always)] // into eval_fast's AVX2 build
+fn tree_mass_inverse<'a>(
+    nv: usize,
+    m: impl Fn(usize) -> &'a [f64],
+    mc: &mut [f64],
+    x: &mut [[f64; BASE_DOFS]],
+    y: &mut [[f64; BASE_DOFS]],
+    inv: &mut [f64],
+) -> Option<Result<(), Singular>> {
+    const NB: usize = BASE_DOFS;
+    if nv <= NB {
+        return None;
+    }
+    let nd = nv - NB;
+    let mc = &mut mc[..nv * nv];
+    for i in 0..nv {
+        mc[i * nv..(i + 1) * nv].copy_from_slice(&m(i)[..nv]);
+    }
+    let mc = &*mc;
+    let row = |i: usize| &mc[i * nv..(i + 1) * nv];
+    let inv = &mut inv[..nv * nv];
+    let (x, y) = (&mut x[..nd], &mut y[..nd]);
+    // The limb blocks [b0, e) of D: D⁻¹ into inv's D part (zero across
+    // limbs) and X = D⁻¹Bᵀ (nd × NB) block by block.
+    let zero = |r: &[f64]| r.iter().fold(true, |ok, &v| ok & (v == 0.0));
+    let mut b0 = NB;
+    while b0 < nv {
+        let mut e = b0 + 1;
+        let mut i = b0;
+        while i < e {
+            let r = row(i);
+            e = e.max((e..nv).rev().find(|&j| r[j] != 0.0).map_or(e, |j| j + 1));
+            i += 1;
+        }
+        if e - b0 > MAX_LIMB_DOFS || !(b0..e).all(|i| zero(&row(i)[NB..b0])) {
+            return None;
+        }
+        for i in b0..e {
+            inv[i * nv + NB..i * nv + nv].fill(0.0);
+        }
+        let off = b0 * nv + b0;
+        if let Err(s) = small_spd_inverse(
+            e - b0,
+            |i, j| mc[(b0 + i) * nv + b0 + j],
+            &mut inv[off..],
+            nv,
+        ) {
+            return Some(Err(Singular {
+                index: b0 + s.index,
+            }));
+        }
+        for i in b0..e {
+            let mut xr = [0.0; NB];
+            for k in b0..e {
+                let (d, b) = (inv[i * nv + k], &row(k)[..NB]);
+                for c in 0..NB {
+                    xr[c] += d * b[c];
+                }
+            }
+            x[i - NB] = xr;
+        }
+        b0 = e;
+    }
+    // Sb = A − B X (NB × NB), its inverse into inv's base block.
+    let mut sb = [[0.0; NB]; NB];
+    for (r, sr) in sb.iter_mut().enumerate() {
+        let mr = row(r);
+        sr.copy_from_slice(&mr[..NB]);
+        for (bk, xk) in mr[NB..].iter().zip(x.iter()) {
+            for c in 0..NB {
+                sr[c] -= bk * xk[c];
+            }
+        }
+    }
+    // Symmetric in exact arithmetic; its lower triangle is read.
+    if let Err(s) = small_spd_inverse(NB, |i, j| sb[i.max(j)][i.min(j)], inv, nv) {
+        return Some(Err(s));
+    }
+    let mut sbi = [[0.0; NB]; NB];
+    for (r, sr) in sbi.iter_mut().enumerate() {
+        sr.copy_from_slice(&inv[r * nv..r * nv + NB]);
+    }
+    // Y = X Sb⁻¹ (nd × NB); the off-diagonal blocks −Y and −Yᵀ.
+    for (i, (xi, yi)) in x.iter().zip(y.iter_mut()).enumerate() {
+        let mut a = [0.0; NB];
+        for k in 0..NB {
+            for c in 0..NB {
+                a[c] += xi[k] * sbi[k][c];
+            }
+        }
+        *yi = a;
+        for c in 0..NB {
+            inv[(NB + i) * nv + c] = -a[c];
+            inv[c * nv + NB + i] = -a[c];
+        }
+    }
+    // D part: D⁻¹ + Y Xᵀ (symmetric: the lower triangle, mirrored).
+    for i in 0..nd {
+        let yi = y[i];
+        for j in 0..=i {
+            let xj = x[j];
+            let mut a = 0.0;
+            for k in 0..NB {
+                a += yi[k] * xj[k];
+            }
+            let v = inv[(NB + i) * nv + NB + j] + a;
+            inv[(NB + i) * nv + NB + j] = v;
+            inv[(NB + j) * nv + NB + i] = v;
+        }
+    }
+    Some(Ok(()))
+}
+
 /// `out = E_w⁻¹` for `E_w = [[M, −J_fᵀ], [J_c, 0]]` (rows 0..nv+nf, columns
 /// ny.. of `jac`) by the Schur complement `S = J_c M⁻¹ J_fᵀ`, with the Cholesky
 /// factor of the mass matrix:
@@ -340,13 +529,19 @@ fn kkt_inverse(
     out: &mut DMat,
 ) -> Result<(), Singular> {
     let isa = Isa::detect();
-    spd_inverse(
-        isa,
+    let mass = |i| &jac.row(i)[ny..ny + nv];
+    let tree = tree_mass_inverse(
         nv,
-        |i| &jac.row(i)[ny..ny + nv],
+        mass,
         &mut fd.chol,
+        &mut fd.tree_x,
+        &mut fd.tree_y,
         &mut fd.minv,
-    )?;
+    );
+    match tree {
+        Some(r) => r?,
+        None => spd_inverse(isa, nv, mass, &mut fd.chol, &mut fd.minv)?,
+    }
     let mi = &fd.minv;
     out.reshape_uninit(nv + nf, nv + nf);
     if nf == 0 {
@@ -372,8 +567,14 @@ fn kkt_inverse(
     let jc = jac.block(nv, ny, nf, nv);
     // With the forces in the contact frames J_f = J_c: Q = Pᵀ, S is SPD and
     // P S⁻¹ = (S⁻¹Q)ᵀ, so two of the products are transposes.
-    let symmetric =
-        (0..nf).all(|c| (0..nv).all(|i| jac.at(nv + c, ny + i) == -jac.at(i, ny + nv + c)));
+    // (Branch-free: a short-circuit per entry costs more than the compares.)
+    let symmetric = (0..nf).fold(true, |ok, c| {
+        let jc_row = &jac.row(nv + c)[ny..ny + nv];
+        jc_row
+            .iter()
+            .enumerate()
+            .fold(ok, |ok, (i, &x)| ok & (x == -jac.at(i, ny + nv + c)))
+    });
     let p = blk(&fd.pm[..nv * nf], nv, nf);
     if symmetric {
         store_col_major(
@@ -399,25 +600,25 @@ fn kkt_inverse(
     let nw = nv + nf;
     let o = out.as_mut_slice();
     let si = fd.sm.block(0, 0, nf, nf);
-    // Lower blocks [−S⁻¹Q, S⁻¹].
+    // B = S⁻¹Q; lower blocks [−B, S⁻¹].
     let q = blk(&fd.qm[..nf * nv], nf, nv);
-    mul_rows(isa, &mut o[nv * nw..], nw, None, si, q, -1.0, false);
-    for c in 0..nf {
-        o[(nv + c) * nw + nv..(nv + c + 1) * nw].copy_from_slice(fd.sm.row(c));
-    }
-    // Upper blocks [M⁻¹ + P·(−S⁻¹Q), P S⁻¹] (the lower-left block copied out first).
     let bot = &mut fd.bot[..nf * nv];
+    mul_rows(isa, bot, nv, None, si, q, 1.0, false);
     for c in 0..nf {
-        bot[c * nv..(c + 1) * nv].copy_from_slice(&o[(nv + c) * nw..(nv + c) * nw + nv]);
-    }
-    let bl = blk(bot, nf, nv);
-    mul_rows(isa, o, nw, Some(minv), p, bl, 1.0, false);
-    if spd {
-        for i in 0..nv {
-            for c in 0..nf {
-                o[i * nw + nv + c] = -bot[c * nv + i];
-            }
+        let row = &mut o[(nv + c) * nw..(nv + c + 1) * nw];
+        for (x, b) in row[..nv].iter_mut().zip(&bot[c * nv..(c + 1) * nv]) {
+            *x = -b;
         }
+        row[nv..].copy_from_slice(fd.sm.row(c));
+    }
+    // Upper blocks [M⁻¹ − P·B, P S⁻¹]; P S⁻¹ = Bᵀ when S is SPD.
+    let bl = blk(bot, nf, nv);
+    mul_rows(isa, o, nw, Some(minv), p, bl, -1.0, false);
+    if spd {
+        let len = (nv - 1) * nw + nf;
+        let upper_right =
+            faer::MatMut::from_column_major_slice_with_stride_mut(&mut o[nv..nv + len], nf, nv, nw);
+        store_col_major(bl, upper_right);
     } else {
         mul_rows(isa, &mut o[nv..], nw, None, p, si, 1.0, false);
     }
@@ -780,7 +981,9 @@ impl<R: RobotModel> StageModel<R> {
             let cols = dd.ineq_cols[k];
             if cols[0].1 == cols[0].0 + 1 && cols[1].0 == cols[1].1 {
                 // Joint limits: one column, a diagonal entry.
-                let (wh, du, wv) = ineq_terms(&mut ev, dd, s, ri, mu, k);
+                let r_k = dd.r[ri + k];
+                let (wh, du, wv) =
+                    ineq_terms(&mut ev, &mut dd.ineq_res, &mut dd.cmpl, r_k, s, mu, k);
                 let (c, x) = (cols[0].0, dd.jac.at(ri + k, cols[0].0));
                 dd.g[c] += du * x;
                 *dd.h.at_mut(c, c) += wh * x * x;
@@ -788,22 +991,71 @@ impl<R: RobotModel> StageModel<R> {
                 k += 1;
                 continue;
             }
-            // The rows with these columns (the friction cone of one contact):
-            // one support, their outer products on and above the diagonal,
-            // mirrored once.
+            // The rows with these columns (the friction cone of one contact)
+            // share one support: gathered there (R, m × n), Σ w_k r_kᵀr_k =
+            // Rᵀ·(W R) by the SIMD gemm (lower triangle), the g and v1 sums
+            // alongside; then added to H on and above the diagonal (mirrored),
+            // g and v1 once.
             let mut end = k + 1;
             while end < l.n_ineq && dd.ineq_cols[end] == cols {
                 end += 1;
             }
-            let n = union_nonzeros(&dd.jac, ri + k..ri + end, &cols, &mut dd.fast.idx);
-            for k in k..end {
-                let (wh, du, wv) = ineq_terms(&mut ev, dd, s, ri, mu, k);
-                let (row, idx) = (dd.jac.row(ri + k), &dd.fast.idx[..n]);
-                axpy_idx(&mut dd.g[..nz], du, row, idx);
-                outer_idx_upper(&mut dd.h, row, wh, idx);
-                axpy_idx(&mut dd.v1[..nz], wv, row, idx);
+            let m = end - k;
+            let f = &mut dd.fast;
+            let n = union_nonzeros(&dd.jac, ri + k..ri + end, &cols, &mut f.idx);
+            let idx = &f.idx[..n];
+            let (rows, wrows) = f.support_rows.split_at_mut(m * n);
+            let wrows = &mut wrows[..m * n];
+            let (gs, vs) = f.support_sums.split_at_mut(n);
+            let vs = &mut vs[..n];
+            gs.fill(0.0);
+            vs.fill(0.0);
+            for r in 0..m {
+                let r_k = dd.r[ri + k + r];
+                let (wh, du, wv) =
+                    ineq_terms(&mut ev, &mut dd.ineq_res, &mut dd.cmpl, r_k, s, mu, k + r);
+                let row = dd.jac.row(ri + k + r);
+                for (p, &j) in idx.iter().enumerate() {
+                    let x = row[j];
+                    rows[r * n + p] = x;
+                    // W R stored transposed (n × m): the gemm's column-major m × n operand.
+                    wrows[p * m + r] = wh * x;
+                    gs[p] += du * x;
+                    vs[p] += wv * x;
+                }
             }
-            mirror_idx(&mut dd.h, &dd.fast.idx[..n]);
+            let gram = &mut f.gram[..n * n];
+            let rb = Block {
+                data: rows,
+                rows: m,
+                cols: n,
+                ld: n,
+            };
+            let wb = Block {
+                data: wrows,
+                rows: n,
+                cols: m,
+                ld: m,
+            };
+            kernels::gemm(
+                Isa::detect(),
+                faer::MatMut::from_column_major_slice_mut(gram, n, n),
+                Init::Zero,
+                rb.t(),
+                wb.t(),
+                1.0,
+                true,
+            );
+            // Column-major lower triangle: entry (q, p), q ≥ p, at gram[p·n + q].
+            for (p, &i) in idx.iter().enumerate() {
+                dd.g[i] += gs[p];
+                dd.v1[i] += vs[p];
+                let hr = dd.h.row_mut(i);
+                for (&j, x) in idx[p..].iter().zip(&gram[p * n + p..(p + 1) * n]) {
+                    hr[j] += x;
+                }
+            }
+            mirror_idx(&mut dd.h, idx);
             k = end;
         }
         debug_assert!(

@@ -215,12 +215,11 @@ impl StageDirection {
     }
 }
 
-/// Scalars of one stage evaluation.
+/// Scalars of one stage evaluation. The barrier term −μ Σ ln s is not among
+/// them: only the line search reads it, from [`StageModel::merit`].
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct StageEval {
     pub cost: f64,
-    /// −μ Σ ln s.
-    pub barrier: f64,
     /// Squared KKT residual of this grid.
     pub kkt_sq: f64,
     /// l1 norm of the equality and inequality residuals.
@@ -442,7 +441,7 @@ impl<R: RobotModel> StageModel<R> {
             m3: DMat::with_capacity(nz, nz),
             v1: vec![0.0; nz.max(m)],
             v2: vec![0.0; nz.max(m)],
-            fast: fast::FastData::new(nq, nv, self.nu, self.nf_max, nz),
+            fast: fast::FastData::new(nq, nv, self.nu, self.nf_max, nz, self.ng_max),
         }
     }
 
@@ -949,7 +948,6 @@ impl<R: RobotModel> StageModel<R> {
             let cm = sl * du - mu;
             dd.ineq_res[k] = res;
             dd.cmpl[k] = cm;
-            ev.barrier -= mu * sl.ln();
             ev.kkt_sq += res * res + cm * cm;
             ev.violation += res.abs();
             axpy(&mut dd.g[..nz], du, dd.jac.row(ri + k));
@@ -1350,6 +1348,43 @@ impl<R: RobotModel> StageModel<R> {
         dir: &mut StageDirection,
         tau: f64,
     ) -> (f64, f64) {
+        #[cfg(target_arch = "x86_64")]
+        if crate::riccati::Isa::detect() != crate::riccati::Isa::Portable {
+            // SAFETY: AVX2 and FMA are available above the portable level.
+            return unsafe { self.expand_avx2(dd, s, dlam_next, has_prev, dir, tau) };
+        }
+        self.expand_body(dd, s, dlam_next, has_prev, dir, tau)
+    }
+
+    /// [`Self::expand_body`] compiled for AVX2 (as `eval_fast_avx2`: wider
+    /// vectors for the row loops, no FMA contraction, the same results).
+    ///
+    /// # Safety
+    /// The CPU supports AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn expand_avx2(
+        &self,
+        dd: &mut StageData<R::Data>,
+        s: &StageSolution,
+        dlam_next: Option<&[f64]>,
+        has_prev: bool,
+        dir: &mut StageDirection,
+        tau: f64,
+    ) -> (f64, f64) {
+        self.expand_body(dd, s, dlam_next, has_prev, dir, tau)
+    }
+
+    #[inline(always)]
+    fn expand_body(
+        &self,
+        dd: &mut StageData<R::Data>,
+        s: &StageSolution,
+        dlam_next: Option<&[f64]>,
+        has_prev: bool,
+        dir: &mut StageDirection,
+        tau: f64,
+    ) -> (f64, f64) {
         let l = dd.layout;
         let (nz, ny, nw) = (l.nz, l.ny, l.nw);
         // Untransformed multiplier step: μ = Tᵀλ̃ with T = diag(−Fn⁻¹, I) of the previous grid.
@@ -1432,10 +1467,15 @@ impl<R: RobotModel> StageModel<R> {
             let mut jd = 0.0;
             let row = dd.jac.row(ri + k);
             if dd.jac_pattern.is_some() {
-                // Same sum without the structural zeros.
-                for &(a, b) in &dd.ineq_cols[k] {
-                    for (x, d) in row[a..b].iter().zip(&dir.dz[a..b]) {
-                        jd += x * d;
+                // Same sum without the structural zeros (a joint limit has one column).
+                match dd.ineq_cols[k] {
+                    [(a, b), (c, d)] if b == a + 1 && c == d => jd += row[a] * dir.dz[a],
+                    cols => {
+                        for (a, b) in cols {
+                            for (x, d) in row[a..b].iter().zip(&dir.dz[a..b]) {
+                                jd += x * d;
+                            }
+                        }
                     }
                 }
             } else {
