@@ -92,7 +92,39 @@ fn cpu_median(reps: usize, mut f: impl FnMut()) -> (f64, f64) {
     median_p10(&mut t)
 }
 
+/// `KAIROS_BENCH_PARTS=N`: only N Riccati passes and N expansions on one evaluated iterate (1
+/// thread, fixed times, then STO), their thread-CPU medians, nothing else: quick A/B runs, and
+/// `valgrind --tool=callgrind --toggle-collect='kairos_ocp::riccati::RiccatiSolver::solve'`
+/// (instructions of the Riccati pass alone).
+fn parts_only() -> Option<usize> {
+    std::env::var("KAIROS_BENCH_PARTS").ok()?.parse().ok()
+}
+
 fn bench(c: &mut Criterion) {
+    if let Some(reps) = parts_only() {
+        for sto in [false, true] {
+            let mut s = jump(1, sto);
+            s.evaluate().unwrap();
+            let (mut ric, mut exp) = (Vec::new(), Vec::new());
+            for _ in 0..reps {
+                let t0 = thread_cpu();
+                s.riccati_pass().unwrap();
+                let t1 = thread_cpu();
+                black_box(s.expand_pass());
+                ric.push(t1 - t0);
+                exp.push(thread_cpu() - t1);
+            }
+            let (r, e) = (median_p10(&mut ric), median_p10(&mut exp));
+            eprintln!(
+                "thread-CPU median (p10), 1 thread, sto {sto}: riccati {:.4} ms ({:.4}), expand {:.4} ms ({:.4})",
+                1e3 * r.0,
+                1e3 * r.1,
+                1e3 * e.0,
+                1e3 * e.1
+            );
+        }
+        return;
+    }
     if pinned() {
         kairos_rt::sched::pin_current_thread(0);
     }

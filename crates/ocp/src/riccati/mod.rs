@@ -853,12 +853,23 @@ fn step(
         );
     }
     let abt = w.abt.as_ref().submatrix(0, r0, nab, nd);
+    // Yᵀ: the A rows in full, the B rows only in the columns r0.. that [H; G] reads (B's q rows
+    // are zero when `rows`)
     kernels::gemm(
         isa,
-        w.yt.as_mut().subrows_mut(0, nab),
+        w.yt.as_mut().subrows_mut(0, nx),
         Init::Zero,
-        abt,
+        abt.subrows(0, nx),
         pn.subrows(r0, nd),
+        1.0,
+        false,
+    );
+    kernels::gemm(
+        isa,
+        w.yt.as_mut().submatrix_mut(nx, r0, nu, nd),
+        Init::Zero,
+        abt.subrows(nx, nu),
+        pn.submatrix(r0, r0, nd, nd),
         1.0,
         false,
     );
@@ -948,21 +959,20 @@ fn step(
     if nu > 0 {
         // H = Qxu + AᵀP′B, G = Quu + BᵀP′B (lower), G = LLᵀ (substitution, not an explicit
         // inverse: G is ill-conditioned when P′ ≫ Quu)
-        // one m = nx+nu product into the stacked [H; G]
+        // into the stacked [H; G], from Qxu and Quu (B's q rows are zero when `rows`)
         let mut hg = w.hg.as_mut().subcols_mut(0, nu);
-        kernels::copy_into(isa, hg.rb_mut().subrows_mut(0, nx), g.qxu_act());
-        kernels::copy_into(isa, hg.rb_mut().subrows_mut(nx, nu), g.quu_act());
-        // B's q rows are zero when `rows`
         let ytd = yt.subcols(r0, nd);
-        kernels::gemm(
-            isa,
-            hg.rb_mut(),
-            Init::Acc,
-            ytd,
-            b.subrows(r0, nd),
-            1.0,
-            false,
-        );
+        for (r0h, nh, q) in [(0, nx, g.qxu_act()), (nx, nu, g.quu_act())] {
+            kernels::gemm(
+                isa,
+                hg.rb_mut().subrows_mut(r0h, nh),
+                Init::From(q),
+                ytd.subrows(r0h, nh),
+                b.subrows(r0, nd),
+                1.0,
+                false,
+            );
+        }
         if !kernels::chol_lower(hg.rb_mut().subrows_mut(nx, nu)) {
             return Some(RiccatiStatus::HessianNotPd { grid });
         }

@@ -19,8 +19,13 @@ pub(super) struct ConfigRows {
     diag_qq: Vec<f64>,
     diag_qv: Vec<f64>,
     /// Entries of A's q rows that are zero under the pattern with this `nb` (all ones) or free
-    /// (0), column-major, `nv` per column.
+    /// (0), column-major, `nvp` per column: the q rows padded to whole 4-lane chunks (the padding
+    /// rows, v rows of the matrix, are free), so that the check has no scalar tails.
     must_be_zero: Vec<u64>,
+    /// The same for one column of B (all its q rows must be zero).
+    b_must_be_zero: Vec<u64>,
+    /// `nv` rounded up to a multiple of 4 (at most `nx`).
+    nvp: usize,
     /// The loops may be compiled for AVX2 + FMA.
     avx2: bool,
 }
@@ -39,12 +44,21 @@ impl ConfigRows {
     /// Scratch for `nx` states (no allocation afterwards).
     pub(super) fn new(nx: usize) -> Self {
         let nv = nx / 2;
+        let nvp = if nv.next_multiple_of(4) <= nx {
+            nv.next_multiple_of(4)
+        } else {
+            nv
+        };
         Self {
             nv,
             nb: 0,
             diag_qq: vec![0.0; nv],
             diag_qv: vec![0.0; nv],
-            must_be_zero: vec![0; 2 * nv * nv],
+            must_be_zero: vec![0; 2 * nv * nvp],
+            b_must_be_zero: (0..nvp)
+                .map(|r| if r < nv { u64::MAX } else { 0 })
+                .collect(),
+            nvp,
             avx2: Isa::Avx2.supported(),
         }
         .with_block(0)
@@ -59,11 +73,19 @@ impl ConfigRows {
     fn set_block(&mut self, nb: usize) {
         let nv = self.nv;
         self.nb = nb;
-        for (c, m) in self.must_be_zero.chunks_exact_mut(nv.max(1)).enumerate() {
+        for (c, m) in self
+            .must_be_zero
+            .chunks_exact_mut(self.nvp.max(1))
+            .enumerate()
+        {
             let cc = c % nv;
             for (r, m) in m.iter_mut().enumerate() {
                 let in_block = r < nb && cc < nb;
-                *m = if r == cc || in_block { 0 } else { u64::MAX };
+                *m = if r == cc || in_block || r >= nv {
+                    0
+                } else {
+                    u64::MAX
+                };
             }
         }
     }
@@ -85,7 +107,8 @@ impl ConfigRows {
         if a.nrows() != 2 * nv || nv == 0 {
             return false;
         }
-        if !pattern_holds(self.avx2, nv, &self.must_be_zero, a, b) {
+        let masks = (&self.must_be_zero[..], &self.b_must_be_zero[..]);
+        if !pattern_holds(self.avx2, self.nvp, masks, a, b) {
             if (0..b.ncols()).any(|j| !all_zero(&col_slice(b, j)[..nv])) {
                 return false;
             }
@@ -205,33 +228,84 @@ macro_rules! simd_variant {
 }
 
 simd_variant! {
-    fn pattern_holds(nv: usize, must_be_zero: &[u64], a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> bool = pattern_holds_impl;
     fn add_rows_scaled(nv: usize, nb: usize, y: MatMut<'_, f64>, dqq: &[f64], dqv: &[f64], x: MatRef<'_, f64>) = add_rows_scaled_impl;
     fn add_cols_scaled(nv: usize, nb: usize, c: MatMut<'_, f64>, dqq: &[f64], dqv: &[f64], y: MatRef<'_, f64>, lower: bool) = add_cols_scaled_impl;
 }
 
-/// Whether every entry of `a`'s q rows flagged in `must_be_zero` (column-major, `nv` per
-/// column) and of `b`'s q rows is ±0: one OR over their bits, sign shifted out (a NaN counts as
-/// nonzero), without early exits so that it vectorizes.
-#[inline(always)]
-fn pattern_holds_impl(
-    nv: usize,
-    must_be_zero: &[u64],
+/// Whether every entry of the first `nvp` rows of `a` and `b` flagged in the masks (`a`'s:
+/// column-major, `nvp` per column; `b`'s: one column, the same for each) is ±0: one OR over
+/// their bits, sign shifted out (a NaN counts as nonzero), without early exits; 4 lanes at a
+/// time with AVX2 (`simd`; LLVM's vectorization of the portable loop reduces every column
+/// horizontally).
+fn pattern_holds(
+    simd: bool,
+    nvp: usize,
+    (must_be_zero, b_must_be_zero): (&[u64], &[u64]),
     a: MatRef<'_, f64>,
     b: MatRef<'_, f64>,
 ) -> bool {
-    let mut acc = 0u64;
-    for j in 0..b.ncols() {
-        for x in &col_slice(b, j)[..nv] {
-            acc |= x.to_bits() << 1;
+    let (na, nb) = (must_be_zero.len() / nvp, b.ncols());
+    assert!(a.ncols() >= na && a.nrows() >= nvp && (nb == 0 || b.nrows() >= nvp));
+    assert!(a.row_stride() == 1 && (nb == 0 || b.row_stride() == 1));
+    assert!(a.col_stride() >= 0 && b.col_stride() >= 0 && b_must_be_zero.len() >= nvp);
+    let (lda, ldb) = (a.col_stride() as usize, b.col_stride() as usize);
+    #[cfg(target_arch = "x86_64")]
+    if simd {
+        // SAFETY: `simd` is set only when the CPU has AVX2; the extents were checked above.
+        unsafe {
+            return all_masked_zero_avx2(nvp, b.as_ptr(), ldb, nb, b_must_be_zero.as_ptr(), 0)
+                && all_masked_zero_avx2(nvp, a.as_ptr(), lda, na, must_be_zero.as_ptr(), nvp);
         }
     }
-    for (c, m) in must_be_zero.chunks_exact(nv).enumerate() {
-        for (x, m) in col_slice(a, c)[..nv].iter().zip(m) {
+    let _ = simd;
+    let mut acc = 0u64;
+    for j in 0..nb {
+        for (x, m) in col_slice(b, j)[..nvp].iter().zip(b_must_be_zero) {
+            acc |= (x.to_bits() << 1) & m;
+        }
+    }
+    for (c, m) in must_be_zero.chunks_exact(nvp).enumerate() {
+        for (x, m) in col_slice(a, c)[..nvp].iter().zip(m) {
             acc |= (x.to_bits() << 1) & m;
         }
     }
     acc == 0
+}
+
+/// [`pattern_holds`] over `ncols` columns at `x` (stride `ld`) with the mask of column `j` at
+/// `m + j·mstride`, 4 rows per step (a scalar tail only when the padded q rows would not fit in
+/// the column).
+///
+/// # Safety
+/// AVX2; `nvp` rows of each column and of each mask are readable.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn all_masked_zero_avx2(
+    nvp: usize,
+    x: *const f64,
+    ld: usize,
+    ncols: usize,
+    m: *const u64,
+    mstride: usize,
+) -> bool {
+    use core::arch::x86_64::*;
+    let (mut acc, mut tail) = (_mm256_setzero_si256(), 0u64);
+    let n4 = nvp & !3;
+    for j in 0..ncols {
+        // SAFETY: rows < nvp of column j and of its mask (the caller's contract).
+        unsafe {
+            let (xj, mj) = (x.add(j * ld), m.add(j * mstride));
+            for r in (0..n4).step_by(4) {
+                let xv = _mm256_loadu_si256(xj.add(r) as *const __m256i);
+                let mv = _mm256_loadu_si256(mj.add(r) as *const __m256i);
+                acc = _mm256_or_si256(acc, _mm256_and_si256(_mm256_slli_epi64::<1>(xv), mv));
+            }
+            for r in n4..nvp {
+                tail |= ((*xj.add(r)).to_bits() << 1) & *mj.add(r);
+            }
+        }
+    }
+    _mm256_testz_si256(acc, acc) == 1 && tail == 0
 }
 
 /// `y[r, j] += dqq[r−nb]·x[r, j]`, `y[nv+r, j] += dqv[r−nb]·x[r, j]` for `r` in `nb..nv`.
@@ -301,4 +375,74 @@ fn col_slice_mut<'a>(m: MatMut<'a, f64>, j: usize) -> &'a mut [f64] {
         .try_as_col_major_mut()
         .expect("unit row stride")
         .as_slice_mut()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faer::Mat;
+
+    /// The AVX2 and the portable check agree with each other and with the definition, on every
+    /// entry that must be zero (a tiny value, a NaN and −0 there), for padded and unpadded `nv`.
+    #[test]
+    fn pattern_check_simd_and_portable_agree() {
+        let simd_levels: &[bool] = if Isa::Avx2.supported() {
+            &[false, true]
+        } else {
+            &[false]
+        };
+        for nx in [2, 6, 8, 12, 36] {
+            let nv = nx / 2;
+            let nu = 3;
+            for nb in 0..=max_block(nv) {
+                let mut rows = ConfigRows::new(nx);
+                rows.set_block(nb);
+                // values on the allowed entries, zeros elsewhere in the q rows, v rows dense
+                let allowed = |r: usize, c: usize| {
+                    let cc = c % nv;
+                    r >= nv || r == cc || (r < nb && cc < nb)
+                };
+                let a0 = Mat::<f64>::from_fn(nx, nx, |r, c| {
+                    if allowed(r, c) {
+                        1.0 + (r * nx + c) as f64
+                    } else {
+                        0.0
+                    }
+                });
+                let b0 =
+                    Mat::<f64>::from_fn(nx, nu, |r, c| if r >= nv { 2.0 + c as f64 } else { 0.0 });
+                let masks = (&rows.must_be_zero[..], &rows.b_must_be_zero[..]);
+                for &simd in simd_levels {
+                    assert!(pattern_holds(
+                        simd,
+                        rows.nvp,
+                        masks,
+                        a0.as_ref(),
+                        b0.as_ref()
+                    ));
+                }
+                for (r, c) in (0..nv).flat_map(|r| (0..nx).map(move |c| (r, c))) {
+                    if allowed(r, c) {
+                        continue;
+                    }
+                    for (x, holds) in [(1e-300, false), (f64::NAN, false), (-0.0, true)] {
+                        let mut a = a0.clone();
+                        a[(r, c)] = x;
+                        for &simd in simd_levels {
+                            let got = pattern_holds(simd, rows.nvp, masks, a.as_ref(), b0.as_ref());
+                            assert_eq!(got, holds, "nx {nx} nb {nb} A({r}, {c}) = {x} simd {simd}");
+                        }
+                    }
+                }
+                for (r, c) in (0..nv).flat_map(|r| (0..nu).map(move |c| (r, c))) {
+                    let mut b = b0.clone();
+                    b[(r, c)] = f64::NAN;
+                    for &simd in simd_levels {
+                        let got = pattern_holds(simd, rows.nvp, masks, a0.as_ref(), b.as_ref());
+                        assert!(!got, "nx {nx} nb {nb} B({r}, {c}) simd {simd}");
+                    }
+                }
+            }
+        }
+    }
 }

@@ -199,27 +199,35 @@ unsafe fn kern<const MV: usize, const NRB: usize, const MASKED: bool>(
     }
 }
 
-/// See [`super::chol_solve_right`]: up to 12 rows of X per pass (3 interleaved substitution
-/// chains, two accumulator sets each).
+/// Rows of X per substitution pass: up to 10 vectors, so that one pass covers the 39 rows of a
+/// Riccati step and its 10 independent FMA chains hide the FMA latency (12-row passes were
+/// latency-bound: each column waits for the previous one).
+const TRSM_MV: usize = 10;
+
+/// See [`super::chol_solve_right`]: up to `4·TRSM_MV` rows of X per pass.
 #[target_feature(enable = "avx2,fma")]
 pub(super) unsafe fn chol_solve_right(m: usize, n: usize, l: Raw, x: *mut f64, ldx: usize) {
     let mut r0 = 0;
     while r0 < m {
-        let mr = (m - r0).min(12);
+        let mr = (m - r0).min(4 * TRSM_MV);
         let mv = mr.div_ceil(4);
         let rem = mr - 4 * (mv - 1);
         let mk = mask(rem);
         // SAFETY: rows r0..r0+mr < m (last vector masked if partial), columns < n, L is n × n.
         unsafe {
             let base = x.add(r0);
-            match (mv, rem == 4) {
-                (1, true) => trsm_rows::<1, false>(n, l, base, ldx, mk),
-                (1, false) => trsm_rows::<1, true>(n, l, base, ldx, mk),
-                (2, true) => trsm_rows::<2, false>(n, l, base, ldx, mk),
-                (2, false) => trsm_rows::<2, true>(n, l, base, ldx, mk),
-                (_, true) => trsm_rows::<3, false>(n, l, base, ldx, mk),
-                (_, false) => trsm_rows::<3, true>(n, l, base, ldx, mk),
+            macro_rules! by_width {
+                ($($w:literal)*) => {
+                    match (mv, rem == 4) {
+                        $(
+                            ($w, true) => trsm_rows::<$w, false>(n, l, base, ldx, mk),
+                            ($w, false) => trsm_rows::<$w, true>(n, l, base, ldx, mk),
+                        )*
+                        _ => unreachable!(),
+                    }
+                };
             }
+            by_width!(1 2 3 4 5 6 7 8 9 10);
         }
         r0 += mr;
     }
@@ -238,60 +246,46 @@ unsafe fn trsm_rows<const MV: usize, const MASKED: bool>(
     unsafe {
         let lv = |i: usize, j: usize| *l.ptr.add(i + j * l.ld);
         let last = |v: usize| MASKED && v + 1 == MV;
-        let load = |j: usize, acc: &mut [__m256d; MV]| {
-            for (v, a) in acc.iter_mut().enumerate() {
-                let p = base.add(j * ldx + 4 * v);
-                *a = if last(v) {
-                    _mm256_maskload_pd(p, mask)
-                } else {
-                    _mm256_loadu_pd(p)
-                };
+        let load = |p: *const f64, v: usize| {
+            if last(v) {
+                _mm256_maskload_pd(p, mask)
+            } else {
+                _mm256_loadu_pd(p)
             }
         };
-        let mut acc = [_mm256_setzero_pd(); MV];
-        let mut y = [_mm256_setzero_pd(); MV];
-        let mut y2 = [_mm256_setzero_pd(); MV];
-        let fin = |i: usize, acc: &[__m256d; MV], acc2: &[__m256d; MV]| {
-            let d = _mm256_set1_pd(1.0 / lv(i, i));
-            for v in 0..MV {
-                let r = _mm256_mul_pd(_mm256_add_pd(acc[v], acc2[v]), d);
-                let p = base.add(i * ldx + 4 * v);
-                if last(v) {
-                    _mm256_maskstore_pd(p, mask, r);
-                } else {
-                    _mm256_storeu_pd(p, r);
+        // one chain per vector: column i = (X[:, i] − Σ_p L(i, p)·Y[:, p]) / L(i, i)
+        macro_rules! solve_col {
+            ($i:expr, $coef:expr, $ps:expr) => {{
+                let col = base.add($i * ldx);
+                let mut acc = [_mm256_setzero_pd(); MV];
+                for (v, a) in acc.iter_mut().enumerate() {
+                    *a = load(col.add(4 * v), v);
                 }
-            }
-        };
-        macro_rules! eliminate {
-            ($i:expr, $lcoef:expr, $ps:expr) => {{
-                load($i, &mut acc);
-                let mut acc2 = [_mm256_setzero_pd(); MV];
-                let mut it = $ps;
-                loop {
-                    let Some(p) = it.next() else { break };
-                    load(p, &mut y);
-                    let c = _mm256_set1_pd($lcoef(p));
-                    for v in 0..MV {
-                        acc[v] = _mm256_fnmadd_pd(c, y[v], acc[v]);
-                    }
-                    let Some(p2) = it.next() else { break };
-                    load(p2, &mut y2);
-                    let c2 = _mm256_set1_pd($lcoef(p2));
-                    for v in 0..MV {
-                        acc2[v] = _mm256_fnmadd_pd(c2, y2[v], acc2[v]);
+                for p in $ps {
+                    let c = _mm256_set1_pd($coef(p));
+                    let y = base.add(p * ldx);
+                    for (v, a) in acc.iter_mut().enumerate() {
+                        *a = _mm256_fnmadd_pd(c, load(y.add(4 * v), v), *a);
                     }
                 }
-                fin($i, &acc, &acc2);
+                let d = _mm256_set1_pd(1.0 / lv($i, $i));
+                for (v, a) in acc.iter().enumerate() {
+                    let r = _mm256_mul_pd(*a, d);
+                    if last(v) {
+                        _mm256_maskstore_pd(col.add(4 * v), mask, r);
+                    } else {
+                        _mm256_storeu_pd(col.add(4 * v), r);
+                    }
+                }
             }};
         }
         // Y Lᵀ = X
         for i in 0..n {
-            eliminate!(i, |p| lv(i, p), 0..i);
+            solve_col!(i, |p| lv(i, p), 0..i);
         }
         // Z L = Y
         for i in (0..n).rev() {
-            eliminate!(i, |p| lv(p, i), (i + 1)..n);
+            solve_col!(i, |p| lv(p, i), (i + 1)..n);
         }
     }
 }
