@@ -27,7 +27,7 @@ use crate::data::Data;
 use crate::frames::ReferenceFrame;
 use crate::kinematics::{Placements, joint_placements};
 use crate::kinematics_derivatives::{KinematicsDerivatives, WorldInertia, dot, world_column};
-use crate::model::{FrameIndex, Model};
+use crate::model::{FrameIndex, JointKind, Model};
 use crate::spatial::{Force, Mat3, Motion, Vec3};
 
 /// Coriolis operator of a body or subtree, `B x = (2 x_ang × hl, b11 x_ang)`.
@@ -116,6 +116,28 @@ fn dot12(a: &[f64; 12], b: &[f64; 12]) -> f64 {
 fn dot6(a: &[f64], b: &[f64]) -> f64 {
     let (a, b) = (&a[..6], &b[..6]);
     (a[0] * b[0] + a[2] * b[2] + a[4] * b[4]) + (a[1] * b[1] + a[3] * b[3] + a[5] * b[5])
+}
+
+/// A free flyer at the root (joint 1, dofs 0..6, parent the universe): its world columns are
+/// `J_k = (r_k, 0)` (linear) and `(p × r_k, r_k)` (angular) with `r_k = R e_k`, and with the
+/// parent at rest `ψ_k = 0`, `φ_k = a₀ × J_k`, `J̇_k + ψ_k = ov × J_k` (`a₀` the root
+/// acceleration, `ov` the flyer's velocity). By `(m × J)·f = −J·(m ×* f)` every product of the
+/// backward pass with these columns is `J_k · g` for one force g per row, six dots from two
+/// rotations ([`Self::dots`]) instead of six dot products per quantity.
+#[derive(Clone, Copy, Debug)]
+struct RootFreeFlyer {
+    rot: Mat3,
+    trans: Vec3,
+}
+
+impl RootFreeFlyer {
+    /// `[J_k · g]_{k < 6}`: `Rᵀ g_lin` and `Rᵀ (g_ang + g_lin × p)`.
+    #[inline(always)]
+    fn dots(&self, g: &Force) -> [f64; 6] {
+        let l = self.rot.tr_mul_vec(g.lin).0;
+        let a = self.rot.tr_mul_vec(g.ang + g.lin.cross(self.trans)).0;
+        [l[0], l[1], l[2], a[0], a[1], a[2]]
+    }
 }
 
 /// Workspace and outputs of [`RneaDerivatives::compute`]. Matrices are `nv × nv`, stored
@@ -436,6 +458,17 @@ impl RneaDerivatives {
                 j_djpsi: pack(&self.j[d], &self.djpsi[d]),
             };
         }
+        let root = &model.joints[1.min(model.njoints - 1)];
+        let root_ff = (model.njoints > 1
+            && model.parents[1] == 0
+            && matches!(root.kind, JointKind::FreeFlyer))
+        .then(|| RootFreeFlyer {
+            rot: data.omi[1].rot,
+            trans: data.omi[1].trans,
+        });
+        // Dofs below `ff_end` are the root flyer's (closed form), the others generic.
+        let ff_end = if root_ff.is_some() { 6 } else { 0 };
+        let (a0, ov_ff) = (self.oa[0], self.ov[1.min(model.njoints - 1)]);
         let pk = &self.packed[..nv];
         let dq = &mut self.dq;
         let dv = &mut self.dv;
@@ -456,6 +489,18 @@ impl RneaDerivatives {
                 // d runs over the dofs supporting c (own joint included).
                 let mut d = iv + jm.nv() - 1;
                 loop {
+                    if let (Some(ff), true) = (&root_ff, d < ff_end) {
+                        // The chain ends with all six flyer dofs: φ_k·w = −J_k·(a₀ ×* w),
+                        // J_k·u + (J̇_k + ψ_k)·w = J_k·(u − ov ×* w), M = J_k·w.
+                        dq_c[..6].copy_from_slice(&ff.dots(&(-a0).cross_force(&w)));
+                        dv_c[..6].copy_from_slice(&ff.dots(&(u - ov_ff.cross_force(&w))));
+                        let mc = ff.dots(&w);
+                        for k in 0..6 {
+                            mm[k * nv + c] = mc[k];
+                            mm[c * nv + k] = mc[k];
+                        }
+                        break;
+                    }
                     let col = &pk[d];
                     dq_c[d] = dot12(&col.psi_phi, &uw);
                     dv_c[d] = dot12(&col.j_djpsi, &uw);
@@ -477,9 +522,19 @@ impl RneaDerivatives {
                         + y.mul_motion(&self.phi[d])
                         + self.j[d].cross_force(&f);
                     let gv = y.mul_motion(&self.djpsi[d]) + b.mul(&self.j[d]);
+                    if let Some(ff) = &root_ff {
+                        let (rq, rv) = (ff.dots(&gq), ff.dots(&gv));
+                        for k in 0..6 {
+                            dq[k * nv + d] = rq[k];
+                            dv[k * nv + d] = rv[k];
+                        }
+                    }
                     let (gq, gv) = (gq.to_array(), gv.to_array());
                     let mut c = first_above;
                     loop {
+                        if c < ff_end {
+                            break;
+                        }
                         let jc = &pk[c].j_djpsi[..6];
                         dq[c * nv + d] = dot6(jc, &gq);
                         dv[c * nv + d] = dot6(jc, &gv);
