@@ -602,7 +602,7 @@ impl RiccatiSolver {
             let x = dx[i].as_ref();
             {
                 let mut l = sol.dlmd[i].as_mut();
-                l.copy_from(&f.v.s);
+                copy_col(l.rb_mut(), f.v.s.as_ref());
                 gv(self.isa, l.rb_mut(), true, f.v.P.as_ref(), x, 1.0);
                 axpy(l.rb_mut(), delta, f.v.psi.as_ref());
                 axpy(l.rb_mut(), beta, f.v.phi.as_ref());
@@ -615,7 +615,7 @@ impl RiccatiSolver {
             u.fill(0.0);
             let mut u = u.subrows_mut(0, nu);
             if nu > 0 {
-                u.copy_from(f.k.as_ref().subrows(0, nu));
+                copy_col(u.rb_mut(), f.k.as_ref().subrows(0, nu));
                 gv(
                     self.isa,
                     u.rb_mut(),
@@ -643,7 +643,7 @@ impl RiccatiSolver {
                 axpy(nv.rb_mut(), beta, f.mb.as_ref().subrows(0, nc));
             }
             let mut xn = rest[0].as_mut();
-            xn.copy_from(&g.defect);
+            copy_col(xn.rb_mut(), g.defect.as_ref());
             gv(self.isa, xn.rb_mut(), true, g.a.as_ref(), x, 1.0);
             if nu > 0 {
                 gv(self.isa, xn.rb_mut(), true, g.b_act(), u.rb(), 1.0);
@@ -800,6 +800,17 @@ fn add_to(y: ColMut<'_, f64>, x: ColRef<'_, f64>) {
     axpy(y, 1.0, x);
 }
 
+/// `y = x` on columns, as a slice copy when both are contiguous (faer's `copy_from` costs
+/// several times the copy of 36 entries).
+fn copy_col(y: ColMut<'_, f64>, x: ColRef<'_, f64>) {
+    let mut y = y;
+    if let (Some(ys), Some(xs)) = (y.rb_mut().try_as_col_major_mut(), x.try_as_col_major()) {
+        ys.as_slice_mut().copy_from_slice(xs.as_slice());
+        return;
+    }
+    y.copy_from(x);
+}
+
 /// Backward step of one non-terminal grid; `Some(status)` on failure.
 ///
 /// With `[A B]ᵀ` transposed once, every product is a unit-stride `A·B` for the blocked kernel:
@@ -889,9 +900,9 @@ fn step(
     }
     // P′[d ft]; rhs = [pbs pf φ′] with pbs = P′d + s′, pf = P′ft + Ψ′
     let nv = 1 + sto as usize;
-    w.vin.col_mut(0).copy_from(&g.defect);
+    copy_col(w.vin.col_mut(0), g.defect.as_ref());
     if sto {
-        w.vin.col_mut(1).copy_from(&g.sto.ft);
+        copy_col(w.vin.col_mut(1), g.sto.ft.as_ref());
     }
     kernels::gemm(
         isa,
@@ -905,14 +916,14 @@ fn step(
     let ncol = nv + stob as usize;
     {
         let (mut r, vo) = (w.rhs.as_mut(), w.vout.as_ref());
-        r.rb_mut().col_mut(0).copy_from(vo.col(0));
+        copy_col(r.rb_mut().col_mut(0), vo.col(0));
         add_to(r.rb_mut().col_mut(0), vn.s.as_ref());
         if sto {
-            r.rb_mut().col_mut(1).copy_from(vo.col(1));
+            copy_col(r.rb_mut().col_mut(1), vo.col(1));
             add_to(r.rb_mut().col_mut(1), vn.psi.as_ref());
         }
         if stob {
-            r.rb_mut().col_mut(2).copy_from(&vn.phi);
+            copy_col(r.rb_mut().col_mut(2), vn.phi.as_ref());
         }
     }
     kernels::gemm(
@@ -936,7 +947,7 @@ fn step(
     let pf = w.rhs.as_ref().col(1);
     let t3 = w.t3.as_ref();
     // s = lx + Aᵀpbs
-    f.v.s.copy_from(&g.lx);
+    copy_col(f.v.s.as_mut(), g.lx.as_ref());
     add_to(f.v.s.as_mut(), t3.col(0).subrows(0, nx));
     zero_sto(&mut f.v);
     f.T.fill(0.0);
@@ -944,14 +955,14 @@ fn step(
     let ft = g.sto.ft.as_ref();
     if sto {
         // Ψ = hx + Aᵀpf (+ H T)
-        f.v.psi.copy_from(&g.sto.hx);
+        copy_col(f.v.psi.as_mut(), g.sto.hx.as_ref());
         add_to(f.v.psi.as_mut(), t3.col(1).subrows(0, nx));
         f.v.xi = g.sto.qtt + dot(ft, pf) + dot(vn.psi.as_ref(), ft) + vn.xi;
         f.v.eta = g.sto.h + dot(ft, pbs) + dot(vn.psi.as_ref(), g.defect.as_ref()) + vn.eta;
     }
     if stob {
         // Φ = AᵀΦ′ (+ H W)
-        f.v.phi.copy_from(t3.col(2).subrows(0, nx));
+        copy_col(f.v.phi.as_mut(), t3.col(2).subrows(0, nx));
         f.v.chi = dot(vn.phi.as_ref(), ft) + vn.chi;
         f.v.rho = vn.rho;
         f.v.iota = vn.iota + dot(vn.phi.as_ref(), g.defect.as_ref());
@@ -1052,20 +1063,14 @@ fn step(
             false,
         );
         add_to(f.v.s.as_mut(), w.hk3.col(0));
-        f.k.as_mut()
-            .subrows_mut(0, nu)
-            .copy_from(w.ktw.col(0).subrows(0, nu));
+        copy_col(f.k.as_mut().subrows_mut(0, nu), w.ktw.col(0).subrows(0, nu));
         if sto {
             add_to(f.v.psi.as_mut(), w.hk3.col(1));
-            f.T.as_mut()
-                .subrows_mut(0, nu)
-                .copy_from(w.ktw.col(1).subrows(0, nu));
+            copy_col(f.T.as_mut().subrows_mut(0, nu), w.ktw.col(1).subrows(0, nu));
         }
         if stob {
             add_to(f.v.phi.as_mut(), w.hk3.col(2));
-            f.W.as_mut()
-                .subrows_mut(0, nu)
-                .copy_from(w.ktw.col(2).subrows(0, nu));
+            copy_col(f.W.as_mut().subrows_mut(0, nu), w.ktw.col(2).subrows(0, nu));
         }
     }
     // Cholesky factor of G (lower), stacked under H

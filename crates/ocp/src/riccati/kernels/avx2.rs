@@ -47,28 +47,96 @@ pub(super) unsafe fn gemm(
         let nr = NR.min(n - j0);
         // rows needed for the lower triangle of this column block, from a whole vector on
         // (rows above the diagonal may be written; this keeps the stores unmasked)
-        let mut i0 = if lower { j0 & !3 } else { 0 };
-        while i0 < m {
-            let mr = MR.min(m - i0);
-            let mv = mr.div_ceil(4);
-            let rem = mr - 4 * (mv - 1);
-            // SAFETY: block rows i0..i0+mr < m, cols j0..j0+nr < n; the last vector of each
-            // column is masked to the rows inside the block when it is partial.
-            unsafe {
-                let ap = a.ptr.add(i0);
-                let bp = b.ptr.add(j0 * b.ld);
-                let cp = c.add(i0 + j0 * ldc);
-                let (sp, lds) = match c0 {
-                    Some(r) => (r.ptr.add(i0 + j0 * r.ld), r.ld),
-                    None => (cp as *const f64, ldc),
-                };
+        let i0 = if lower { j0 & !3 } else { 0 };
+        // whole MR-row blocks in one loop per column block (the per-block dispatch cost as much
+        // as a short product), then the partial block
+        let (full, rest) = ((m - i0) / MR, (m - i0) % MR);
+        // SAFETY: block rows i0..m, cols j0..j0+nr < n; the last vector of each column of the
+        // partial block is masked to the rows inside it.
+        unsafe {
+            let ap = a.ptr.add(i0);
+            let bp = b.ptr.add(j0 * b.ld);
+            let cp = c.add(i0 + j0 * ldc);
+            let (sp, lds) = match c0 {
+                Some(r) => (r.ptr.add(i0 + j0 * r.ld), r.ld),
+                None => (cp as *const f64, ldc),
+            };
+            if full > 0 {
+                let args = (full, k, ap, a.ld, bp, b.ld, cp, ldc, sp, lds, alpha, acc);
+                match nr {
+                    1 => panel::<1>(args),
+                    2 => panel::<2>(args),
+                    _ => panel::<3>(args),
+                }
+            }
+            if rest > 0 {
+                let o = full * MR;
+                let mv = rest.div_ceil(4);
+                let rem = rest - 4 * (mv - 1);
                 dispatch(
-                    mv, nr, rem, k, ap, a.ld, bp, b.ld, cp, ldc, sp, lds, alpha, acc,
+                    mv,
+                    nr,
+                    rem,
+                    k,
+                    ap.add(o),
+                    a.ld,
+                    bp,
+                    b.ld,
+                    cp.add(o),
+                    ldc,
+                    sp.add(o),
+                    lds,
+                    alpha,
+                    acc,
                 );
             }
-            i0 += mr;
         }
         j0 += nr;
+    }
+}
+
+/// `blocks` whole `MR × NRB` blocks down one column block (arguments as [`kern`]'s, plus the
+/// block count first).
+type PanelArgs = (
+    usize,
+    usize,
+    *const f64,
+    usize,
+    *const f64,
+    usize,
+    *mut f64,
+    usize,
+    *const f64,
+    usize,
+    f64,
+    bool,
+);
+
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn panel<const NRB: usize>(
+    (blocks, k, a, lda, b, ldb, c, ldc, src, lds, alpha, acc): PanelArgs,
+) {
+    let mk = mask(4);
+    for t in 0..blocks {
+        let o = t * MR;
+        // SAFETY: forwarded from `gemm`: block t lies inside the operands.
+        unsafe {
+            kern::<{ MR / 4 }, NRB, false>(
+                k,
+                a.add(o),
+                lda,
+                b,
+                ldb,
+                c.add(o),
+                ldc,
+                src.add(o),
+                lds,
+                alpha,
+                acc,
+                mk,
+            )
+        };
     }
 }
 
@@ -170,9 +238,14 @@ unsafe fn kern<const MV: usize, const NRB: usize, const MASKED: bool>(
                 }
             }
         }
-        while p < k {
+        // two rank-1 updates per trip: less loop overhead per FMA (same order per accumulator)
+        while p + 1 < k {
             rank1!(r, p);
-            p += 1;
+            rank1!(r, p + 1);
+            p += 2;
+        }
+        if p < k {
+            rank1!(r, p);
         }
         let al = _mm256_set1_pd(alpha);
         for (j, rj) in r.iter().enumerate() {
