@@ -9,7 +9,7 @@ use kairos_rbd::joint_configuration::ArgumentPosition;
 use kairos_rbd::{
     Baumgarte, ContactDynamicsDerivatives, Data, ExternalForces, FrameIndex,
     ImpulseDynamicsDerivatives, Model, Placements, ReferenceFrame, Vec3, compute_frame_jacobian,
-    compute_world_kinematics_derivatives, d_difference, d_difference_both, d_integrate, difference,
+    compute_world_kinematics_derivatives, d_difference_row_major, d_integrate, difference,
     forward_kinematics, frame_jacobian, integrate, jacobian_center_of_mass, update_frame_placement,
     update_joint_jacobians,
 };
@@ -249,20 +249,15 @@ impl RobotModel for RbdRobot {
     }
 
     fn d_difference(&self, q0: &[f64], q1: &[f64], wrt_q1: bool, out: &mut [f64]) {
-        let nv = self.model.nv;
-        let arg = if wrt_q1 {
-            ArgumentPosition::Arg1
+        let (a, b) = if wrt_q1 {
+            (None, Some(out))
         } else {
-            ArgumentPosition::Arg0
+            (Some(out), None)
         };
-        let m = MatMut::from_row_major_slice_mut(&mut out[..nv * nv], nv, nv);
-        d_difference(&self.model, q0, q1, arg, m);
+        d_difference_row_major(&self.model, q0, q1, a, b);
     }
     fn d_difference_both(&self, q0: &[f64], q1: &[f64], dq0: &mut [f64], dq1: &mut [f64]) {
-        let nv = self.model.nv;
-        let m0 = MatMut::from_row_major_slice_mut(&mut dq0[..nv * nv], nv, nv);
-        let m1 = MatMut::from_row_major_slice_mut(&mut dq1[..nv * nv], nv, nv);
-        d_difference_both(&self.model, q0, q1, m0, m1);
+        d_difference_row_major(&self.model, q0, q1, Some(dq0), Some(dq1));
     }
     fn d_integrate(&self, q: &[f64], v: &[f64], wrt_v: bool, out: &mut [f64]) {
         let nv = self.model.nv;
@@ -334,14 +329,22 @@ impl RobotModel for RbdRobot {
         for (k, ci) in mask.iter().enumerate() {
             let fr = &self.model.frames[d.frames[k]];
             let omf = d.data.omi[fr.parent_joint].compose(&fr.placement);
+            let r = &omf.rot.0;
+            let jl = &out.jc[3 * k * nv..];
             for x in 0..3 {
                 let row = 3 * k + x;
                 out.c[row] = d.cdd.contact_residual[row] + kp * (omf.trans.0[x] - p_ref[ci][x]);
-                let r = &omf.rot.0;
-                for j in 0..nv {
-                    let jl = &out.jc[3 * k * nv..];
+                // Along the frame's dof chain (jl is zero elsewhere).
+                let jm = &self.model.joints[fr.parent_joint];
+                let mut j = if fr.parent_joint > 0 {
+                    jm.idx_v + jm.nv() - 1
+                } else {
+                    usize::MAX
+                };
+                while j != usize::MAX {
                     out.c_dq[row * nv + j] +=
                         kp * (r[x][0] * jl[j] + r[x][1] * jl[nv + j] + r[x][2] * jl[2 * nv + j]);
+                    j = self.model.parent_dof[j];
                 }
             }
         }
@@ -407,10 +410,19 @@ impl RobotModel for RbdRobot {
     ) {
         let nv = self.model.nv;
         self.ensure_placements(d, q);
-        update_joint_jacobians(&self.model, &mut d.data);
+        // The world columns depend on q only: a sweep's at q, else computed (the same values).
+        let from_sweep = d.memo.kinematics.starts_with(q);
+        if !from_sweep {
+            update_joint_jacobians(&self.model, &mut d.data);
+        }
         for (k, c) in mask.iter().enumerate() {
             let fid = self.contact_frames[c];
             let m = update_frame_placement(&self.model, &mut d.data, fid);
+            let columns = match (from_sweep, d.memo.kinematics.source) {
+                (true, Source::Contact) => &d.cdd.kd.j,
+                (true, Source::Impulse) => &d.idd.kd.j,
+                (false, _) => &d.data.j,
+            };
             let joint = self.model.frames[fid].parent_joint;
             // From the world columns J_j of the supporting dofs: the frame origin's velocity
             // J_j,lin + J_j,ang × p (world axes) and Rᵀ J_j,ang (local axes); zero elsewhere.
@@ -424,7 +436,7 @@ impl RobotModel for RbdRobot {
                 usize::MAX
             };
             while j != usize::MAX {
-                let jw = &d.data.j[j];
+                let jw = &columns[j];
                 let (lin, ang) = (jw.lin + jw.ang.cross(m.trans), m.rot.tr_mul_vec(jw.ang));
                 for x in 0..3 {
                     let at = (3 * k + x) * nv + j;
@@ -499,6 +511,10 @@ impl MemoEntry {
                 .flat_map(|p| p.iter())
                 .zip(&self.key)
                 .all(|(x, k)| x.to_bits() == *k)
+    }
+    /// Whether the key's first part is `x`.
+    fn starts_with(&self, x: &[f64]) -> bool {
+        self.key.len() > x.len() && x.iter().zip(&self.key).all(|(x, k)| x.to_bits() == *k)
     }
     fn set(&mut self, parts: &[&[f64]], tag: u64, source: Source) {
         self.key.clear();

@@ -8,28 +8,9 @@ use faer::MatMut;
 use crate::data::Data;
 use crate::frames::ReferenceFrame;
 use crate::kinematics::{forward_kinematics, forward_kinematics_vel};
-use crate::model::{FrameIndex, JointIndex, JointKind, Model};
-use crate::spatial::{Motion, SE3, Vec3};
-
-/// World Jacobian column of a dof for a joint placed at `omi`.
-#[inline(always)]
-fn world_column(kind: &JointKind, omi: &SE3, s: &Motion, k: usize) -> Motion {
-    match kind {
-        JointKind::Revolute(_) | JointKind::RevoluteUnbounded(_) => {
-            let w = omi.rot * s.ang;
-            Motion::new(omi.trans.cross(w), w)
-        }
-        JointKind::Prismatic(_) => Motion::new(omi.rot * s.lin, Vec3::ZERO),
-        JointKind::FreeFlyer => {
-            let c = omi.rot.col(k % 3);
-            if k < 3 {
-                Motion::new(c, Vec3::ZERO)
-            } else {
-                Motion::new(omi.trans.cross(c), c)
-            }
-        }
-    }
-}
+use crate::kinematics_derivatives::world_column;
+use crate::model::{FrameIndex, JointIndex, Model};
+use crate::spatial::{Motion, SE3};
 
 /// Fills `data.j` (world Jacobian columns) from `data.omi`.
 pub fn update_joint_jacobians(model: &Model, data: &mut Data) {
@@ -38,7 +19,7 @@ pub fn update_joint_jacobians(model: &Model, data: &mut Data) {
         let omi = data.omi[i];
         for k in 0..jm.nv() {
             let d = jm.idx_v + k;
-            data.j[d] = world_column(&jm.kind, &omi, &model.motion_subspace[d], k);
+            data.j[d] = world_column(jm, &omi, k);
         }
     }
 }
@@ -183,7 +164,7 @@ pub fn compute_frame_jacobian(
         let jm = &model.joints[i];
         for k in 0..jm.nv() {
             let d = jm.idx_v + k;
-            data.j[d] = world_column(&jm.kind, &data.omi[i], &model.motion_subspace[d], k);
+            data.j[d] = world_column(jm, &data.omi[i], k);
         }
         i = model.parents[i];
     }

@@ -262,8 +262,8 @@ pub fn d_difference(
     out: MatMut<'_, f64>,
 ) {
     match arg {
-        ArgumentPosition::Arg0 => d_difference_impl(model, q0, q1, Some(out), None),
-        ArgumentPosition::Arg1 => d_difference_impl(model, q0, q1, None, Some(out)),
+        ArgumentPosition::Arg0 => d_difference_impl(model, q0, q1, Some(out), None::<MatMut<f64>>),
+        ArgumentPosition::Arg1 => d_difference_impl(model, q0, q1, None::<MatMut<f64>>, Some(out)),
     }
 }
 
@@ -280,18 +280,83 @@ pub fn d_difference_both<'a>(
     d_difference_impl(model, q0, q1, Some(dq0), Some(dq1));
 }
 
+/// [`d_difference_both`] into row-major `nv × nv` slices (either may be `None`): the same
+/// values, written without a matrix view (one fill, direct stores).
 #[track_caller]
-fn d_difference_impl<'a>(
+pub fn d_difference_row_major(
     model: &Model,
     q0: &[f64],
     q1: &[f64],
-    mut dq0: Option<MatMut<'a, f64>>,
-    mut dq1: Option<MatMut<'a, f64>>,
+    dq0: Option<&mut [f64]>,
+    dq1: Option<&mut [f64]>,
+) {
+    let n = model.nv;
+    let (a, b) = (dq0.map(|s| RowMajor(s, n)), dq1.map(|s| RowMajor(s, n)));
+    d_difference_impl(model, q0, q1, a, b);
+}
+
+/// Where [`d_difference_impl`] writes an nv × nv result.
+trait SquareOut {
+    fn zero(&mut self, n: usize);
+    fn set(&mut self, r: usize, c: usize, x: f64);
+    /// The 6 × 6 block at (i0, i0).
+    fn block(&mut self, i0: usize, b: &Mat6) {
+        for r in 0..6 {
+            for c in 0..6 {
+                self.set(i0 + r, i0 + c, b.0[r][c]);
+            }
+        }
+    }
+}
+
+impl SquareOut for MatMut<'_, f64> {
+    #[track_caller]
+    fn zero(&mut self, n: usize) {
+        assert_eq!((self.nrows(), self.ncols()), (n, n));
+        self.fill(0.0);
+    }
+    fn set(&mut self, r: usize, c: usize, x: f64) {
+        self[(r, c)] = x;
+    }
+}
+
+/// A row-major square matrix (data, order).
+struct RowMajor<'a>(&'a mut [f64], usize);
+
+impl SquareOut for RowMajor<'_> {
+    #[track_caller]
+    fn zero(&mut self, n: usize) {
+        assert_eq!(self.1, n);
+        // Row by row: short fills (one long fill is a `rep stos`, slower to start).
+        for row in self.0[..n * n].chunks_exact_mut(n) {
+            row.fill(0.0);
+        }
+    }
+    fn set(&mut self, r: usize, c: usize, x: f64) {
+        self.0[r * self.1 + c] = x;
+    }
+    fn block(&mut self, i0: usize, b: &Mat6) {
+        for r in 0..6 {
+            let at = (i0 + r) * self.1 + i0;
+            self.0[at..at + 6].copy_from_slice(&b.0[r]);
+        }
+    }
+}
+
+#[track_caller]
+fn d_difference_impl(
+    model: &Model,
+    q0: &[f64],
+    q1: &[f64],
+    mut dq0: Option<impl SquareOut>,
+    mut dq1: Option<impl SquareOut>,
 ) {
     assert_eq!((q0.len(), q1.len()), (model.nq, model.nq));
-    for out in [&mut dq0, &mut dq1].into_iter().flatten() {
-        assert_eq!((out.nrows(), out.ncols()), (model.nv, model.nv));
-        out.fill(0.0);
+    if let Some(out) = &mut dq0 {
+        out.zero(model.nv);
+    }
+    if let Some(out) = &mut dq1 {
+        out.zero(model.nv);
     }
     for jm in &model.joints[1..] {
         let (iq, iv) = (jm.idx_q, jm.idx_v);
@@ -310,18 +375,18 @@ fn d_difference_impl<'a>(
                     b.set_block(0, 0, &a.scale(-1.0));
                     b.set_block(0, 3, &upper_right.scale(-1.0));
                     b.set_block(3, 3, &a.scale(-1.0));
-                    write_block(out, iv, &b);
+                    out.block(iv, &b);
                 }
                 if let Some(out) = &mut dq1 {
-                    write_block(out, iv, &jl);
+                    out.block(iv, &jl);
                 }
             }
             _ => {
                 if let Some(out) = &mut dq0 {
-                    out[(iv, iv)] = -1.0;
+                    out.set(iv, iv, -1.0);
                 }
                 if let Some(out) = &mut dq1 {
-                    out[(iv, iv)] = 1.0;
+                    out.set(iv, iv, 1.0);
                 }
             }
         }

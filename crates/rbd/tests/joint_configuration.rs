@@ -5,8 +5,8 @@ mod common;
 
 use faer::Mat;
 use kairos_rbd::{
-    ArgumentPosition, d_difference, d_difference_both, d_integrate, d_integrate_transport,
-    difference, integrate, interpolate, is_normalized, neutral, normalize,
+    ArgumentPosition, d_difference, d_difference_both, d_difference_row_major, d_integrate,
+    d_integrate_transport, difference, integrate, interpolate, is_normalized, neutral, normalize,
 };
 
 const EPS: f64 = 1e-7;
@@ -213,6 +213,20 @@ fn d_difference_matches_finite_differences() {
                 for c in 0..m.nv {
                     for r in 0..m.nv {
                         assert_eq!(a[(r, c)].to_bits(), b[(r, c)].to_bits());
+                    }
+                }
+            }
+            // Row-major slices, both and each alone: the same bits.
+            let n = m.nv;
+            let (mut s0, mut s1) = (vec![f64::NAN; n * n], vec![f64::NAN; n * n]);
+            d_difference_row_major(&m, &q0, &q1, Some(&mut s0), Some(&mut s1));
+            let (mut t0, mut t1) = (vec![f64::NAN; n * n], vec![f64::NAN; n * n]);
+            d_difference_row_major(&m, &q0, &q1, Some(&mut t0), None);
+            d_difference_row_major(&m, &q0, &q1, None, Some(&mut t1));
+            for (a, s) in [(&j0, &s0), (&j1, &s1), (&j0, &t0), (&j1, &t1)] {
+                for r in 0..n {
+                    for c in 0..n {
+                        assert_eq!(a[(r, c)].to_bits(), s[r * n + c].to_bits());
                     }
                 }
             }
