@@ -286,9 +286,29 @@ fn local_point_columns(
     let ov_lin2 = at_point(&kd.ov[joint]) * 2.0;
     let rt = |x: Vec3| omf.rot.tr_mul_vec(x);
     let jm = &model.joints[joint];
+    // The dofs of the chain's root joint move off the universe (at rest, and kd's accelerations
+    // are without gravity): ψ = φ = 0 there, so those terms are left out.
+    let mut root = joint;
+    while model.parents[root] != 0 {
+        root = model.parents[root];
+    }
+    let rm = &model.joints[root];
+    let off_rest = rm.idx_v..rm.idx_v + rm.nv();
     let mut d = jm.idx_v + jm.nv() - 1;
     loop {
-        let (jd, psi) = (kd.j[d], kd.dvdq[d]);
+        let jd = kd.j[d];
+        if off_rest.contains(&d) {
+            let jl = at_point(&jd);
+            let cv = at_point(&kd.dj[d]) + jd.ang.cross(ov_lin2);
+            let de = jl + ew.cross(jd.ang);
+            put(d, rt(de * gains.kp), rt(cv + jl * gains.kv), rt(jl));
+            d = model.parent_dof[d];
+            if d == usize::MAX {
+                break;
+            }
+            continue;
+        }
+        let psi = kd.dvdq[d];
         let (jl, pl) = (at_point(&jd), at_point(&psi));
         let cq = at_point(&kd.dadq[d]) + psi.ang.cross(ov_lin2);
         let cv = at_point(&kd.dj[d]) + pl + jd.ang.cross(ov_lin2);
