@@ -9,7 +9,7 @@
 #![allow(clippy::needless_range_loop)] // index arithmetic over blocks reads clearer
 
 use super::{
-    StageData, StageEval, StageFailure, StageLayout, StageModel, StageSolution, axpy, dot,
+    StageData, StageEval, StageFailure, StageLayout, StageModel, StageSolution, axpy, dot, dots,
 };
 use crate::contact::{ContactSequence, MAX_CONTACTS};
 use crate::dense::{Block, DMat, Singular, invert, mirror_lower, mul_rows, store_col_major};
@@ -37,13 +37,9 @@ pub struct FastData {
     pub(super) j3: Vec<f64>,
     pub(super) tv: Vec<f64>,
     pub(super) qp: Vec<f64>,
-    pub(super) idx: Vec<usize>,
     pub(super) kin: [ContactKinematics; MAX_CONTACTS],
-    /// Inequality rows that share one support (`n` columns, `m` rows),
-    /// gathered: R and (W R)ᵀ, their Gram matrix Rᵀ W R and the g and v1 sums.
-    support_rows: Vec<f64>,
-    gram: Vec<f64>,
-    support_sums: Vec<f64>,
+    pub(super) idx: Vec<usize>,
+    group: RowGroup,
     /// ny × ny accumulator of the condensed Hessian.
     hyy: DMat,
     // KKT inverse by the Schur complement: Cholesky factor of M, M⁻¹, M⁻¹J_fᵀ, J_c M⁻¹, S.
@@ -66,14 +62,7 @@ pub struct FastData {
 }
 
 impl FastData {
-    pub fn new(
-        nq: usize,
-        nv: usize,
-        nu: usize,
-        nf_max: usize,
-        nz_max: usize,
-        ng_max: usize,
-    ) -> Self {
+    pub fn new(nq: usize, nv: usize, nu: usize, nf_max: usize, nz_max: usize) -> Self {
         let ny = 2 * nv + nu;
         Self {
             eq: EqLinearization::new(nv, nf_max),
@@ -84,11 +73,9 @@ impl FastData {
             j3: vec![0.0; 3 * nv],
             tv: vec![0.0; nv],
             qp: vec![0.0; nq],
-            idx: vec![0; nz_max],
             kin: [ContactKinematics::default(); MAX_CONTACTS],
-            support_rows: vec![0.0; 2 * ng_max * nz_max],
-            gram: vec![0.0; nz_max * nz_max],
-            support_sums: vec![0.0; 2 * nz_max],
+            idx: vec![0; nz_max],
+            group: RowGroup::new(nz_max),
             hyy: DMat::with_capacity(ny, ny),
             chol: vec![0.0; nv * nv],
             minv: vec![0.0; nv * nv],
@@ -126,6 +113,116 @@ impl<D> FastScratch<D> {
         std::mem::swap(&mut self.fast, &mut dd.fast);
         std::mem::swap(&mut self.m1, &mut dd.m1);
         std::mem::swap(&mut self.m3, &mut dd.m3);
+    }
+}
+
+/// Most rows summed by one [`RowGroup`] pass (longer runs take several).
+const GROUP_ROWS: usize = 16;
+
+/// Rows of the residual Jacobian that share one column support (`cols`, n
+/// ascending columns), summed compactly: Σ_k w_k r_kᵀr_k = (W R)ᵀR by one
+/// SIMD gemm (lower triangle), Σ_k a_k r_k and Σ_k b_k r_k alongside; then
+/// added to H on and above the diagonal (mirrored) and to two vectors once
+/// per group instead of once per row (the friction cone of a contact).
+struct RowGroup {
+    cols: Vec<usize>,
+    /// W R (m × n, row-major).
+    wr: Vec<f64>,
+    /// Rᵀ (n × GROUP_ROWS, row-major).
+    rt: Vec<f64>,
+    gram: Vec<f64>,
+    sa: Vec<f64>,
+    sb: Vec<f64>,
+    m: usize,
+    n: usize,
+}
+
+impl RowGroup {
+    fn new(nz_max: usize) -> Self {
+        Self {
+            cols: vec![0; nz_max],
+            wr: vec![0.0; GROUP_ROWS * nz_max],
+            rt: vec![0.0; GROUP_ROWS * nz_max],
+            gram: vec![0.0; nz_max * nz_max],
+            sa: vec![0.0; nz_max],
+            sb: vec![0.0; nz_max],
+            m: 0,
+            n: 0,
+        }
+    }
+
+    /// A new group on `self.cols[..n]` (written by the caller).
+    #[inline(always)]
+    fn start(&mut self, n: usize) {
+        self.m = 0;
+        self.n = n;
+        self.sa[..n].fill(0.0);
+        self.sb[..n].fill(0.0);
+    }
+
+    /// Adds the row `row` (full width) with Hessian weight `w` and the
+    /// coefficients `a`, `b` of the two vectors.
+    #[inline(always)]
+    fn push(&mut self, row: &[f64], w: f64, a: f64, b: f64) {
+        let (m, n) = (self.m, self.n);
+        debug_assert!(m < GROUP_ROWS);
+        let wr = &mut self.wr[m * n..(m + 1) * n];
+        for (p, &j) in self.cols[..n].iter().enumerate() {
+            let x = row[j];
+            wr[p] = w * x;
+            self.rt[p * GROUP_ROWS + m] = x;
+            self.sa[p] += a * x;
+            self.sb[p] += b * x;
+        }
+        self.m = m + 1;
+    }
+
+    /// Adds the group's sums into `h` (on and above the diagonal over the
+    /// support, then mirrored), `ya` and `yb` (if given).
+    #[inline(always)]
+    fn finish(&mut self, h: &mut DMat, ya: &mut [f64], yb: Option<&mut [f64]>) {
+        let (m, n) = (self.m, self.n);
+        if m == 0 {
+            return;
+        }
+        let gram = &mut self.gram[..n * n];
+        let wr = Block {
+            data: &self.wr[..m * n],
+            rows: m,
+            cols: n,
+            ld: n,
+        };
+        let rt = Block {
+            data: &self.rt[..(n - 1) * GROUP_ROWS + m],
+            rows: n,
+            cols: m,
+            ld: GROUP_ROWS,
+        };
+        kernels::gemm(
+            Isa::detect(),
+            faer::MatMut::from_column_major_slice_mut(gram, n, n),
+            Init::Zero,
+            wr.t(),
+            rt.t(),
+            1.0,
+            true,
+        );
+        // Column-major lower triangle: entry (q, p), q ≥ p, at gram[p·n + q].
+        let cols = &self.cols[..n];
+        if let Some(yb) = yb {
+            for (&i, x) in cols.iter().zip(&self.sb[..n]) {
+                yb[i] += x;
+            }
+        }
+        for (p, &i) in cols.iter().enumerate() {
+            ya[i] += self.sa[p];
+            let hr = h.row_mut(i);
+            for (&j, x) in cols[p..].iter().zip(&gram[p * n + p..(p + 1) * n]) {
+                hr[j] += x;
+            }
+        }
+        mirror_idx(h, cols);
+        self.m = 0;
     }
 }
 
@@ -183,6 +280,30 @@ fn nonzeros_in(row: &[f64], segs: &[(usize, usize)], idx: &mut [usize]) -> usize
         }
     }
     n
+}
+
+/// y += Σ_k a[k]·row(k), four rows per pass over y (y loaded and stored a
+/// quarter as often as by one [`axpy`] per row).
+#[inline(always)] // into eval_fast's AVX2 build
+fn axpy_rows<'a>(y: &mut [f64], a: &[f64], row: impl Fn(usize) -> &'a [f64]) {
+    let n = y.len();
+    let mut k = 0;
+    while k + 4 <= a.len() {
+        let (r0, r1, r2, r3) = (
+            &row(k)[..n],
+            &row(k + 1)[..n],
+            &row(k + 2)[..n],
+            &row(k + 3)[..n],
+        );
+        let (a0, a1, a2, a3) = (a[k], a[k + 1], a[k + 2], a[k + 3]);
+        for j in 0..n {
+            y[j] += (a0 * r0[j] + a1 * r1[j]) + (a2 * r2[j] + a3 * r3[j]);
+        }
+        k += 4;
+    }
+    for k in k..a.len() {
+        axpy(y, a[k], row(k));
+    }
 }
 
 /// h += w·rowᵀ·row over the nonzeros `idx` of `row`.
@@ -341,7 +462,8 @@ fn spd_inverse<'a>(
 const MAX_LIMB_DOFS: usize = BASE_DOFS;
 
 /// `out = A⁻¹` (row-major, leading dimension `ldo`) of the small SPD matrix
-/// `a(i, j)` (n ≤ [`MAX_LIMB_DOFS`]): Cholesky A = LLᵀ, L⁻¹, A⁻¹ = L⁻ᵀL⁻¹.
+/// `a(i, j)` (n ≤ [`MAX_LIMB_DOFS`], lower triangle read): Cholesky A = LLᵀ,
+/// L⁻¹, A⁻¹ = L⁻ᵀL⁻¹ on the stack (at 12 × 12 the SIMD kernels are cheaper).
 #[inline(always)] // into eval_fast's AVX2 build
 fn small_spd_inverse(
     n: usize,
@@ -350,7 +472,7 @@ fn small_spd_inverse(
     ldo: usize,
 ) -> Result<(), Singular> {
     const N: usize = MAX_LIMB_DOFS;
-    debug_assert!(n <= N);
+    assert!(n <= N);
     let mut l = [[0.0; N]; N];
     for j in 0..n {
         let mut d = a(j, j);
@@ -888,25 +1010,37 @@ impl<R: RobotModel> StageModel<R> {
             // afull: q rows = tq·jac_dyn_q (only the q and v columns are nonzero), v rows copied.
             dd.afull.reshape_uninit(nx, nz);
             for i in 0..nv {
-                dd.afull.row_mut(i).fill(0.0);
+                dd.afull.row_mut(i)[nx..].fill(0.0);
                 let mut b = 0.0;
-                // The known nonzeros of tq's row (no data-dependent branch).
+                // The known nonzeros of tq's row (no data-dependent branch);
+                // the first term written, the others added.
                 let nb = BASE_DOFS.min(nv);
                 let ks = match (block, i < nb) {
                     (true, true) => 0..nb,
                     (true, false) => i..i + 1,
                     (false, _) => 0..nv,
                 };
+                let mut written = false;
                 for k in ks {
                     let t = dd.tq.at(i, k);
                     if block || t != 0.0 {
                         let src = &dd.jac.row(rd + k)[..nx];
                         let dst = &mut dd.afull.row_mut(i)[..nx];
-                        for (x, y) in dst.iter_mut().zip(src) {
-                            *x += t * y;
+                        if written {
+                            for (x, y) in dst.iter_mut().zip(src) {
+                                *x += t * y;
+                            }
+                        } else {
+                            for (x, y) in dst.iter_mut().zip(src) {
+                                *x = t * y;
+                            }
+                            written = true;
                         }
                         b += t * dd.r[rd + k];
                     }
+                }
+                if !written {
+                    dd.afull.row_mut(i)[..nx].fill(0.0);
                 }
                 dd.defect[i] = b;
                 dd.defect[nv + i] = dd.r[rd + nv + i];
@@ -992,70 +1126,21 @@ impl<R: RobotModel> StageModel<R> {
                 continue;
             }
             // The rows with these columns (the friction cone of one contact)
-            // share one support: gathered there (R, m × n), Σ w_k r_kᵀr_k =
-            // Rᵀ·(W R) by the SIMD gemm (lower triangle), the g and v1 sums
-            // alongside; then added to H on and above the diagonal (mirrored),
-            // g and v1 once.
+            // share one support: summed there, added once.
             let mut end = k + 1;
-            while end < l.n_ineq && dd.ineq_cols[end] == cols {
+            while end < l.n_ineq && end - k < GROUP_ROWS && dd.ineq_cols[end] == cols {
                 end += 1;
             }
-            let m = end - k;
-            let f = &mut dd.fast;
-            let n = union_nonzeros(&dd.jac, ri + k..ri + end, &cols, &mut f.idx);
-            let idx = &f.idx[..n];
-            let (rows, wrows) = f.support_rows.split_at_mut(m * n);
-            let wrows = &mut wrows[..m * n];
-            let (gs, vs) = f.support_sums.split_at_mut(n);
-            let vs = &mut vs[..n];
-            gs.fill(0.0);
-            vs.fill(0.0);
-            for r in 0..m {
-                let r_k = dd.r[ri + k + r];
+            let grp = &mut dd.fast.group;
+            let n = union_nonzeros(&dd.jac, ri + k..ri + end, &cols, &mut grp.cols);
+            grp.start(n);
+            for k in k..end {
+                let r_k = dd.r[ri + k];
                 let (wh, du, wv) =
-                    ineq_terms(&mut ev, &mut dd.ineq_res, &mut dd.cmpl, r_k, s, mu, k + r);
-                let row = dd.jac.row(ri + k + r);
-                for (p, &j) in idx.iter().enumerate() {
-                    let x = row[j];
-                    rows[r * n + p] = x;
-                    // W R stored transposed (n × m): the gemm's column-major m × n operand.
-                    wrows[p * m + r] = wh * x;
-                    gs[p] += du * x;
-                    vs[p] += wv * x;
-                }
+                    ineq_terms(&mut ev, &mut dd.ineq_res, &mut dd.cmpl, r_k, s, mu, k);
+                grp.push(dd.jac.row(ri + k), wh, du, wv);
             }
-            let gram = &mut f.gram[..n * n];
-            let rb = Block {
-                data: rows,
-                rows: m,
-                cols: n,
-                ld: n,
-            };
-            let wb = Block {
-                data: wrows,
-                rows: n,
-                cols: m,
-                ld: m,
-            };
-            kernels::gemm(
-                Isa::detect(),
-                faer::MatMut::from_column_major_slice_mut(gram, n, n),
-                Init::Zero,
-                rb.t(),
-                wb.t(),
-                1.0,
-                true,
-            );
-            // Column-major lower triangle: entry (q, p), q ≥ p, at gram[p·n + q].
-            for (p, &i) in idx.iter().enumerate() {
-                dd.g[i] += gs[p];
-                dd.v1[i] += vs[p];
-                let hr = dd.h.row_mut(i);
-                for (&j, x) in idx[p..].iter().zip(&gram[p * n + p..(p + 1) * n]) {
-                    hr[j] += x;
-                }
-            }
-            mirror_idx(&mut dd.h, idx);
+            grp.finish(&mut dd.h, &mut dd.g[..nz], Some(&mut dd.v1[..nz]));
             k = end;
         }
         debug_assert!(
@@ -1088,8 +1173,10 @@ impl<R: RobotModel> StageModel<R> {
                 let (src, dst) = (&dd.ewinv.row(i)[nv - nu..nv], dd.wy.row_mut(i));
                 dst[nx..].copy_from_slice(src);
             }
-            for i in 0..nw {
-                dd.w0[i] = -dot(dd.ewinv.row(i), &dd.r[..nw]);
+            let w0 = &mut dd.w0[..nw];
+            dots(w0, &dd.r[..nw], |i| dd.ewinv.row(i));
+            for x in w0 {
+                *x = -*x;
             }
         } else {
             dd.wy.reshape(0, ny);
@@ -1360,9 +1447,7 @@ impl<R: RobotModel> StageModel<R> {
         for j in 0..nv {
             ly[j] += dot(&h.row(j)[cf..cf + nf], &w0[nv..nw]);
         }
-        for k in 0..nw {
-            axpy(ly, v2w[k], dd.wy.row(k));
-        }
+        axpy_rows(ly, v2w, |k| dd.wy.row(k));
         col_major(&mut lq.lx).copy_from_slice(&ly[..nx]);
         if nu > 0 {
             col_major(&mut lq.lu).copy_from_slice(&ly[nx..]);

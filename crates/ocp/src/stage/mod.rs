@@ -441,7 +441,7 @@ impl<R: RobotModel> StageModel<R> {
             m3: DMat::with_capacity(nz, nz),
             v1: vec![0.0; nz.max(m)],
             v2: vec![0.0; nz.max(m)],
-            fast: fast::FastData::new(nq, nv, self.nu, self.nf_max, nz, self.ng_max),
+            fast: fast::FastData::new(nq, nv, self.nu, self.nf_max, nz),
         }
     }
 
@@ -1401,8 +1401,11 @@ impl<R: RobotModel> StageModel<R> {
             dir.dlam_true[..2 * nv].copy_from_slice(&dir.dlam[..2 * nv]);
         }
         // dw = wy·dy + w0
-        for k in 0..nw {
-            dir.dz[ny + k] = dd.w0[k] + dot(&dd.wy.row(k)[..ny], &dir.dz[..ny]);
+        let (dy, dw) = dir.dz.split_at_mut(ny);
+        let dw = &mut dw[..nw];
+        dots(dw, dy, |k| dd.wy.row(k));
+        for (x, w) in dw.iter_mut().zip(&dd.w0[..nw]) {
+            *x += w;
         }
         // dν = −E_w⁻ᵀ (H_w·dz + g_w + A_wᵀ dλ' + P_wᵀ dξ)
         if nw > 0 {
@@ -1568,6 +1571,42 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
         s += x * y;
     }
     s
+}
+
+/// `out[k] = dot(row(k), x)` for every k, four rows per pass over x; each
+/// row keeps [`dot`]'s partial sums, so the results are the same.
+#[inline(always)] // into the AVX2 builds of eval_fast and expand
+fn dots<'a>(out: &mut [f64], x: &[f64], row: impl Fn(usize) -> &'a [f64]) {
+    let n = x.len();
+    let n4 = n - n % 4;
+    let mut k = 0;
+    while k + 4 <= out.len() {
+        let r = [
+            &row(k)[..n],
+            &row(k + 1)[..n],
+            &row(k + 2)[..n],
+            &row(k + 3)[..n],
+        ];
+        let mut acc = [[0.0f64; 4]; 4];
+        for c in (0..n4).step_by(4) {
+            for (aq, rq) in acc.iter_mut().zip(&r) {
+                for l in 0..4 {
+                    aq[l] += rq[c + l] * x[c + l];
+                }
+            }
+        }
+        for (q, (aq, rq)) in acc.iter().zip(&r).enumerate() {
+            let mut s = (aq[0] + aq[1]) + (aq[2] + aq[3]);
+            for j in n4..n {
+                s += rq[j] * x[j];
+            }
+            out[k + q] = s;
+        }
+        k += 4;
+    }
+    for (k, o) in out.iter_mut().enumerate().skip(k) {
+        *o = dot(row(k), x);
+    }
 }
 
 #[inline] // into the AVX2 build of eval_fast
