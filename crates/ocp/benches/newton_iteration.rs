@@ -100,7 +100,104 @@ fn parts_only() -> Option<usize> {
     std::env::var("KAIROS_BENCH_PARTS").ok()?.parse().ok()
 }
 
+/// `KAIROS_BENCH_TIMELINE=N`: N iterations on 2 threads (fixed times, then STO) with the
+/// solver's timeline; prints the medians of where each thread spends one iteration and the
+/// grid-by-grid timeline of the median iteration.
+fn timeline_only() -> Option<usize> {
+    std::env::var("KAIROS_BENCH_TIMELINE").ok()?.parse().ok()
+}
+
+fn print_timelines(reps: usize) {
+    if pinned() {
+        kairos_rt::sched::pin_current_thread(0);
+    }
+    for sto in [false, true] {
+        let mut s = jump(2, sto);
+        s.set_record_timeline(true);
+        let n = s.n_grids();
+        // per iteration: total, evaluation end, caller evaluation, caller backward steps,
+        // worker evaluation, steps after the evaluation, forward, expand (ms)
+        let mut rows = Vec::new();
+        let mut lines = Vec::new();
+        for _ in 0..reps {
+            black_box(s.newton_direction().unwrap());
+            let tl = s.timeline();
+            let g = &tl.grids[..n];
+            let dur = |(a, b): (f64, f64)| 1e3 * (b - a);
+            let caller_eval: f64 = g.iter().filter(|g| g.on_caller).map(|g| dur(g.eval)).sum();
+            let worker_eval: f64 = g.iter().filter(|g| !g.on_caller).map(|g| dur(g.eval)).sum();
+            let steps: f64 = g.iter().map(|g| dur(g.backward_step)).sum();
+            let late = g
+                .iter()
+                .filter(|g| g.backward_step.0 >= tl.evaluation_end)
+                .count();
+            rows.push([
+                1e3 * tl.expand.1,
+                1e3 * tl.evaluation_end,
+                caller_eval,
+                steps,
+                worker_eval,
+                late as f64,
+                dur(tl.forward),
+                dur(tl.expand),
+                g.iter().filter(|g| g.on_caller).count() as f64,
+            ]);
+            lines.push(
+                g.iter()
+                    .enumerate()
+                    .map(|(i, g)| {
+                        format!(
+                            "  grid {i:2}: eval {:.3}-{:.3} on {}, backward step {:.3}-{:.3}",
+                            1e3 * g.eval.0,
+                            1e3 * g.eval.1,
+                            if g.on_caller { "caller" } else { "worker" },
+                            1e3 * g.backward_step.0,
+                            1e3 * g.backward_step.1
+                        )
+                    })
+                    .collect::<Vec<_>>()
+                    .join("\n")
+                    + &format!(
+                        "\n  evaluation end {:.3}, forward {:.3}-{:.3}, expand {:.3}-{:.3}",
+                        1e3 * tl.evaluation_end,
+                        1e3 * tl.forward.0,
+                        1e3 * tl.forward.1,
+                        1e3 * tl.expand.0,
+                        1e3 * tl.expand.1
+                    ),
+            );
+        }
+        let med = |k: usize| {
+            let mut v: Vec<f64> = rows.iter().map(|r| r[k]).collect();
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        eprintln!(
+            "timeline medians, 2 threads, sto {sto} (ms): iteration {:.3}, evaluation end {:.3}, caller: evaluation {:.3} of {} grids + backward steps {:.3}, worker: evaluation {:.3}; steps after the evaluation {}, forward {:.3}, expand {:.3}",
+            med(0),
+            med(1),
+            med(2),
+            med(8),
+            med(3),
+            med(4),
+            med(5),
+            med(6),
+            med(7)
+        );
+        let mut order: Vec<usize> = (0..reps).collect();
+        order.sort_by(|&a, &b| rows[a][0].total_cmp(&rows[b][0]));
+        eprintln!(
+            "median iteration (ms from its start):\n{}",
+            lines[order[reps / 2]]
+        );
+    }
+}
+
 fn bench(c: &mut Criterion) {
+    if let Some(reps) = timeline_only() {
+        print_timelines(reps.max(1));
+        return;
+    }
     if let Some(reps) = parts_only() {
         for sto in [false, true] {
             let mut s = jump(1, sto);

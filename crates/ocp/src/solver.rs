@@ -59,6 +59,38 @@ impl<T> Shared<T> {
     }
 }
 
+/// When one grid was evaluated and when its backward step ran in the last overlapped
+/// iteration (seconds from the start of its evaluation dispatch).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct GridTimes {
+    pub eval: (f64, f64),
+    /// Evaluated on the caller's thread (else on a worker).
+    pub on_caller: bool,
+    pub backward_step: (f64, f64),
+}
+
+/// Per-thread timeline of the last iteration on 2 or more threads (the evaluation with the
+/// backward pass overlapped, the forward pass, the expansion), recorded after
+/// [`OcpSolver::set_record_timeline`]: where the caller or a worker waits.
+#[derive(Clone, Debug, Default)]
+pub struct IterationTimeline {
+    /// Per grid (the first `n_grids()` are valid).
+    pub grids: Vec<GridTimes>,
+    /// The evaluation dispatch returned (the caller then takes the remaining backward steps).
+    pub evaluation_end: f64,
+    pub forward: (f64, f64),
+    /// The expansion dispatch.
+    pub expand: (f64, f64),
+    on: bool,
+    start: Option<Instant>,
+}
+
+impl IterationTimeline {
+    fn now(&self) -> f64 {
+        self.start.map_or(0.0, |t| t.elapsed().as_secs_f64())
+    }
+}
+
 pub struct OcpSolver<R: RobotModel> {
     pub model: StageModel<R>,
     settings: SolverSettings,
@@ -112,6 +144,7 @@ pub struct OcpSolver<R: RobotModel> {
     needs_init: Vec<bool>,
     interp: Interpolator,
     phase_counts: Vec<usize>,
+    timeline: IterationTimeline,
 }
 
 impl<R: RobotModel> OcpSolver<R>
@@ -208,6 +241,10 @@ where
             interp: Interpolator::new(nq, nv, InterpSettings::default())
                 .map_err(|e| SetupError::Interpolation(e.to_string()))?,
             phase_counts: Vec::with_capacity(max_events + 1),
+            timeline: IterationTimeline {
+                grids: vec![GridTimes::default(); cap],
+                ..Default::default()
+            },
             model,
             settings,
             cs,
@@ -416,6 +453,18 @@ where
     pub fn n_grids(&self) -> usize {
         self.td.len()
     }
+    /// Record an [`IterationTimeline`] of every iteration on 2 or more threads (off by
+    /// default; a clock read per task and per backward step when on; allocates nothing).
+    pub fn set_record_timeline(&mut self, on: bool) {
+        self.timeline.on = on;
+    }
+
+    /// The timeline of the last iteration on 2 or more threads (after
+    /// [`Self::set_record_timeline`]).
+    pub fn timeline(&self) -> &IterationTimeline {
+        &self.timeline
+    }
+
     /// What each pool worker got of its pinning / SCHED_FIFO request (one per
     /// worker, `n_threads - 1`).
     pub fn worker_reports(&self) -> &[ThreadRtReport] {
@@ -511,10 +560,15 @@ where
         let reg = self.sto_reg();
         let (kkt, backward) = self.evaluate_overlapped(Some(reg))?;
         let evaluated = Instant::now();
+        let rec = self.timeline.on;
+        if rec {
+            self.timeline.evaluation_end = self.timeline.now();
+        }
         let mut backward = backward.expect("a pass was requested");
         if let Ok(pass) = &mut backward {
             // the grids the pass has not reached yet
             while let Some(i) = pass.next_grid() {
+                let t = if rec { self.timeline.now() } else { 0.0 };
                 if let Err(e) =
                     self.riccati
                         .backward_step(pass, LqTimes::of(&self.lq), &self.lq.grids[i])
@@ -522,17 +576,24 @@ where
                     backward = Err(e);
                     break;
                 }
+                if rec {
+                    self.timeline.grids[i].backward_step = (t, self.timeline.now());
+                }
             }
         }
         let status = backward.and_then(|pass| {
             self.lq.validate()?;
             Ok(self.riccati.finish_backward(pass, LqTimes::of(&self.lq)))
         });
+        let t = if rec { self.timeline.now() } else { 0.0 };
         let status = status.inspect(|st| {
             if st.is_solved() {
                 self.riccati.forward(&self.lq, &mut self.lqsol);
             }
         });
+        if rec {
+            self.timeline.forward = (t, self.timeline.now());
+        }
         self.riccati_outcome(reg, status)?;
         Ok((kkt, evaluated))
     }
@@ -558,6 +619,15 @@ where
         // The switching-time terms depend on the times only; a backward pass reads them.
         let sto_ok = !sto || self.sto_lq_terms();
         let mut backward = riccati.map(|reg| self.riccati.begin_backward(&self.lq, reg));
+        // the timeline of an overlapped dispatch
+        let rec = self.timeline.on && backward.is_some();
+        if rec {
+            self.timeline.start = Some(Instant::now());
+        }
+        let start = self.timeline.start;
+        let now = || start.map_or(0.0, |t| t.elapsed().as_secs_f64());
+        let times_of = Shared(self.timeline.grids.as_mut_ptr());
+        let caller = rec.then(|| std::thread::current().id());
         for e in &self.evaluated[..n] {
             e.store(false, Ordering::Relaxed);
         }
@@ -574,6 +644,7 @@ where
             let reverse = backward.is_some();
             let task = |t: usize| {
                 let i = if reverse { n - 1 - t } else { t };
+                let t0 = if rec { now() } else { 0.0 };
                 let g = td.grid(i);
                 let next = if g.kind == StageKind::Terminal {
                     None
@@ -601,6 +672,13 @@ where
                         fail.fetch_min(i, Ordering::Relaxed);
                     }
                 }
+                if rec {
+                    // SAFETY: task i alone touches index i (the caller reads it after the
+                    // dispatch).
+                    let gt = unsafe { times_of.get(i) };
+                    gt.eval = (t0, now());
+                    gt.on_caller = Some(std::thread::current().id()) == caller;
+                }
                 evaluated[i].store(true, Ordering::Release);
             };
             let ricc = &mut self.riccati;
@@ -620,9 +698,15 @@ where
                     // SAFETY: grid i's task has finished (its flag, Acquire above) and no
                     // other task of this dispatch touches grid i.
                     let g = unsafe { &*lqg.0.add(i) };
+                    let t0 = if rec { now() } else { 0.0 };
                     if let Err(e) = ricc.backward_step(pass, times, g) {
                         backward = Some(Err(e));
                         return;
+                    }
+                    if rec {
+                        // SAFETY: grid i's task has finished and wrote its entry before its
+                        // flag; only the caller writes the backward-step field.
+                        unsafe { times_of.get(i).backward_step = (t0, now()) };
                     }
                 }
             };
@@ -755,6 +839,19 @@ where
 
     /// Expands the Newton direction on every grid; returns the fraction-to-boundary steps.
     fn expand(&mut self) -> (f64, f64) {
+        let t = if self.timeline.on {
+            self.timeline.now()
+        } else {
+            0.0
+        };
+        let steps = self.expand_grids();
+        if self.timeline.on {
+            self.timeline.expand = (t, self.timeline.now());
+        }
+        steps
+    }
+
+    fn expand_grids(&mut self) -> (f64, f64) {
         let n = self.td.len();
         let nx = 2 * self.model.nv;
         let tau = self.settings.fraction_to_boundary;

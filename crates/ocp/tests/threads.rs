@@ -97,3 +97,52 @@ fn overlapped_riccati_pass_equals_the_serial_pass() {
         }
     }
 }
+
+/// The 2-thread timeline: every grid evaluated once, its backward step after its evaluation and
+/// after the step of the grid behind it, the forward pass after the last step, the expansion
+/// after the forward pass; recording it does not change the direction.
+#[test]
+fn timeline_is_consistent_and_changes_nothing() {
+    let settings = SolverSettings {
+        max_iter: 2,
+        n_threads: 2,
+        ..Default::default()
+    };
+    let jump = Jump {
+        sto: true,
+        ..Jump::short(0.3)
+    };
+    let (mut solver, q, _) = jump.solver(settings, |_| {});
+    solver.solve(&q, &[0.0; 18]);
+    for _ in 0..10 {
+        solver.newton_direction().unwrap();
+        let plain = lq_direction(&solver);
+        solver.set_record_timeline(true);
+        solver.newton_direction().unwrap();
+        solver.set_record_timeline(false);
+        assert_eq!(lq_direction(&solver), plain);
+        let tl = solver.timeline();
+        let n = solver.n_grids();
+        let g = &tl.grids[..n];
+        for i in 0..n {
+            let (e, b) = (g[i].eval, g[i].backward_step);
+            assert!(
+                0.0 <= e.0 && e.0 <= e.1 && e.1 <= tl.evaluation_end,
+                "grid {i}: {e:?}"
+            );
+            assert!(
+                e.1 <= b.0 && b.0 <= b.1 && b.1 <= tl.forward.0,
+                "grid {i}: {b:?}"
+            );
+            if i + 1 < n {
+                assert!(
+                    g[i + 1].backward_step.1 <= b.0,
+                    "grid {i} before grid {}",
+                    i + 1
+                );
+            }
+        }
+        assert!(tl.forward.0 <= tl.forward.1 && tl.forward.1 <= tl.expand.0);
+        assert!(tl.expand.0 <= tl.expand.1);
+    }
+}
