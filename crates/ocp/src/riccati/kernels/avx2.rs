@@ -425,6 +425,18 @@ pub(super) unsafe fn transpose(m: usize, n: usize, s: Raw, d: *mut f64, ldd: usi
             let nc = (n - j0).min(4);
             let cmask = mask(nc);
             let mut i0 = 0;
+            if nc == 4 {
+                // whole tiles without masks or per-row branches
+                while i0 + 4 <= m {
+                    let p = s.ptr.add(i0 + j0 * s.ld);
+                    let v = [0, 1, 2, 3].map(|j| _mm256_loadu_pd(p.add(j * s.ld)));
+                    let o = tile4(&v);
+                    for (i, oi) in o.iter().enumerate() {
+                        _mm256_storeu_pd(d.add(j0 + (i0 + i) * ldd), _mm256_mul_pd(*oi, al));
+                    }
+                    i0 += 4;
+                }
+            }
             while i0 < m {
                 let nr = (m - i0).min(4);
                 let rmask = mask(nr);
@@ -461,6 +473,16 @@ pub(super) unsafe fn fill_upper(n: usize, p: *mut f64, ld: usize) {
             let mut i0 = j0;
             while i0 < n {
                 let nr = (n - i0).min(4);
+                if i0 != j0 && nr == 4 && nc == 4 {
+                    // a whole off-diagonal tile: no masks, no per-row branches
+                    let q = p.add(i0 + j0 * ld);
+                    let v = [0, 1, 2, 3].map(|j| _mm256_loadu_pd(q.add(j * ld)));
+                    for (i, oi) in tile4(&v).iter().enumerate() {
+                        _mm256_storeu_pd(p.add(j0 + (i0 + i) * ld), *oi);
+                    }
+                    i0 += 4;
+                    continue;
+                }
                 let rmask = mask(nr);
                 let mut v = [_mm256_setzero_pd(); 4];
                 for (j, vj) in v.iter_mut().enumerate().take(nc) {
