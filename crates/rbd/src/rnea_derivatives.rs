@@ -315,9 +315,60 @@ impl RneaDerivatives {
         self.compute_impl::<true>(model, data, q, v, a, fext, gravity, kd, placements);
     }
 
+    /// The sweep, compiled for AVX2 where the CPU has it (wider vectors for the 3- and
+    /// 6-vector arithmetic; no FMA contraction, so the same bits as the portable build).
     #[track_caller]
     #[allow(clippy::too_many_arguments)]
     fn compute_impl<const DERIVATIVES: bool>(
+        &mut self,
+        model: &Model,
+        data: &mut Data,
+        q: &[f64],
+        v: &[f64],
+        a: &[f64],
+        fext: ExternalForces<'_>,
+        gravity: bool,
+        kd: Option<&mut KinematicsDerivatives>,
+        placements: Placements,
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked above).
+            return unsafe {
+                self.compute_avx2::<DERIVATIVES>(
+                    model, data, q, v, a, fext, gravity, kd, placements,
+                )
+            };
+        }
+        self.compute_body::<DERIVATIVES>(model, data, q, v, a, fext, gravity, kd, placements);
+    }
+
+    /// [`Self::compute_body`] compiled for AVX2.
+    ///
+    /// # Safety
+    /// The CPU supports AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn compute_avx2<const DERIVATIVES: bool>(
+        &mut self,
+        model: &Model,
+        data: &mut Data,
+        q: &[f64],
+        v: &[f64],
+        a: &[f64],
+        fext: ExternalForces<'_>,
+        gravity: bool,
+        kd: Option<&mut KinematicsDerivatives>,
+        placements: Placements,
+    ) {
+        self.compute_body::<DERIVATIVES>(model, data, q, v, a, fext, gravity, kd, placements);
+    }
+
+    #[inline(always)]
+    #[track_caller]
+    #[allow(clippy::too_many_arguments)]
+    fn compute_body<const DERIVATIVES: bool>(
         &mut self,
         model: &Model,
         data: &mut Data,
@@ -579,6 +630,88 @@ impl RneaDerivatives {
                     for &d in &self.chain {
                         self.dq[c * nv + d] += self.jp[c].dot(self.j[d].ang);
                     }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::urdf::RootJoint;
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+
+    /// The AVX2 build of the sweep gives the portable build's bits (no FMA contraction).
+    #[test]
+    #[cfg(target_arch = "x86_64")]
+    fn avx2_sweep_equals_the_portable_sweep_bit_for_bit() {
+        if !std::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/a1/a1.urdf");
+        let model = Model::from_urdf_file(path, RootJoint::FreeFlyer).unwrap();
+        let feet: Vec<FrameIndex> = ["FL_foot", "RR_foot"]
+            .iter()
+            .map(|n| model.frame_id(n).unwrap())
+            .collect();
+        let mut rng = StdRng::seed_from_u64(3);
+        let mut data = Data::new(&model);
+        let (mut portable, mut avx2) = (RneaDerivatives::new(&model), RneaDerivatives::new(&model));
+        let (mut kd_p, mut kd_a) = (
+            KinematicsDerivatives::new(&model),
+            KinematicsDerivatives::new(&model),
+        );
+        let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        for _ in 0..20 {
+            let mut q = vec![0.0; model.nq];
+            crate::random_configuration(&model, &mut rng, &mut q);
+            let mut vec = |s: f64| -> Vec<f64> {
+                (0..model.nv)
+                    .map(|_| s * rng.random_range(-1.0..1.0))
+                    .collect()
+            };
+            let (v, a) = (vec(2.0), vec(5.0));
+            let forces = [Vec3::new(1.0, -2.0, 40.0), Vec3::new(-3.0, 0.5, 25.0)];
+            for rf in [ReferenceFrame::Local, ReferenceFrame::LocalWorldAligned] {
+                let fx = ExternalForces::Frames {
+                    frames: &feet,
+                    forces: &forces,
+                    rf,
+                };
+                let pl = Placements::Compute;
+                portable.compute_body::<true>(
+                    &model,
+                    &mut data,
+                    &q,
+                    &v,
+                    &a,
+                    fx,
+                    true,
+                    Some(&mut kd_p),
+                    pl,
+                );
+                // SAFETY: AVX2 is available (checked above).
+                unsafe {
+                    avx2.compute_avx2::<true>(
+                        &model,
+                        &mut data,
+                        &q,
+                        &v,
+                        &a,
+                        fx,
+                        true,
+                        Some(&mut kd_a),
+                        pl,
+                    )
+                };
+                assert_eq!(bits(&portable.tau), bits(&avx2.tau));
+                assert_eq!(bits(&portable.dq), bits(&avx2.dq));
+                assert_eq!(bits(&portable.dv), bits(&avx2.dv));
+                assert_eq!(bits(&portable.m), bits(&avx2.m));
+                for (x, y) in kd_p.oa.iter().zip(&kd_a.oa) {
+                    assert_eq!(bits(&x.to_array()), bits(&y.to_array()));
                 }
             }
         }
