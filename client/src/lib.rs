@@ -20,6 +20,7 @@ pub fn log_header() -> String {
         ",mpc_mode,failsafe,solve_ms,solve_p99_ms,kkt,iterations,deadline_misses,jumps_done,n_ts",
     );
     (0..4).for_each(|i| h.push_str(&format!(",ts{i}")));
+    h.push_str(",solve_cpu_ms,solve_cpu_p99_ms,cpu_misses");
     h
 }
 
@@ -73,8 +74,15 @@ pub fn write_row(
                     None => write!(w, ",nan")?,
                 }
             }
+            write!(
+                w,
+                ",{},{},{}",
+                m.solve_cpu_time_ns as f64 * 1e-6,
+                m.solve_cpu_p99_ns as f64 * 1e-6,
+                m.cpu_misses
+            )?;
         }
-        None => write!(w, ",-1,-1,nan,nan,nan,0,0,0,0,nan,nan,nan,nan")?,
+        None => write!(w, ",-1,-1,nan,nan,nan,0,0,0,0,nan,nan,nan,nan,nan,nan,0")?,
     }
     writeln!(w)
 }
@@ -326,17 +334,23 @@ pub fn format_status(s: &MpcStatus) -> String {
         .collect();
     format!(
         "mode {mode}  failsafe {fs}  \"{}\"\n\
-         update last {:.1} us  p50 {:.1} us  p99 {:.1} us  iterations {}  KKT {:.2e}\n\
-         cycles {}  deadline misses {}  jumps done {}  STO {}  retried updates {}{}\n\
+         update last {:.1} us  p50 {:.1} us  p99 {:.1} us  (thread CPU last {:.1} us  p50 {:.1} us  \
+         p99 {:.1} us)  iterations {}  KKT {:.2e}\n\
+         cycles {}  deadline misses {} ({} with the thread CPU time over the budget)  jumps done {}  \
+         STO {}  retried updates {}{}\n\
          switching times [s]: {}\n{}",
         s.message(),
         s.solve_time_ns as f64 * 1e-3,
         s.solve_p50_ns as f64 * 1e-3,
         s.solve_p99_ns as f64 * 1e-3,
+        s.solve_cpu_time_ns as f64 * 1e-3,
+        s.solve_cpu_p50_ns as f64 * 1e-3,
+        s.solve_cpu_p99_ns as f64 * 1e-3,
         s.iterations,
         s.kkt_error,
         s.cycles,
         s.deadline_misses,
+        s.cpu_misses,
         s.jumps_done,
         if s.sto_enabled != 0 { "on" } else { "off" },
         s.retried_updates,
@@ -368,6 +382,8 @@ mod tests {
         let mut m = MpcStatus::default();
         m.set_switching_times(&[0.3, 0.6]);
         m.solve_time_ns = 500_000;
+        m.solve_cpu_time_ns = 400_000;
+        m.cpu_misses = 3;
         for k in 0..300 {
             let mut s = RobotState::default();
             s.header.stamp_ns = k * 10_000_000;
@@ -384,6 +400,9 @@ mod tests {
         assert_eq!(t.col("ts1").unwrap()[0], 0.6);
         assert!(t.col("ts1").unwrap()[1].is_nan());
         assert_eq!(t.col("solve_ms").unwrap()[0], 0.5);
+        assert!((t.col("solve_cpu_ms").unwrap()[0] - 0.4).abs() < 1e-12);
+        assert_eq!(t.col("cpu_misses").unwrap()[0], 3.0);
+        assert!(t.col("solve_cpu_ms").unwrap()[1].is_nan());
         let s = jump_summary(&t, (0.6, 0.0)).unwrap();
         assert!((s.dx - 0.598).abs() < 1e-9);
         assert!((s.landing_error - 0.002).abs() < 1e-9);

@@ -364,11 +364,18 @@ fn run(a: &Args) -> Result<(), Fail> {
                 s.min_height,
                 s.max_tilt_deg_last_s
             );
-            if let Some(p99) = t.col("solve_p99_ms") {
-                let last = p99.iter().rev().find(|x| x.is_finite());
-                let misses = t.col("deadline_misses").and_then(|c| c.last().copied());
-                if let (Some(p), Some(m)) = (last, misses) {
-                    println!("update p99 {p:.3} ms; deadline misses {m}");
+            let last = |name: &str| {
+                t.col(name)
+                    .and_then(|c| c.iter().rev().find(|x| x.is_finite()).copied())
+            };
+            if let (Some(p), Some(m)) = (last("solve_p99_ms"), last("deadline_misses")) {
+                // Older logs have no thread-CPU columns.
+                match (last("solve_cpu_p99_ms"), last("cpu_misses")) {
+                    (Some(pc), Some(mc)) => println!(
+                        "update p99 {p:.3} ms (thread CPU {pc:.3} ms); deadline misses {m} \
+                         ({mc} with the thread CPU time over the budget)"
+                    ),
+                    _ => println!("update p99 {p:.3} ms; deadline misses {m}"),
                 }
             }
         }

@@ -48,6 +48,9 @@ struct Args {
     /// Override `lockstep.feedback_delay`.
     #[arg(long)]
     feedback_delay: Option<bool>,
+    /// Override `pool.n_threads` (the MPC's stage threads, the control thread included).
+    #[arg(long)]
+    pool_threads: Option<usize>,
     /// Diagnosis: set `diag.truth_udp` (control from a1-sim's ground truth, lockstep).
     #[arg(long)]
     truth_udp: Option<std::net::SocketAddr>,
@@ -102,6 +105,9 @@ fn load(args: &Args) -> Result<DaemonConfig, String> {
     if let Some(d) = args.feedback_delay {
         cfg.lockstep.feedback_delay = d;
     }
+    if let Some(n) = args.pool_threads {
+        cfg.pool.n_threads = n;
+    }
     if args.truth_udp.is_some() {
         cfg.diag.truth_udp = args.truth_udp;
     }
@@ -147,12 +153,17 @@ fn main() -> ExitCode {
     match kairos_daemon::run(&cfg, &STOP, kairos_daemon::mpc_factory()) {
         Ok(s) => {
             eprintln!(
-                "kairosd: stopped after {} updates; compute p50 {:.3} ms p99 {:.3} ms max {:.3} ms; deadline misses {}",
+                "kairosd: stopped after {} updates; compute p50 {:.3} ms p99 {:.3} ms max {:.3} ms \
+                 (thread CPU p50 {:.3} ms p99 {:.3} ms); deadline misses {} ({} with the thread \
+                 CPU time over the budget)",
                 s.cycles,
                 s.compute_p50_ns as f64 * 1e-6,
                 s.compute_p99_ns as f64 * 1e-6,
                 s.compute_max_ns as f64 * 1e-6,
-                s.deadline_misses
+                s.compute_cpu_p50_ns as f64 * 1e-6,
+                s.compute_cpu_p99_ns as f64 * 1e-6,
+                s.deadline_misses,
+                s.cpu_misses
             );
             ExitCode::SUCCESS
         }

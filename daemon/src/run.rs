@@ -43,6 +43,10 @@ pub struct RunSummary {
     pub compute_p50_ns: u64,
     pub compute_p99_ns: u64,
     pub compute_max_ns: u64,
+    pub compute_cpu_p50_ns: u64,
+    pub compute_cpu_p99_ns: u64,
+    /// Misses with the thread CPU time alone over the budget.
+    pub cpu_misses: u64,
 }
 
 fn to_command(out: &Output, state: Option<&StateView>) -> JointCommand {
@@ -211,5 +215,8 @@ pub fn run(
         compute_p50_ns: d.compute_p50_ns,
         compute_p99_ns: d.compute_p99_ns,
         compute_max_ns: d.compute_max_ns,
+        compute_cpu_p50_ns: d.compute_cpu_p50_ns,
+        compute_cpu_p99_ns: d.compute_cpu_p99_ns,
+        cpu_misses: d.cpu_misses,
     })
 }

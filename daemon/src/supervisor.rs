@@ -90,6 +90,7 @@ pub struct Supervisor {
     retried_updates: u32,
     last_retry_cause: RetryCause,
     last_compute_ns: u64,
+    last_compute_cpu_ns: u64,
     message: &'static str,
     last_state: Option<StateView>,
     /// Why the stand controller replaced the MPC; survives a transient hold so the status
@@ -98,6 +99,8 @@ pub struct Supervisor {
     /// The control thread's real-time outcome (`run` sets it after `sched::apply`).
     control_rt: Option<RtReport>,
     clock: fn() -> u64,
+    /// The control thread's CPU time (tells computing from waiting for a core).
+    cpu_clock: fn() -> u64,
 }
 
 fn damping() -> Output {
@@ -130,17 +133,21 @@ impl Supervisor {
             retried_updates: 0,
             last_retry_cause: RetryCause::None,
             last_compute_ns: 0,
+            last_compute_cpu_ns: 0,
             message: "idle: waiting for a stand request",
             last_state: None,
             fallback_reason: None,
             control_rt: None,
             clock: kairos_rt::monotonic_ns,
+            cpu_clock: kairos_rt::clock::thread_cpu_ns,
         }
     }
 
-    /// Replaces the clock that times controller updates (tests).
+    /// Replaces the clock that times controller updates (tests), as both the wall and the
+    /// thread-CPU clock.
     pub fn with_clock(mut self, clock: fn() -> u64) -> Self {
         self.clock = clock;
+        self.cpu_clock = clock;
         self
     }
 
@@ -247,11 +254,13 @@ impl Supervisor {
         if ctrl.needs_base_state() && !s.base_ok() {
             return self.fault(now_ns, Fault::Controller, Some(&s), "base state lost");
         }
-        let t0 = (self.clock)();
+        let (t0, cpu0) = ((self.clock)(), (self.cpu_clock)());
         let r = ctrl.update(&s, &mut self.policy);
         let dt = (self.clock)().saturating_sub(t0);
+        let cpu = (self.cpu_clock)().saturating_sub(cpu0);
         self.last_compute_ns = dt;
-        let missed = self.monitor.record_compute(dt);
+        self.last_compute_cpu_ns = cpu;
+        let missed = self.monitor.record_compute(dt, cpu);
         match r {
             Ok(info) if self.policy.is_finite() => {
                 if self.settings.realtime && self.settings.overrun_is_failure && missed {
@@ -469,7 +478,11 @@ impl Supervisor {
             solve_time_ns: self.last_compute_ns,
             solve_p50_ns: d.compute_p50_ns,
             solve_p99_ns: d.compute_p99_ns,
+            solve_cpu_time_ns: self.last_compute_cpu_ns,
+            solve_cpu_p50_ns: d.compute_cpu_p50_ns,
+            solve_cpu_p99_ns: d.compute_cpu_p99_ns,
             deadline_misses: d.misses + d.missed_periods,
+            cpu_misses: d.cpu_misses,
             cycles: d.cycles,
             kkt_error: self.info.kkt_error,
             iterations: self.info.iterations,

@@ -394,13 +394,21 @@ impl DaemonRt {
 /// MPC status, published by the daemon every cycle (or at a lower rate).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("kairos.MpcStatus.v3")]
+#[type_name("kairos.MpcStatus.v4")]
 pub struct MpcStatus {
     pub header: Header,
+    /// Wall time of the controller update: last, p50, p99 since start.
     pub solve_time_ns: u64,
     pub solve_p50_ns: u64,
     pub solve_p99_ns: u64,
+    /// The control thread's CPU time in the update (its own work, without waiting for a core).
+    pub solve_cpu_time_ns: u64,
+    pub solve_cpu_p50_ns: u64,
+    pub solve_cpu_p99_ns: u64,
+    /// Updates over the budget plus skipped timer periods.
     pub deadline_misses: u64,
+    /// Of the updates over the budget, those whose thread CPU time alone was over it.
+    pub cpu_misses: u64,
     pub cycles: u64,
     pub kkt_error: f64,
     /// Switching times (s, from now), the first `n_switching_times` are valid.
@@ -512,7 +520,7 @@ u8_enum! {
 /// The daemon's reply to a [`ClientRequest`], with a status snapshot.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("kairos.ClientReply.v2")]
+#[type_name("kairos.ClientReply.v3")]
 pub struct ClientReply {
     pub header: Header,
     pub status: MpcStatus,
@@ -554,9 +562,9 @@ zeroed_default!(
 message!(LowState, crate::services::LOW_STATE, 1, 8);
 message!(JointCommand, crate::services::JOINT_COMMAND, 1, 2);
 message!(RobotState, crate::services::ROBOT_STATE, 1, 4);
-message!(MpcStatus, crate::services::MPC_STATUS, 3, 4);
+message!(MpcStatus, crate::services::MPC_STATUS, 4, 4);
 message!(ClientRequest, crate::services::CLIENT, 1, 2);
-message!(ClientReply, crate::services::CLIENT, 2, 2);
+message!(ClientReply, crate::services::CLIENT, 3, 2);
 
 /// Writes `s` as NUL-padded ASCII, truncated; non-ASCII bytes become `?`.
 pub fn write_ascii(dst: &mut [u8], s: &str) {

@@ -3,16 +3,27 @@
 
 use std::sync::atomic::{AtomicU64, Ordering};
 
-/// CPU time of the calling thread, s (CLOCK_THREAD_CPUTIME_ID): a computation's own cost,
-/// without the time other processes took the core — the figure to compare on a shared machine.
-pub fn thread_cpu_s() -> f64 {
+fn thread_cpu_timespec() -> libc::timespec {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
     // SAFETY: valid pointer to a timespec; the clock id is supported on Linux.
     unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts
+}
+
+/// CPU time of the calling thread, s (CLOCK_THREAD_CPUTIME_ID): a computation's own cost,
+/// without the time other processes took the core — the figure to compare on a shared machine.
+pub fn thread_cpu_s() -> f64 {
+    let ts = thread_cpu_timespec();
     ts.tv_sec as f64 + 1e-9 * ts.tv_nsec as f64
+}
+
+/// [`thread_cpu_s`] in ns (a system call, ~0.5 µs: once per control cycle is fine).
+pub fn thread_cpu_ns() -> u64 {
+    let ts = thread_cpu_timespec();
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 /// CLOCK_MONOTONIC in ns. System-wide, so stamps compare across processes.
@@ -112,6 +123,12 @@ mod tests {
         std::thread::sleep(std::time::Duration::from_millis(30));
         // Asleep: (almost) none.
         assert!(thread_cpu_s() - c1 < 5e-3);
+        // The ns reading is the same clock.
+        let (a, n, b) = (thread_cpu_s(), thread_cpu_ns(), thread_cpu_s());
+        assert!(
+            a - 1e-9 <= n as f64 * 1e-9 && n as f64 * 1e-9 <= b + 1e-9,
+            "{a} {n} {b}"
+        );
     }
 
     #[test]

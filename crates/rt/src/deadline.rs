@@ -109,6 +109,10 @@ pub struct DeadlineMonitor {
     missed_periods: u64,
     max_lateness_ns: u64,
     compute: Histogram,
+    /// The control thread's CPU time per cycle: what the computation itself took, without
+    /// the time the thread waited for a core.
+    compute_cpu: Histogram,
+    cpu_misses: u64,
 }
 
 /// A copyable summary of [`DeadlineMonitor`] (e.g. for a status sample).
@@ -124,6 +128,12 @@ pub struct DeadlineSummary {
     pub compute_p50_ns: u64,
     pub compute_p99_ns: u64,
     pub compute_max_ns: u64,
+    /// Thread CPU time of the cycles.
+    pub compute_cpu_p50_ns: u64,
+    pub compute_cpu_p99_ns: u64,
+    /// Misses whose thread CPU time alone exceeded the budget; the other misses are time the
+    /// thread waited (preemption, a busy core), not computation.
+    pub cpu_misses: u64,
 }
 
 impl DeadlineMonitor {
@@ -136,6 +146,8 @@ impl DeadlineMonitor {
             missed_periods: 0,
             max_lateness_ns: 0,
             compute: Histogram::default(),
+            compute_cpu: Histogram::default(),
+            cpu_misses: 0,
         }
     }
 
@@ -149,12 +161,15 @@ impl DeadlineMonitor {
         self.missed_periods += tick.missed_periods;
     }
 
-    /// Records a cycle's compute time; returns true if it missed the budget.
-    pub fn record_compute(&mut self, compute_ns: u64) -> bool {
+    /// Records a cycle's compute time (wall) and the thread CPU time in it; returns true if
+    /// the wall time missed the budget.
+    pub fn record_compute(&mut self, compute_ns: u64, cpu_ns: u64) -> bool {
         self.cycles += 1;
         self.compute.record(compute_ns);
+        self.compute_cpu.record(cpu_ns);
         let miss = compute_ns > self.budget_ns;
         self.misses += miss as u64;
+        self.cpu_misses += (miss && cpu_ns > self.budget_ns) as u64;
         miss
     }
 
@@ -171,6 +186,9 @@ impl DeadlineMonitor {
             compute_p50_ns: self.compute.quantile(0.5),
             compute_p99_ns: self.compute.quantile(0.99),
             compute_max_ns: self.compute.max(),
+            compute_cpu_p50_ns: self.compute_cpu.quantile(0.5),
+            compute_cpu_p99_ns: self.compute_cpu.quantile(0.99),
+            cpu_misses: self.cpu_misses,
         }
     }
 }
@@ -227,8 +245,15 @@ mod tests {
     #[test]
     fn monitor_counts_misses_and_lateness() {
         let mut m = DeadlineMonitor::new(2_500_000);
-        for c in [100_000, 3_000_000, 200_000, 2_500_000, 2_500_001] {
-            m.record_compute(c);
+        // (wall, thread CPU): the 3 ms cycle computed for 2.6 ms, the 2.500001 ms one waited.
+        for (c, cpu) in [
+            (100_000, 90_000),
+            (3_000_000, 2_600_000),
+            (200_000, 200_000),
+            (2_500_000, 2_500_000),
+            (2_500_001, 1_000_000),
+        ] {
+            m.record_compute(c, cpu);
         }
         m.record_tick(&crate::timer::Tick {
             deadline_ns: 0,
@@ -245,6 +270,12 @@ mod tests {
         let s = m.summary();
         assert_eq!(s.cycles, 5);
         assert_eq!(s.misses, 2);
+        assert_eq!(s.cpu_misses, 1);
+        let cpu_p50 = s.compute_cpu_p50_ns as f64;
+        assert!(
+            (cpu_p50 - 1_000_000.0).abs() < 1_000_000.0 / 32.0,
+            "{cpu_p50}"
+        );
         assert_eq!(s.missed_periods, 2);
         assert_eq!(s.max_lateness_ns, 70_000);
         assert_eq!(s.compute_max_ns, 3_000_000);
