@@ -479,7 +479,7 @@ fn small_spd_inverse(
         for k in 0..j {
             d -= l[j][k] * l[j][k];
         }
-        if !(d > 0.0) {
+        if d.is_nan() || d <= 0.0 {
             return Err(Singular { index: j });
         }
         let d = d.sqrt();
@@ -919,13 +919,15 @@ impl<R: RobotModel> StageModel<R> {
             && dd.h_gn.rows() == nz
             && dd.h_gn.cols() == nz;
         let blocks = gn_blocks(nv, ny, nz);
+        // The pattern's rows with off-diagonal blocks are done whole (the rest
+        // of such a row is zero already: one fill or copy per row, not per block).
+        let cf = blocks[1].2;
+        let block_rows = (0..nv).chain(cf..nz);
         if same {
-            for &(r0, r1, c0, c1) in &blocks {
-                for i in r0..r1 {
-                    dd.h.row_mut(i)[c0..c1].fill(0.0);
-                }
+            for i in block_rows.clone() {
+                dd.h.row_mut(i).fill(0.0);
             }
-            for i in 0..nz {
+            for i in nv..cf {
                 *dd.h.at_mut(i, i) = 0.0;
             }
         } else {
@@ -973,12 +975,10 @@ impl<R: RobotModel> StageModel<R> {
             "GN Hessian entry outside the pattern"
         );
         if same {
-            for &(r0, r1, c0, c1) in &blocks {
-                for i in r0..r1 {
-                    dd.h_gn.row_mut(i)[c0..c1].copy_from_slice(&dd.h.row(i)[c0..c1]);
-                }
+            for i in block_rows {
+                dd.h_gn.row_mut(i).copy_from_slice(dd.h.row(i));
             }
-            for i in 0..nz {
+            for i in nv..cf {
                 *dd.h_gn.at_mut(i, i) = dd.h.at(i, i);
             }
         } else {
@@ -1536,6 +1536,107 @@ impl<R: RobotModel> StageModel<R> {
                     lq.quu[(i - nx, j - nx)] += v;
                 }
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A random SPD n × n matrix whose limbs (after the `nb` base dofs) couple
+    /// to the base and to themselves only: M = L·Lᵀ with L triangular in an
+    /// order that puts the base last, so that no fill-in couples two limbs.
+    fn arrow_spd(nb: usize, limbs: &[usize], seed: u64) -> (usize, Vec<f64>) {
+        let n = nb + limbs.iter().sum::<usize>();
+        let mut limb_of = vec![usize::MAX; n];
+        let mut o = nb;
+        for (k, &s) in limbs.iter().enumerate() {
+            limb_of[o..o + s].fill(k);
+            o += s;
+        }
+        let order: Vec<usize> = (nb..n).chain(0..nb).collect();
+        let mut s = seed;
+        let mut rnd = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 33) as f64 / (1u64 << 31) as f64) - 0.5
+        };
+        let mut l = vec![0.0; n * n];
+        for (pi, &i) in order.iter().enumerate() {
+            for &j in &order[..=pi] {
+                let coupled = i < nb || j < nb || limb_of[i] == limb_of[j];
+                if coupled {
+                    l[i * n + j] = if i == j { 1.0 + rnd().abs() } else { rnd() };
+                }
+            }
+        }
+        let mut m = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                m[i * n + j] = (0..n).map(|k| l[i * n + k] * l[j * n + k]).sum();
+            }
+        }
+        (n, m)
+    }
+
+    #[test]
+    fn tree_mass_inverse_equals_the_dense_inverse() {
+        for (limbs, seed) in [(&[3, 3, 3, 3][..], 1), (&[2, 4, 1][..], 2), (&[6][..], 3)] {
+            let (n, m) = arrow_spd(BASE_DOFS, limbs, seed);
+            let (mut mc, mut inv) = (vec![0.0; n * n], vec![0.0; n * n]);
+            let (mut x, mut y) = (vec![[0.0; BASE_DOFS]; n], vec![[0.0; BASE_DOFS]; n]);
+            let r = tree_mass_inverse(
+                n,
+                |i| &m[i * n..(i + 1) * n],
+                &mut mc,
+                &mut x,
+                &mut y,
+                &mut inv,
+            );
+            assert!(
+                matches!(r, Some(Ok(()))),
+                "limbs {limbs:?}: structured path taken"
+            );
+            let mut dense = DMat::zeros(n, n);
+            dense.as_mut_slice().copy_from_slice(&m);
+            invert(&mut dense, &mut DMat::zeros(n, n)).unwrap();
+            let scale = dense
+                .as_mut_slice()
+                .iter()
+                .fold(0.0f64, |a, v| a.max(v.abs()));
+            let err = (0..n * n).fold(0.0f64, |a, k| a.max((inv[k] - dense.as_slice()[k]).abs()));
+            assert!(
+                err <= 1e-12 * scale,
+                "limbs {limbs:?}: M⁻¹ differs by {err:e} (scale {scale:e})"
+            );
+        }
+    }
+
+    #[test]
+    fn tree_mass_inverse_declines_other_structures() {
+        // A limb block larger than MAX_LIMB_DOFS, and two limbs coupled into one.
+        for (limbs, couple) in [(&[7][..], None), (&[4, 4][..], Some((6, 13)))] {
+            let (n, mut m) = arrow_spd(BASE_DOFS, limbs, 5);
+            if let Some((i, j)) = couple {
+                m[i * n + j] = 0.01;
+                m[j * n + i] = 0.01;
+            }
+            let (mut mc, mut inv) = (vec![0.0; n * n], vec![0.0; n * n]);
+            let (mut x, mut y) = (vec![[0.0; BASE_DOFS]; n], vec![[0.0; BASE_DOFS]; n]);
+            let r = tree_mass_inverse(
+                n,
+                |i| &m[i * n..(i + 1) * n],
+                &mut mc,
+                &mut x,
+                &mut y,
+                &mut inv,
+            );
+            assert!(
+                r.is_none(),
+                "limbs {limbs:?}, coupling {couple:?}: falls back"
+            );
         }
     }
 }
