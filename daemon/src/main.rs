@@ -51,6 +51,10 @@ struct Args {
     /// Override `pool.n_threads` (the MPC's stage threads, the control thread included).
     #[arg(long)]
     pool_threads: Option<usize>,
+    /// Override `rt.fifo_priority` (the control thread) and `pool.fifo_priority` (its
+    /// workers, one below).
+    #[arg(long)]
+    fifo_priority: Option<i32>,
     /// Diagnosis: set `diag.truth_udp` (control from a1-sim's ground truth, lockstep).
     #[arg(long)]
     truth_udp: Option<std::net::SocketAddr>,
@@ -107,6 +111,10 @@ fn load(args: &Args) -> Result<DaemonConfig, String> {
     }
     if let Some(n) = args.pool_threads {
         cfg.pool.n_threads = n;
+    }
+    if let Some(p) = args.fifo_priority {
+        cfg.rt.fifo_priority = Some(p);
+        cfg.pool.fifo_priority = Some(p - 1);
     }
     if args.truth_udp.is_some() {
         cfg.diag.truth_udp = args.truth_udp;

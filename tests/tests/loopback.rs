@@ -231,7 +231,18 @@ fn malformed_datagrams_at_the_bridge_change_nothing() {
 fn jump_forward_0_6_m_lands_upright_within_0_1_m() {
     let stack = Stack::start(StackOptions {
         tag: "jump",
-        daemon_args: vec!["--controller".into(), "mpc".into()],
+        // Lockstep: the other processes wait for the answer, so the update may use both
+        // cores: 2 stage threads, SCHED_FIFO where permitted (as scripts/jump).
+        daemon_args: [
+            "--controller",
+            "mpc",
+            "--pool-threads",
+            "2",
+            "--fifo-priority",
+            "80",
+        ]
+        .map(String::from)
+        .to_vec(),
         lockstep_rate_hz: 400.0,
         ..Default::default()
     });
@@ -263,8 +274,8 @@ fn jump_forward_0_6_m_lands_upright_within_0_1_m() {
         "{status}"
     );
     assert!(
-        status.contains("stage pool: 1 thread (the control thread, no workers)"),
-        "the MPC's pool ([pool] n_threads = 1): {status}"
+        status.contains("stage pool: 2 threads; worker 1: unpinned, SCHED_FIFO 79"),
+        "the MPC's pool (--pool-threads 2 --fifo-priority 80): {status}"
     );
     eprintln!(
         "loopback jump: {dx:.3} m forward, {dy:.3} m left, landing error {err:.3} m; after \
