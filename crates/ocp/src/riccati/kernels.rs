@@ -175,6 +175,10 @@ pub fn gemm(
         // extents were checked above and the kernel touches only rows < m, cols < n, k < ra.n.
         Isa::Avx512 => unsafe { avx512::gemm(m, n, k, ra, rb, cp, ldc, c0, alpha, acc, lower) },
         #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above, with AVX2 + FMA (a matrix-vector product: all rows of C, a
+        // superset of `lower`'s).
+        Isa::Avx2 if n == 1 => unsafe { avx2::gemv(m, k, ra, rb.ptr, cp, c0, alpha, acc) },
+        #[cfg(target_arch = "x86_64")]
         // SAFETY: as above, with AVX2 + FMA.
         Isa::Avx2 => unsafe { avx2::gemm(m, n, k, ra, rb, cp, ldc, c0, alpha, acc, lower) },
         _ => {
@@ -902,6 +906,10 @@ mod tests {
                 (13, 13, 7),
                 (5, 3, 1),
                 (50, 9, 37),
+                // matrix-vector products: one pass, a masked last vector, two passes
+                (36, 1, 36),
+                (39, 1, 12),
+                (50, 1, 37),
             ] {
                 let a = rnd(m, k, 21);
                 let b = rnd(k, n, 22);

@@ -272,6 +272,97 @@ unsafe fn kern<const MV: usize, const NRB: usize, const MASKED: bool>(
     }
 }
 
+/// `c[0..m] (=|+=) α·A·x` (`x` contiguous, `k` long; `c0` as in `gemm`): up to 40 rows per
+/// pass, one FMA chain per vector, so that `x[p]` is broadcast once per pass, not once per
+/// 12-row block (the mat-vecs of the forward pass are a serial chain over the grids).
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn gemv(
+    m: usize,
+    k: usize,
+    a: Raw,
+    x: *const f64,
+    c: *mut f64,
+    c0: Option<Raw>,
+    alpha: f64,
+    acc: bool,
+) {
+    let mut r0 = 0;
+    while r0 < m {
+        let mr = (m - r0).min(4 * TRSM_MV);
+        let mv = mr.div_ceil(4);
+        let rem = mr - 4 * (mv - 1);
+        let mk = mask(rem);
+        // SAFETY: rows r0..r0+mr < m (last vector masked if partial), k columns of A.
+        unsafe {
+            let ap = a.ptr.add(r0);
+            let cp = c.add(r0);
+            let sp = c0.map_or(cp as *const f64, |s| s.ptr.add(r0));
+            macro_rules! by_width {
+                ($($w:literal)*) => {
+                    match (mv, rem == 4) {
+                        $(
+                            ($w, true) => gemv_rows::<$w, false>(k, ap, a.ld, x, cp, sp, alpha, acc, mk),
+                            ($w, false) => gemv_rows::<$w, true>(k, ap, a.ld, x, cp, sp, alpha, acc, mk),
+                        )*
+                        _ => unreachable!(),
+                    }
+                };
+            }
+            by_width!(1 2 3 4 5 6 7 8 9 10);
+        }
+        r0 += mr;
+    }
+}
+
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemv_rows<const MV: usize, const MASKED: bool>(
+    k: usize,
+    a: *const f64,
+    lda: usize,
+    x: *const f64,
+    c: *mut f64,
+    src: *const f64,
+    alpha: f64,
+    acc: bool,
+    mask: __m256i,
+) {
+    // SAFETY: see `gemv`.
+    unsafe {
+        let last = |v: usize| MASKED && v + 1 == MV;
+        let load = |p: *const f64, v: usize| {
+            if last(v) {
+                _mm256_maskload_pd(p, mask)
+            } else {
+                _mm256_loadu_pd(p)
+            }
+        };
+        let mut r = [_mm256_setzero_pd(); MV];
+        for p in 0..k {
+            let xb = _mm256_broadcast_sd(&*x.add(p));
+            let ap = a.add(p * lda);
+            for (v, rv) in r.iter_mut().enumerate() {
+                *rv = _mm256_fmadd_pd(load(ap.add(4 * v), v), xb, *rv);
+            }
+        }
+        let al = _mm256_set1_pd(alpha);
+        for (v, &rv) in r.iter().enumerate() {
+            let y = if acc {
+                _mm256_fmadd_pd(rv, al, load(src.add(4 * v), v))
+            } else {
+                _mm256_mul_pd(rv, al)
+            };
+            if last(v) {
+                _mm256_maskstore_pd(c.add(4 * v), mask, y);
+            } else {
+                _mm256_storeu_pd(c.add(4 * v), y);
+            }
+        }
+    }
+}
+
 /// Rows of X per substitution pass: up to 10 vectors, so that one pass covers the 39 rows of a
 /// Riccati step and its 10 independent FMA chains hide the FMA latency (12-row passes were
 /// latency-bound: each column waits for the previous one).
