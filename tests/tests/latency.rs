@@ -70,6 +70,25 @@ fn latency_run(controller: Controller) {
     let bridge_cfg = dir.join("bridge.toml").display().to_string();
     let est_cfg = dir.join("estimator.toml").display().to_string();
     let robot_s = robot_addr.to_string();
+    let mut daemon_args = vec![
+        "--config",
+        "configs/daemon.toml",
+        "--mode",
+        "lockstep",
+        "--rate",
+        "500",
+        "--iox-prefix",
+        &prefix,
+        "--controller",
+        match controller {
+            Controller::Stand => "stand",
+            Controller::Mpc => "mpc",
+        },
+    ];
+    if controller == Controller::Mpc {
+        // As the lockstep jump: the chain waits for the answer, the update may use both cores.
+        daemon_args.extend(["--pool-threads", "2", "--fifo-priority", "80"]);
+    }
     let mut procs = vec![
         spawn(
             "a1-bridge",
@@ -85,24 +104,7 @@ fn latency_run(controller: Controller) {
             ],
         ),
         spawn("kairos-estimator", &["--config", &est_cfg]),
-        spawn(
-            "kairosd",
-            &[
-                "--config",
-                "configs/daemon.toml",
-                "--mode",
-                "lockstep",
-                "--rate",
-                "500",
-                "--iox-prefix",
-                &prefix,
-                "--controller",
-                match controller {
-                    Controller::Stand => "stand",
-                    Controller::Mpc => "mpc",
-                },
-            ],
-        ),
+        spawn("kairosd", &daemon_args),
     ];
     // The bridge's hello tells us its address.
     let mut buf = [0u8; 2048];
