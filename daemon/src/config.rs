@@ -129,9 +129,7 @@ pub struct DaemonConfig {
     /// Control thread: core, SCHED_FIFO priority, mlockall (degrades with a warning).
     pub rt: RtSettings,
     /// Fixed worker pool of the MPC's stage evaluation (kairos-ocp creates it before the
-    /// control thread goes real time). `n_threads`, `worker_cores` and `fifo_priority` are
-    /// passed on; the other fields (`spin_us`, `require_rt`, stacks) are not yet: kairos-ocp's
-    /// `SolverSettings` has no field for them, so its pool uses their defaults.
+    /// control thread goes real time); every field is passed on to it.
     pub pool: PoolSettings,
     pub lockstep: LockstepSettings,
     pub diag: DiagSettings,

@@ -97,6 +97,10 @@ pub fn mpc_settings(cfg: &DaemonConfig) -> Result<MpcSettings, String> {
     // The OCP's worker pool: pinning and SCHED_FIFO of the workers ([pool]).
     s.solver.worker_cores = cfg.pool.worker_cores.clone();
     s.solver.fifo_priority = cfg.pool.fifo_priority;
+    s.solver.worker_spin_us = cfg.pool.spin_us;
+    s.solver.worker_require_rt = cfg.pool.require_rt;
+    s.solver.worker_stack_bytes = cfg.pool.stack_bytes;
+    s.solver.worker_prefault_stack_bytes = cfg.pool.prefault_stack_bytes;
     s.validate().map_err(|e| e.to_string())?;
     Ok(s)
 }

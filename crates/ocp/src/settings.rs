@@ -134,6 +134,15 @@ pub struct SolverSettings {
     /// SCHED_FIFO priority (1..=98) of the pool workers (default none); a
     /// refusal is reported by `OcpSolver::worker_reports`, not an error.
     pub fifo_priority: Option<i32>,
+    /// How long an idle pool worker spins before it parks, µs (default 200).
+    pub worker_spin_us: u64,
+    /// Fail setup when a worker's pinning or SCHED_FIFO is refused (default false:
+    /// degrade with a warning, reported by `OcpSolver::worker_reports`).
+    pub worker_require_rt: bool,
+    /// Stack of each pool worker, bytes (default 2 MiB).
+    pub worker_stack_bytes: usize,
+    /// Stack bytes each worker touches at start-up (default 256 KiB, at most half the stack).
+    pub worker_prefault_stack_bytes: usize,
     /// Central-difference step of the temporary numerical linearization (default 1e-6).
     pub fd_step: f64,
     /// Stage linearization (default `fast`; `finite_difference` uses `fd_step`).
@@ -168,6 +177,7 @@ pub struct SolverSettings {
 
 impl Default for SolverSettings {
     fn default() -> Self {
+        let pool_defaults = kairos_rt::pool::PoolSettings::default();
         Self {
             max_iter: 100,
             kkt_tol: 1e-7,
@@ -183,6 +193,10 @@ impl Default for SolverSettings {
             n_threads: 1,
             worker_cores: Vec::new(),
             fifo_priority: None,
+            worker_spin_us: pool_defaults.spin_us,
+            worker_require_rt: pool_defaults.require_rt,
+            worker_stack_bytes: pool_defaults.stack_bytes,
+            worker_prefault_stack_bytes: pool_defaults.prefault_stack_bytes,
             fd_step: 1e-6,
             evaluation: Evaluation::Fast,
             hessian: HessianMode::GaussNewton,

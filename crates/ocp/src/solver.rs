@@ -197,7 +197,10 @@ where
             n_threads: settings.n_threads,
             worker_cores: settings.worker_cores.clone(),
             fifo_priority: settings.fifo_priority,
-            ..Default::default()
+            require_rt: settings.worker_require_rt,
+            spin_us: settings.worker_spin_us,
+            stack_bytes: settings.worker_stack_bytes,
+            prefault_stack_bytes: settings.worker_prefault_stack_bytes,
         })
         .map_err(|e| SetupError::Pool(e.to_string()))?;
         let mk_sol = || StageSolution::new(nq, nv, nu, model.nf_max, model.ng_max);

@@ -53,3 +53,23 @@ fn core_count_must_match_threads() {
     });
     assert!(matches!(r, Err(SetupError::Settings(_))));
 }
+
+#[test]
+fn worker_pool_settings_reach_the_pool() {
+    // The pool rejects a prefault of more than half the stack: the fields are passed on.
+    let r = solver(SolverSettings {
+        n_threads: 2,
+        worker_stack_bytes: 1 << 20,
+        worker_prefault_stack_bytes: 1 << 20,
+        ..Default::default()
+    });
+    assert!(matches!(r, Err(SetupError::Pool(_))), "{:?}", r.err());
+    let s = solver(SolverSettings {
+        n_threads: 2,
+        worker_spin_us: 0,
+        worker_stack_bytes: 1 << 20,
+        worker_prefault_stack_bytes: 64 << 10,
+        ..Default::default()
+    });
+    assert!(s.is_ok());
+}
