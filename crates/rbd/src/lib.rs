@@ -42,9 +42,9 @@ pub use jacobian::{
     update_joint_jacobians, update_joint_jacobians_time_variation,
 };
 pub use joint_configuration::{
-    ArgumentPosition, d_difference, d_difference_both, d_difference_row_major, d_integrate, d_integrate_transport,
-    d_integrate_transport_in_place, difference, integrate, interpolate, is_normalized, neutral,
-    normalize, random_configuration, random_configuration_within,
+    ArgumentPosition, d_difference, d_difference_both, d_difference_row_major, d_integrate,
+    d_integrate_transport, d_integrate_transport_in_place, difference, integrate, interpolate,
+    is_normalized, neutral, normalize, random_configuration, random_configuration_within,
 };
 pub use kinematics::{
     Placements, forward_kinematics, forward_kinematics_acc, forward_kinematics_acc_from_placements,
