@@ -13,7 +13,9 @@ use crate::contact::ContactSequence;
 use crate::grid::{GridError, StageKind, TimeDiscretization};
 use crate::interpolate::{GridPoint, InterpSettings, Interpolator};
 use crate::lq::{GridKind, LqDims, LqError, LqProblem, LqSolution};
-use crate::riccati::{BackwardPass, LqTimes, RiccatiSettings, RiccatiSolver, RiccatiStatus};
+use crate::riccati::{
+    BackwardPass, ForwardRows, LqTimes, RiccatiSettings, RiccatiSolver, RiccatiStatus,
+};
 use crate::robot::RobotModel;
 use crate::settings::{
     BarrierMode, Evaluation, HessianMode, LineSearchMode, OcpSettings, SettingsError,
@@ -56,6 +58,24 @@ impl<T> Shared<T> {
     #[allow(clippy::mut_from_ref)]
     unsafe fn get(&self, i: usize) -> &mut T {
         unsafe { &mut *self.0.add(i) }
+    }
+
+    /// # Safety
+    /// No live mutable reference to index `i`.
+    unsafe fn at(&self, i: usize) -> &T {
+        unsafe { &*self.0.add(i) }
+    }
+}
+
+/// Marks every grid ready when dropped during a panic (the expansion tasks wait for the flags).
+struct ReleaseOnUnwind<'a>(&'a [AtomicBool]);
+impl Drop for ReleaseOnUnwind<'_> {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            for r in self.0 {
+                r.store(true, Ordering::Release);
+            }
+        }
     }
 }
 
@@ -106,6 +126,11 @@ pub struct OcpSolver<R: RobotModel> {
     evals: Vec<StageEval>,
     /// Per grid: evaluated in the running dispatch (the overlapped Riccati pass waits for it).
     evaluated: Vec<AtomicBool>,
+    /// Per grid: its LQ directions are final in the running expansion (the expansion of the
+    /// grid waits for it while the forward pass runs on the caller).
+    directions_ready: Vec<AtomicBool>,
+    /// The Riccati forward pass is left to the expansion (2 or more threads).
+    forward_pending: bool,
     steps: Vec<(f64, f64)>,
     lq: LqProblem,
     lqsol: LqSolution,
@@ -216,6 +241,8 @@ where
                 .collect(),
             evals: vec![StageEval::default(); cap],
             evaluated: (0..cap).map(|_| AtomicBool::new(false)).collect(),
+            directions_ready: (0..cap).map(|_| AtomicBool::new(false)).collect(),
+            forward_pending: false,
             steps: vec![(1.0, 1.0); cap],
             kinds: Vec::with_capacity(cap),
             q0: q_init.to_vec(),
@@ -549,9 +576,10 @@ where
 
     /// [`Self::evaluate`], then [`Self::riccati`]; on 2 or more threads the backward pass
     /// follows the evaluation grid by grid on the caller's thread (the grids are evaluated
-    /// last first), so it overlaps the evaluation instead of following it. Same operations on the same
-    /// data in the same order as the two calls: the same bits. Returns the KKT error and when
-    /// the evaluation ended.
+    /// last first), so it overlaps the evaluation instead of following it, and the forward pass
+    /// is left to [`Self::expand`], which overlaps it with the expansion. Same operations on the
+    /// same data in the same order as the two calls: the same bits. Returns the KKT error and
+    /// when the evaluation ended.
     fn evaluate_and_riccati(&mut self) -> Result<(f64, Instant), SolveStatus> {
         if self.pool.n_threads() == 1 {
             // nothing to overlap with
@@ -588,15 +616,8 @@ where
             self.lq.validate()?;
             Ok(self.riccati.finish_backward(pass, LqTimes::of(&self.lq)))
         });
-        let t = if rec { self.timeline.now() } else { 0.0 };
-        let status = status.inspect(|st| {
-            if st.is_solved() {
-                self.riccati.forward(&self.lq, &mut self.lqsol);
-            }
-        });
-        if rec {
-            self.timeline.forward = (t, self.timeline.now());
-        }
+        // The expansion runs the forward pass (a retry in `riccati_outcome` runs its own).
+        self.forward_pending = matches!(&status, Ok(st) if st.is_solved());
         self.riccati_outcome(reg, status)?;
         Ok((kkt, evaluated))
     }
@@ -806,6 +827,7 @@ where
 
     /// Riccati pass on the condensed LQ problem.
     fn riccati(&mut self) -> Result<(), SolveStatus> {
+        self.forward_pending = false;
         let reg = self.sto_reg();
         let first = self.riccati.solve(&self.lq, reg, &mut self.lqsol);
         self.riccati_outcome(reg, first)
@@ -857,55 +879,143 @@ where
     fn expand_grids(&mut self) -> (f64, f64) {
         let n = self.td.len();
         let nx = 2 * self.model.nv;
+        let nv = self.model.nv;
         let tau = self.settings.fraction_to_boundary;
+        // A forward pass left by `evaluate_and_riccati` runs on the caller, grid 0 first, while
+        // the workers expand the grids it has finished.
+        let forward = std::mem::take(&mut self.forward_pending);
+        let mut pass = forward.then(|| {
+            self.riccati
+                .begin_forward(&self.lq, self.lqsol.dx[0].as_mut())
+        });
+        let rec = self.timeline.on && forward;
+        let mut forward_times = (0.0, 0.0);
         let datas = Shared(self.datas.as_mut_ptr());
         let dirs = Shared(self.dirs.as_mut_ptr());
         let steps = Shared(self.steps.as_mut_ptr());
-        // Exact Hessian: the costate of the state equation carries the cross
-        // curvature Cᵀδq that the substitution moved into the grid's model.
-        let nv = self.model.nv;
-        for i in 0..n {
-            if self.datas[i].has_cross {
+        let n_dx = self.lqsol.dx.len();
+        let dx = Shared(self.lqsol.dx.as_mut_ptr());
+        let dlmd = Shared(self.lqsol.dlmd.as_mut_ptr());
+        let du = Shared(self.lqsol.du.as_mut_ptr());
+        let dnu = Shared(self.lqsol.dnu.as_mut_ptr());
+        let ddur = Shared(self.lqsol.ddur.as_mut_ptr());
+        let dts = Shared(self.lqsol.dts.as_mut_ptr());
+        let ready = &self.directions_ready[..n];
+        // Grid i's directions are final: the cross term (below) on the costate of grid i + 1,
+        // which the forward step of grid i + 1 wrote.
+        // SAFETY (callers): the forward steps up to grid i + 1 are done, grid i is not ready yet.
+        let publish = |i: usize| {
+            // SAFETY: see above; no task reads grid i or the costate of grid i + 1 until the
+            // flag below (Release) is set.
+            let (d, x) = unsafe { (datas.at(i), dx.at(i)) };
+            if d.has_cross {
+                // Exact Hessian: the costate of the state equation carries the cross
+                // curvature Cᵀδq that the substitution moved into the grid's model.
+                let dl_next = unsafe { dlmd.get(i + 1) };
                 for r in 0..nv {
                     let mut a = 0.0;
                     for k in 0..nv {
-                        a += self.datas[i].cross.at(k, r) * self.lqsol.dx[i][k];
+                        a += d.cross.at(k, r) * x[k];
                     }
-                    self.lqsol.dlmd[i + 1][r] += a;
+                    dl_next[r] += a;
                 }
+            }
+            ready[i].store(true, Ordering::Release);
+        };
+        for r in ready {
+            r.store(false, Ordering::Relaxed);
+        }
+        if !forward {
+            for i in 0..n {
+                publish(i);
             }
         }
         {
-            let (model, sols, lqsol, lq) = (&self.model, &self.sols, &self.lqsol, &self.lq);
+            let (model, sols, lq, ricc) = (&self.model, &self.sols, &self.lq, &self.riccati);
             let task = |i: usize| {
-                // SAFETY: task i alone touches index i.
+                let mut spins = 0u32;
+                while !ready[i].load(Ordering::Acquire) {
+                    std::hint::spin_loop();
+                    spins = spins.wrapping_add(1);
+                    // Let the caller run if it shares this core.
+                    if spins.is_multiple_of(4096) {
+                        std::thread::yield_now();
+                    }
+                }
+                // SAFETY: task i alone touches index i of datas, dirs, steps; the directions it
+                // reads are final (its flag) and nothing writes them during the dispatch.
                 let (d, dir, st) = unsafe { (datas.get(i), dirs.get(i), steps.get(i)) };
+                let (x, l_i, u, nu_i) = unsafe { (dx.at(i), dlmd.at(i), du.at(i), dnu.at(i)) };
                 let l = d.layout;
                 for j in 0..nx {
-                    dir.dz[j] = lqsol.dx[i][j];
-                    dir.dlam[j] = lqsol.dlmd[i][j];
+                    dir.dz[j] = x[j];
+                    dir.dlam[j] = l_i[j];
                 }
                 for j in 0..l.nu {
-                    dir.dz[nx + j] = lqsol.du[i][j];
+                    dir.dz[nx + j] = u[j];
                 }
                 for j in 0..lq.grids[i].nc {
-                    dir.dxi[j] = lqsol.dnu[i][j];
+                    dir.dxi[j] = nu_i[j];
                 }
-                dir.ddur = lqsol.ddur[lq.grids[i].phase];
+                // SAFETY: the phase's entry was written before its first grid was ready.
+                dir.ddur = unsafe { *ddur.at(lq.grids[i].phase) };
                 let dl_next = if l.has_dyn {
-                    Some(
-                        lqsol.dlmd[i + 1]
-                            .as_ref()
-                            .try_as_col_major()
-                            .unwrap()
-                            .as_slice(),
-                    )
+                    // SAFETY: final with grid i (its flag).
+                    let dl = unsafe { dlmd.at(i + 1) };
+                    Some(dl.as_ref().try_as_col_major().unwrap().as_slice())
                 } else {
                     None
                 };
                 *st = model.expand(d, &sols[i], dl_next, i > 0, dir, tau);
             };
-            self.pool.run(n, &task);
+            let mut between = || {
+                let Some(fw) = pass.as_mut() else {
+                    return;
+                };
+                // a panic here must not leave the tasks waiting
+                let _release = ReleaseOnUnwind(ready);
+                let t0 = if rec { self.timeline.now() } else { 0.0 };
+                while fw.next_grid() < n {
+                    let i = fw.next_grid();
+                    // SAFETY: grids i and i + 1 are not ready: no task reads their entries,
+                    // and the caller alone writes them.
+                    let rows = unsafe {
+                        ForwardRows {
+                            dx: dx.at(i).as_ref(),
+                            dlmd: dlmd.get(i).as_mut(),
+                            du: du.get(i).as_mut(),
+                            dnu: dnu.get(i).as_mut(),
+                            dx_next: (i + 1 < n_dx).then(|| dx.get(i + 1).as_mut()),
+                        }
+                    };
+                    let phase = ricc.forward_step(lq, fw, rows);
+                    if let Some((e, t)) = phase.dts {
+                        // SAFETY: no task reads the switching-time steps.
+                        unsafe { *dts.get(e) = t };
+                    }
+                    if i == 0 || phase.dts.is_some() {
+                        // SAFETY: the phase's first grid: no grid of it is ready yet (its value
+                        // is the same on every grid of the phase, so it is written once).
+                        unsafe { *ddur.get(phase.phase) = phase.ddur };
+                    }
+                    if i > 0 {
+                        publish(i - 1);
+                    }
+                }
+                publish(n - 1);
+                if rec {
+                    forward_times = (t0, self.timeline.now());
+                }
+                // done: later calls return at once
+                pass = None;
+            };
+            self.pool.run_with(n, &task, &mut between);
+        }
+        if forward {
+            self.riccati.finish_forward(&self.lq, &mut self.lqsol);
+        }
+        if rec {
+            self.timeline.forward = forward_times;
         }
         let (mut ap, mut ad) = self.steps[..n]
             .iter()

@@ -68,6 +68,27 @@ fn lq_direction(solver: &OcpSolver<RbdRobot>) -> Vec<f64> {
     out
 }
 
+/// Every entry of the expanded Newton direction of every grid.
+fn stage_directions(solver: &OcpSolver<RbdRobot>) -> Vec<f64> {
+    let mut out = Vec::new();
+    for i in 0..solver.n_grids() {
+        let d = solver.direction(i);
+        for v in [
+            &d.dz,
+            &d.dlam,
+            &d.dlam_true,
+            &d.dnu_eq,
+            &d.dxi,
+            &d.dslack,
+            &d.ddual,
+        ] {
+            out.extend_from_slice(v);
+        }
+        out.push(d.ddur);
+    }
+    out
+}
+
 #[test]
 fn overlapped_riccati_pass_equals_the_serial_pass() {
     for sto in [false, true] {
@@ -84,23 +105,32 @@ fn overlapped_riccati_pass_equals_the_serial_pass() {
             let (mut solver, q, _) = jump.solver(settings, |_| {});
             solver.solve(&q, &[0.0; 18]);
             for _ in 0..20 {
-                // the backward pass runs on the caller while the grids are evaluated
-                solver.newton_direction().unwrap();
+                // the backward pass runs on the caller while the grids are evaluated, the
+                // forward pass while the grids are expanded
+                let (_, ap, ad) = solver.newton_direction().unwrap();
                 let overlapped = lq_direction(&solver);
-                // the serial pass on the same evaluation
+                let expanded = stage_directions(&solver);
+                // the serial passes on the same evaluation
                 solver.evaluate().unwrap();
                 solver.riccati_pass().unwrap();
                 let serial = lq_direction(&solver);
                 assert!(overlapped.iter().any(|&x| x != 0.0));
                 assert_eq!(overlapped, serial, "sto {sto}, {threads} thread(s)");
+                let (sp, sd) = solver.expand_pass();
+                assert_eq!(
+                    expanded,
+                    stage_directions(&solver),
+                    "sto {sto}, {threads} thread(s)"
+                );
+                assert_eq!((ap.to_bits(), ad.to_bits()), (sp.to_bits(), sd.to_bits()));
             }
         }
     }
 }
 
 /// The 2-thread timeline: every grid evaluated once, its backward step after its evaluation and
-/// after the step of the grid behind it, the forward pass after the last step, the expansion
-/// after the forward pass; recording it does not change the direction.
+/// after the step of the grid behind it, the expansion after the last step, the forward pass
+/// inside the expansion; recording it does not change the direction.
 #[test]
 fn timeline_is_consistent_and_changes_nothing() {
     let settings = SolverSettings {
@@ -142,7 +172,15 @@ fn timeline_is_consistent_and_changes_nothing() {
                 );
             }
         }
-        assert!(tl.forward.0 <= tl.forward.1 && tl.forward.1 <= tl.expand.0);
-        assert!(tl.expand.0 <= tl.expand.1);
+        // the forward pass runs on the caller inside the expansion dispatch
+        let last_step = g.iter().map(|t| t.backward_step.1).fold(0.0, f64::max);
+        assert!(last_step <= tl.expand.0, "{last_step} {:?}", tl.expand);
+        assert!(tl.expand.0 <= tl.forward.0 && tl.forward.0 <= tl.forward.1);
+        assert!(
+            tl.forward.1 <= tl.expand.1,
+            "{:?} {:?}",
+            tl.forward,
+            tl.expand
+        );
     }
 }

@@ -343,7 +343,9 @@ impl WorkerPool {
 
     /// [`Self::run`], with the caller also running `between()` after each task it ran and while
     /// it waits for the workers' last tasks: caller-side work that depends on finished tasks
-    /// (e.g. a serial recursion over their results) overlaps the rest. `between` should return
+    /// (e.g. a serial recursion over their results) overlaps the rest. With workers, `between`
+    /// also runs once before the caller claims its first task, so tasks may wait for work that
+    /// `between` does (e.g. a serial recursion the tasks consume). `between` should return
     /// quickly when it has nothing to do; it runs on the caller's thread only.
     ///
     /// # Panics
@@ -391,6 +393,7 @@ impl WorkerPool {
                 between_panic = catch_unwind(AssertUnwindSafe(&mut *between)).err();
             }
         };
+        call_between();
         while sh.work_one(generation) {
             call_between();
         }

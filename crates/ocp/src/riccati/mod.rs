@@ -220,6 +220,52 @@ impl BackwardPass {
     }
 }
 
+/// [`RiccatiSolver::forward`] taken one grid at a time, grid 0 first (the same operations in
+/// the same order), so that a caller can hand each grid on as soon as its directions are known.
+#[derive(Debug)]
+pub struct ForwardPass {
+    /// Grids `0..next` are done.
+    next: usize,
+    /// Step of the switching time that started the current phase, and of the one ending it.
+    c: f64,
+    beta: f64,
+}
+
+impl ForwardPass {
+    /// The grid the next [`RiccatiSolver::forward_step`] computes (`n` when all are done).
+    pub fn next_grid(&self) -> usize {
+        self.next
+    }
+}
+
+/// One grid's entries of an [`LqSolution`] for [`RiccatiSolver::forward_step`]: its state
+/// direction (read), its costate, control and multiplier directions and the next grid's state
+/// direction (written; `None` only on the terminal grid).
+pub struct ForwardRows<'a> {
+    /// `dx[i]`.
+    pub dx: ColRef<'a, f64>,
+    /// `dlmd[i]`.
+    pub dlmd: ColMut<'a, f64>,
+    /// `du[i]`.
+    pub du: ColMut<'a, f64>,
+    /// `dnu[i]`.
+    pub dnu: ColMut<'a, f64>,
+    /// `dx[i + 1]`.
+    pub dx_next: Option<ColMut<'a, f64>>,
+}
+
+/// What a forward step gives its phase: `ddur[phase]` (the same on every grid of the phase)
+/// and, on a phase's first grid, `dts[e]` of the event that ended the previous phase.
+#[derive(Clone, Copy, Debug)]
+pub struct ForwardPhase {
+    /// The grid's phase.
+    pub phase: usize,
+    /// `ddur[phase]`.
+    pub ddur: f64,
+    /// `(e, dts[e])`.
+    pub dts: Option<(usize, f64)>,
+}
+
 struct Work {
     /// `[H; G]`, `(nx+nu) × nu`; G's Cholesky factor replaces G in place.
     hg: Mat<f64>,
@@ -573,84 +619,141 @@ impl RiccatiSolver {
     /// Forward pass after a successful [`RiccatiSolver::backward`]: fills `sol`. Allocates nothing.
     pub fn forward(&self, lq: &LqProblem, sol: &mut LqSolution) {
         let n = lq.num_grids();
-        let ne = lq.num_events();
-        sol.dx[0].copy_from(&lq.dx0);
-        let mut c = 0.0; // dt of the event starting the current phase
-        let mut beta = if ne > 0 && lq.events[0].optimized {
+        let mut pass = self.begin_forward(lq, sol.dx[0].as_mut());
+        // (a terminal grid ends the pass)
+        while pass.next_grid() < n {
+            let i = pass.next_grid();
+            let (dx, rest) = sol.dx.split_at_mut(i + 1);
+            let rows = ForwardRows {
+                dx: dx[i].as_ref(),
+                dlmd: sol.dlmd[i].as_mut(),
+                du: sol.du[i].as_mut(),
+                dnu: sol.dnu[i].as_mut(),
+                dx_next: rest.first_mut().map(|x| x.as_mut()),
+            };
+            let phase = self.forward_step(lq, &mut pass, rows);
+            sol.ddur[phase.phase] = phase.ddur;
+            if let Some((e, dt)) = phase.dts {
+                sol.dts[e] = dt;
+            }
+        }
+        self.finish_forward(lq, sol);
+    }
+
+    /// Starts [`RiccatiSolver::forward`] grid by grid: `dx0` (grid 0's state direction) from
+    /// the problem.
+    pub fn begin_forward(&self, lq: &LqProblem, dx0: ColMut<'_, f64>) -> ForwardPass {
+        let mut dx0 = dx0;
+        dx0.copy_from(&lq.dx0);
+        let beta = if lq.num_events() > 0 && lq.events[0].optimized {
             let p = &self.policies[0];
-            dot(p.dtsdx.as_ref(), sol.dx[0].as_ref()) + p.dts0
+            dot(p.dtsdx.as_ref(), dx0.rb()) + p.dts0
         } else {
             0.0
         };
-        for i in 0..n {
-            let g = &lq.grids[i];
-            let k = g.phase;
-            if i > 0 && lq.grids[i - 1].kind.ends_phase() {
-                sol.dts[k - 1] = beta;
-                c = beta;
-                beta = if k < ne && lq.events[k].optimized {
-                    let p = &self.policies[k];
-                    dot(p.dtsdx.as_ref(), sol.dx[i].as_ref()) + p.dtsdc * c + p.dts0
-                } else {
-                    0.0
-                };
-            }
-            let delta = if lq.phase_sto(k) { beta - c } else { 0.0 };
-            sol.ddur[k] = delta;
-            let f = &self.factors[i];
-            let (dx, rest) = sol.dx.split_at_mut(i + 1);
-            let x = dx[i].as_ref();
-            {
-                let mut l = sol.dlmd[i].as_mut();
-                copy_col(l.rb_mut(), f.v.s.as_ref());
-                gv(self.isa, l.rb_mut(), true, f.v.P.as_ref(), x, 1.0);
-                axpy(l.rb_mut(), delta, f.v.psi.as_ref());
-                axpy(l.rb_mut(), beta, f.v.phi.as_ref());
-            }
-            if g.kind == GridKind::Terminal {
-                break;
-            }
-            let nu = g.nu();
-            let mut u = sol.du[i].as_mut();
-            u.fill(0.0);
-            let mut u = u.subrows_mut(0, nu);
-            if nu > 0 {
-                copy_col(u.rb_mut(), f.k.as_ref().subrows(0, nu));
-                gv(
-                    self.isa,
-                    u.rb_mut(),
-                    true,
-                    f.K.as_ref().subrows(0, nu),
-                    x,
-                    1.0,
-                );
-                axpy(u.rb_mut(), delta, f.T.as_ref().subrows(0, nu));
-                axpy(u.rb_mut(), beta, f.W.as_ref().subrows(0, nu));
-            }
-            if g.nc > 0 {
-                let nc = g.nc;
-                let mut nv = sol.dnu[i].as_mut().subrows_mut(0, nc);
-                nv.copy_from(f.m.as_ref().subrows(0, nc));
-                gv(
-                    self.isa,
-                    nv.rb_mut(),
-                    true,
-                    f.M.as_ref().subrows(0, nc),
-                    x,
-                    1.0,
-                );
-                axpy(nv.rb_mut(), delta, f.mt.as_ref().subrows(0, nc));
-                axpy(nv.rb_mut(), beta, f.mb.as_ref().subrows(0, nc));
-            }
-            let mut xn = rest[0].as_mut();
-            copy_col(xn.rb_mut(), g.defect.as_ref());
-            gv(self.isa, xn.rb_mut(), true, g.a.as_ref(), x, 1.0);
-            if nu > 0 {
-                gv(self.isa, xn.rb_mut(), true, g.b_act(), u.rb(), 1.0);
-            }
-            axpy(xn.rb_mut(), delta, g.sto.ft.as_ref());
+        ForwardPass {
+            next: 0,
+            c: 0.0,
+            beta,
         }
-        for e in sol.dts.iter_mut().skip(ne) {
+    }
+
+    /// The forward step of grid [`ForwardPass::next_grid`]: its costate, control and
+    /// multiplier directions and the next grid's state direction (the same operations as
+    /// [`RiccatiSolver::forward`]); returns its phase terms.
+    ///
+    /// # Panics
+    /// If every grid is done, or `rows.dx_next` is `None` on a grid that is not terminal.
+    pub fn forward_step(
+        &self,
+        lq: &LqProblem,
+        pass: &mut ForwardPass,
+        rows: ForwardRows<'_>,
+    ) -> ForwardPhase {
+        let i = pass.next;
+        assert!(i < lq.num_grids(), "forward_step: every grid is done");
+        pass.next += 1;
+        let ne = lq.num_events();
+        let g = &lq.grids[i];
+        let k = g.phase;
+        let mut dts = None;
+        if i > 0 && lq.grids[i - 1].kind.ends_phase() {
+            dts = Some((k - 1, pass.beta));
+            pass.c = pass.beta;
+            pass.beta = if k < ne && lq.events[k].optimized {
+                let p = &self.policies[k];
+                dot(p.dtsdx.as_ref(), rows.dx) + p.dtsdc * pass.c + p.dts0
+            } else {
+                0.0
+            };
+        }
+        let (c, beta) = (pass.c, pass.beta);
+        let delta = if lq.phase_sto(k) { beta - c } else { 0.0 };
+        let phase = ForwardPhase {
+            phase: k,
+            ddur: delta,
+            dts,
+        };
+        let f = &self.factors[i];
+        let x = rows.dx;
+        {
+            let mut l = rows.dlmd;
+            copy_col(l.rb_mut(), f.v.s.as_ref());
+            gv(self.isa, l.rb_mut(), true, f.v.P.as_ref(), x, 1.0);
+            axpy(l.rb_mut(), delta, f.v.psi.as_ref());
+            axpy(l.rb_mut(), beta, f.v.phi.as_ref());
+        }
+        if g.kind == GridKind::Terminal {
+            pass.next = lq.num_grids();
+            return phase;
+        }
+        let nu = g.nu();
+        let mut u = rows.du;
+        u.fill(0.0);
+        let mut u = u.subrows_mut(0, nu);
+        if nu > 0 {
+            copy_col(u.rb_mut(), f.k.as_ref().subrows(0, nu));
+            gv(
+                self.isa,
+                u.rb_mut(),
+                true,
+                f.K.as_ref().subrows(0, nu),
+                x,
+                1.0,
+            );
+            axpy(u.rb_mut(), delta, f.T.as_ref().subrows(0, nu));
+            axpy(u.rb_mut(), beta, f.W.as_ref().subrows(0, nu));
+        }
+        if g.nc > 0 {
+            let nc = g.nc;
+            let mut nv = rows.dnu.subrows_mut(0, nc);
+            nv.copy_from(f.m.as_ref().subrows(0, nc));
+            gv(
+                self.isa,
+                nv.rb_mut(),
+                true,
+                f.M.as_ref().subrows(0, nc),
+                x,
+                1.0,
+            );
+            axpy(nv.rb_mut(), delta, f.mt.as_ref().subrows(0, nc));
+            axpy(nv.rb_mut(), beta, f.mb.as_ref().subrows(0, nc));
+        }
+        let mut xn = rows
+            .dx_next
+            .expect("forward_step: a grid that is not terminal needs the next state");
+        copy_col(xn.rb_mut(), g.defect.as_ref());
+        gv(self.isa, xn.rb_mut(), true, g.a.as_ref(), x, 1.0);
+        if nu > 0 {
+            gv(self.isa, xn.rb_mut(), true, g.b_act(), u.rb(), 1.0);
+        }
+        axpy(xn.rb_mut(), delta, g.sto.ft.as_ref());
+        phase
+    }
+
+    /// Ends the grid-by-grid forward pass: the switching-time steps past the active events are 0.
+    pub fn finish_forward(&self, lq: &LqProblem, sol: &mut LqSolution) {
+        for e in sol.dts.iter_mut().skip(lq.num_events()) {
             *e = 0.0;
         }
     }
