@@ -219,11 +219,21 @@ fn run_with_calls_between_on_the_caller_after_its_tasks_and_while_waiting() {
             // recursion over task results would.
             let mut followed = 0;
             let mut calls = 0;
+            let caller_tasks = AtomicUsize::new(0);
+            let mut caller_tasks_before_first_call = None;
             p.run_with(
                 23,
-                &|i| out[i].store(work(i), Ordering::Release),
+                &|i| {
+                    if std::thread::current().id() == caller {
+                        caller_tasks.fetch_add(1, Ordering::Relaxed);
+                    }
+                    out[i].store(work(i), Ordering::Release)
+                },
                 &mut || {
                     assert_eq!(std::thread::current().id(), caller);
+                    if calls == 0 {
+                        caller_tasks_before_first_call = Some(caller_tasks.load(Ordering::Relaxed));
+                    }
                     calls += 1;
                     while followed < 23 && out[followed].load(Ordering::Acquire) != 0 {
                         followed += 1;
@@ -233,11 +243,14 @@ fn run_with_calls_between_on_the_caller_after_its_tasks_and_while_waiting() {
             let expected: Vec<u64> = (0..23).map(work).collect();
             let got: Vec<u64> = out.iter().map(|a| a.load(Ordering::Relaxed)).collect();
             assert_eq!(got, expected, "n_threads {n}");
-            // (on 2 threads the worker may take every task before the caller claims one:
-            // then `between` need not run at all)
+            // (on 2 threads the worker may take every task before the caller claims one)
             if n == 1 {
                 // after every task: the whole prefix is done
                 assert_eq!((calls, followed), (23, 23));
+            } else {
+                // with workers, once before the caller's first claim (the solver's forward
+                // pass starts there)
+                assert_eq!(caller_tasks_before_first_call, Some(0));
             }
         }
     }
