@@ -39,6 +39,9 @@ pub struct RunSettings {
     /// Base position offset (m) of the start from the standing pose on the
     /// floor; a positive z drops the robot from that height (perturbation runs).
     pub start_offset: [f64; 3],
+    /// Fault injection (tests): before the first update at or after this time every grid's
+    /// duals are set to 1e300, a warm start whose barrier terms overflow.
+    pub blow_up_duals_at: Option<f64>,
 }
 
 impl Default for RunSettings {
@@ -57,6 +60,7 @@ impl Default for RunSettings {
             feedback_delay: true,
             guess: None,
             start_offset: [0.0; 3],
+            blow_up_duals_at: None,
         }
     }
 }
@@ -134,6 +138,7 @@ fn run_into(rs: &RunSettings, log: &mut RunLog) -> Result<(), LoopError> {
     let mut applied = *mpc.policy();
     let n_samples = (rs.duration / dt).round() as usize;
     let mut requested = rs.jump.is_none();
+    let mut blow_up_duals = rs.blow_up_duals_at;
     let mut phys_steps = 0usize;
     for k in 0..n_samples {
         let st = sim.state();
@@ -148,6 +153,14 @@ fn run_into(rs: &RunSettings, log: &mut RunLog) -> Result<(), LoopError> {
             log.targets = mpc.targets().to_vec();
             log.request_time = t;
             requested = true;
+        }
+        if let Some(tf) = blow_up_duals
+            && t + 1e-9 >= tf
+        {
+            blow_up_duals = None;
+            for i in 0..mpc.solver().n_grids() {
+                mpc.solver_mut().solution_mut(i).dual.fill(1e300);
+            }
         }
         let cpu0 = thread_cpu_s();
         let fresh = match mpc.update(t, &st.q, &st.v) {

@@ -117,20 +117,17 @@ fn far_off_guess_sto_succeeds() {
     assert!(o.success, "{o:?}");
 }
 
-/// Fixed-time study cell lift-off 0.10 s / touch-down 0.40 s: an update fails
-/// (NumericalError, t = 0.45 s) and ends the run without the retry; retried from
-/// a cold interior point (`failure_retry`, default) the loop runs to the end.
-/// (The jump itself misses: fixed times this far off cannot make 0.6 m.)
+/// An update that fails in the solver (at t = 0.45 s every dual is blown up to
+/// 1e300 before the update: the warm start's barrier terms overflow) ends the run without
+/// the retry; retried from a cold interior point (`failure_retry`, default) the loop runs to
+/// the end. (Until session 6 this used the fixed-time study cell
+/// lift-off 0.10 s / touch-down 0.40 s, which failed on its own; it no longer does.)
 #[test]
 fn failed_update_is_retried_and_the_loop_goes_on() {
-    let p = JumpPattern {
-        sto: false,
-        ..JumpPattern::forward(0.6)
-    };
     let mut rs = RunSettings {
-        jump: Some(p),
-        guess: Some((0.10, 0.40)),
+        jump: Some(JumpPattern::forward(0.6)),
         duration: 2.1,
+        blow_up_duals_at: Some(0.45),
         ..Default::default()
     };
     rs.mpc.failure_retry = FailureRetry::Off;
@@ -143,7 +140,7 @@ fn failed_update_is_retried_and_the_loop_goes_on() {
                 ..
             })
         ),
-        "without the retry the cell must fail in the solver: {err:?}"
+        "without the retry the injected update must fail in the solver: {err:?}"
     );
     rs.mpc.failure_retry = FailureRetry::default();
     let (log, err) = run_logged(&rs);
