@@ -116,7 +116,8 @@ fn print_timelines(reps: usize) {
         s.set_record_timeline(true);
         let n = s.n_grids();
         // per iteration: total, evaluation end, caller evaluation, caller backward steps,
-        // worker evaluation, steps after the evaluation, forward, expand (ms)
+        // worker evaluation, steps after the evaluation, forward, expand (ms; on 2+ threads the
+        // forward pass runs inside the expansion dispatch, so its interval lies in expand's)
         let mut rows = Vec::new();
         let mut lines = Vec::new();
         for _ in 0..reps {
@@ -173,7 +174,7 @@ fn print_timelines(reps: usize) {
             v[v.len() / 2]
         };
         eprintln!(
-            "timeline medians, 2 threads, sto {sto} (ms): iteration {:.3}, evaluation end {:.3}, caller: evaluation {:.3} of {} grids + backward steps {:.3}, worker: evaluation {:.3}; steps after the evaluation {}, forward {:.3}, expand {:.3}",
+            "timeline medians, 2 threads, sto {sto} (ms): iteration {:.3}, evaluation end {:.3}, caller: evaluation {:.3} of {} grids + backward steps {:.3}, worker: evaluation {:.3}; steps after the evaluation {}, forward {:.3}, expand (the forward pass inside it on 2 threads) {:.3}",
             med(0),
             med(1),
             med(2),
