@@ -548,19 +548,23 @@ where
         self.init_ipm();
     }
 
+    /// Slacks and duals of grid `i` from its primal iterate.
+    fn init_grid_ipm(&mut self, i: usize) {
+        let g = *self.td.grid(i);
+        let (a, b) = self.sols.split_at_mut(i + 1);
+        let next = if g.kind == StageKind::Terminal {
+            None
+        } else {
+            b.first()
+        };
+        self.model
+            .init_ipm(&mut self.datas[i], &g, &self.cs, &mut a[i], next);
+    }
+
     /// Re-initializes slacks and duals from the current primal iterate.
     pub fn init_ipm(&mut self) {
-        let n = self.td.len();
-        for i in 0..n {
-            let g = *self.td.grid(i);
-            let (a, b) = self.sols.split_at_mut(i + 1);
-            let next = if g.kind == StageKind::Terminal {
-                None
-            } else {
-                b.first()
-            };
-            self.model
-                .init_ipm(&mut self.datas[i], &g, &self.cs, &mut a[i], next);
+        for i in 0..self.td.len() {
+            self.init_grid_ipm(i);
         }
         self.sync_times();
         let _ = self.dwell.init(&self.times, self.model.barrier);

@@ -125,14 +125,7 @@ where
                     }
                 }
             } else {
-                let (a, b) = self.sols.split_at_mut(i + 1);
-                let next = if g.kind == StageKind::Terminal {
-                    None
-                } else {
-                    b.first()
-                };
-                self.model
-                    .init_ipm(&mut self.datas[i], &g, &self.cs, &mut a[i], next);
+                self.init_grid_ipm(i);
                 rep.reinitialized_grids += 1;
             }
         }
