@@ -3,15 +3,15 @@
 //! [`RobotModel`] for a `kairos_rbd::Model` with a list of point-contact frames.
 
 use crate::contact::{ContactMask, MAX_CONTACTS};
-use crate::robot::{ContactKinematics, EqLinearization, RobotModel};
+use crate::robot::{ContactKinematics, EqLinearization, EqRows, RobotModel};
 use faer::MatMut;
 use kairos_rbd::joint_configuration::ArgumentPosition;
 use kairos_rbd::{
     Baumgarte, ContactDynamicsDerivatives, Data, ExternalForces, FrameIndex,
-    ImpulseDynamicsDerivatives, Model, Placements, ReferenceFrame, Vec3, compute_frame_jacobian,
-    compute_world_kinematics_derivatives, d_difference_row_major, d_integrate, difference,
-    forward_kinematics, frame_jacobian, integrate, jacobian_center_of_mass, update_frame_placement,
-    update_joint_jacobians,
+    ImpulseDynamicsDerivatives, Model, Placements, ReferenceFrame, ResidualRows, Vec3,
+    compute_frame_jacobian, compute_world_kinematics_derivatives, d_difference_row_major,
+    d_difference_rows, d_integrate, difference, forward_kinematics, frame_jacobian, integrate,
+    jacobian_center_of_mass, update_frame_placement, update_joint_jacobians,
 };
 
 /// A URDF model with its contact frames (in contact-index order).
@@ -259,6 +259,18 @@ impl RobotModel for RbdRobot {
     fn d_difference_both(&self, q0: &[f64], q1: &[f64], dq0: &mut [f64], dq1: &mut [f64]) {
         d_difference_row_major(&self.model, q0, q1, Some(dq0), Some(dq1));
     }
+    fn d_difference_rows(
+        &self,
+        q0: &[f64],
+        q1: &[f64],
+        dq0: Option<&mut [f64]>,
+        rows: &mut [f64],
+        ld: usize,
+        col: usize,
+        _scratch: &mut [f64],
+    ) {
+        d_difference_rows(&self.model, q0, q1, dq0, rows, ld, col);
+    }
     fn d_integrate(&self, q: &[f64], v: &[f64], wrt_v: bool, out: &mut [f64]) {
         let nv = self.model.nv;
         let arg = if wrt_v {
@@ -349,6 +361,93 @@ impl RobotModel for RbdRobot {
             }
         }
     }
+    fn lifted_linearization_rows(
+        &self,
+        d: &mut RbdData,
+        q: &[f64],
+        v: &[f64],
+        a: &[f64],
+        mask: ContactMask,
+        f: &[f64],
+        kp: f64,
+        kv: f64,
+        p_ref: &[[f64; 3]],
+        world_forces: bool,
+        out: &mut EqLinearization,
+        mut rows: EqRows<'_>,
+    ) {
+        if world_forces {
+            self.lifted_linearization(d, q, v, a, mask, f, kp, kv, p_ref, true, out);
+            rows.write(out, true);
+            return;
+        }
+        // As `lifted_linearization` (the same sums), the sweep and the contact rows writing
+        // into `rows` directly.
+        let nv = self.model.nv;
+        let n = self.stack_local(d, q, mask, f, false);
+        let gains = Baumgarte { kp: 0.0, kv };
+        let pr = [Vec3::ZERO; MAX_CONTACTS];
+        let placements = d.placements_for(q);
+        let EqRows {
+            buf,
+            ld,
+            cq,
+            cv,
+            ca,
+            cf,
+        } = rows;
+        d.cdd.compute_into(
+            &self.model,
+            &mut d.data,
+            q,
+            v,
+            a,
+            &d.zeros,
+            &d.frames[..n],
+            &d.forces[..n],
+            &pr[..n],
+            gains,
+            placements,
+            ResidualRows {
+                buf: &mut *buf,
+                ld,
+                id_row: 0,
+                c_row: nv,
+                cq,
+                cv,
+                ca,
+                cf,
+            },
+        );
+        d.placements_computed_at(q);
+        d.memo
+            .record_sweep(Source::Contact, [q, v, a], Some((f, mask, true)), n > 0);
+        out.nf = 3 * n;
+        out.id.copy_from_slice(&d.cdd.id_residual);
+        for (k, ci) in mask.iter().enumerate() {
+            let fr = &self.model.frames[d.frames[k]];
+            let omf = d.data.omi[fr.parent_joint].compose(&fr.placement);
+            let r = &omf.rot.0;
+            let jm = &self.model.joints[fr.parent_joint];
+            for x in 0..3 {
+                let row = 3 * k + x;
+                out.c[row] = d.cdd.contact_residual[row] + kp * (omf.trans.0[x] - p_ref[ci][x]);
+                // Along the frame's dof chain (jc is zero elsewhere).
+                let mut j = if fr.parent_joint > 0 {
+                    jm.idx_v + jm.nv() - 1
+                } else {
+                    usize::MAX
+                };
+                let jl = (nv + 3 * k) * ld + ca;
+                let at = (nv + row) * ld + cq;
+                while j != usize::MAX {
+                    let (j0, j1, j2) = (buf[jl + j], buf[jl + ld + j], buf[jl + 2 * ld + j]);
+                    buf[at + j] += kp * (r[x][0] * j0 + r[x][1] * j1 + r[x][2] * j2);
+                    j = self.model.parent_dof[j];
+                }
+            }
+        }
+    }
     fn impulse_linearization(
         &self,
         d: &mut RbdData,
@@ -408,46 +507,18 @@ impl RobotModel for RbdRobot {
         ang_local: &mut [f64],
         kin: &mut [ContactKinematics],
     ) {
-        let nv = self.model.nv;
-        self.ensure_placements(d, q);
-        // The world columns depend on q only: a sweep's at q, else computed (the same values).
-        let from_sweep = d.memo.kinematics.starts_with(q);
-        if !from_sweep {
-            update_joint_jacobians(&self.model, &mut d.data);
-        }
-        for (k, c) in mask.iter().enumerate() {
-            let fid = self.contact_frames[c];
-            let m = update_frame_placement(&self.model, &mut d.data, fid);
-            let columns = match (from_sweep, d.memo.kinematics.source) {
-                (true, Source::Contact) => &d.cdd.kd.j,
-                (true, Source::Impulse) => &d.idd.kd.j,
-                (false, _) => &d.data.j,
-            };
-            let joint = self.model.frames[fid].parent_joint;
-            // From the world columns J_j of the supporting dofs: the frame origin's velocity
-            // J_j,lin + J_j,ang × p (world axes) and Rᵀ J_j,ang (local axes); zero elsewhere.
-            let rows = 3 * k * nv..(3 * k + 3) * nv;
-            lin_world[rows.clone()].fill(0.0);
-            ang_local[rows].fill(0.0);
-            let jm = &self.model.joints[joint];
-            let mut j = if joint > 0 {
-                jm.idx_v + jm.nv() - 1
-            } else {
-                usize::MAX
-            };
-            while j != usize::MAX {
-                let jw = &columns[j];
-                let (lin, ang) = (jw.lin + jw.ang.cross(m.trans), m.rot.tr_mul_vec(jw.ang));
-                for x in 0..3 {
-                    let at = (3 * k + x) * nv + j;
-                    lin_world[at] = lin.0[x];
-                    ang_local[at] = ang.0[x];
-                }
-                j = self.model.parent_dof[j];
-            }
-            kin[c].position = m.trans.0;
-            kin[c].rotation = m.rot.0;
-        }
+        self.contact_jacobians_impl(d, q, mask, Some(lin_world), ang_local, kin);
+    }
+    fn contact_angular_jacobians(
+        &self,
+        d: &mut RbdData,
+        q: &[f64],
+        mask: ContactMask,
+        ang_local: &mut [f64],
+        kin: &mut [ContactKinematics],
+        _lin_scratch: &mut [f64],
+    ) {
+        self.contact_jacobians_impl(d, q, mask, None, ang_local, kin);
     }
     fn frame_position_jacobian(
         &self,
@@ -605,6 +676,64 @@ impl RbdRobot {
         if !d.has_placements_at(q) {
             forward_kinematics(&self.model, &mut d.data, q);
             d.placements_computed_at(q);
+        }
+    }
+
+    /// [`RobotModel::contact_jacobians`], the linear rows only if `lin_world` is given.
+    fn contact_jacobians_impl(
+        &self,
+        d: &mut RbdData,
+        q: &[f64],
+        mask: ContactMask,
+        mut lin_world: Option<&mut [f64]>,
+        ang_local: &mut [f64],
+        kin: &mut [ContactKinematics],
+    ) {
+        let nv = self.model.nv;
+        self.ensure_placements(d, q);
+        // The world columns depend on q only: a sweep's at q, else computed (the same values).
+        let from_sweep = d.memo.kinematics.starts_with(q);
+        if !from_sweep {
+            update_joint_jacobians(&self.model, &mut d.data);
+        }
+        for (k, c) in mask.iter().enumerate() {
+            let fid = self.contact_frames[c];
+            let m = update_frame_placement(&self.model, &mut d.data, fid);
+            let columns = match (from_sweep, d.memo.kinematics.source) {
+                (true, Source::Contact) => &d.cdd.kd.j,
+                (true, Source::Impulse) => &d.idd.kd.j,
+                (false, _) => &d.data.j,
+            };
+            let joint = self.model.frames[fid].parent_joint;
+            // From the world columns J_j of the supporting dofs: the frame origin's velocity
+            // J_j,lin + J_j,ang × p (world axes) and Rᵀ J_j,ang (local axes); zero elsewhere.
+            let rows = 3 * k * nv..(3 * k + 3) * nv;
+            if let Some(lin) = lin_world.as_deref_mut() {
+                lin[rows.clone()].fill(0.0);
+            }
+            ang_local[rows].fill(0.0);
+            let jm = &self.model.joints[joint];
+            let mut j = if joint > 0 {
+                jm.idx_v + jm.nv() - 1
+            } else {
+                usize::MAX
+            };
+            while j != usize::MAX {
+                let jw = &columns[j];
+                let ang = m.rot.tr_mul_vec(jw.ang);
+                for x in 0..3 {
+                    ang_local[(3 * k + x) * nv + j] = ang.0[x];
+                }
+                if let Some(lw) = lin_world.as_deref_mut() {
+                    let lin = jw.lin + jw.ang.cross(m.trans);
+                    for x in 0..3 {
+                        lw[(3 * k + x) * nv + j] = lin.0[x];
+                    }
+                }
+                j = self.model.parent_dof[j];
+            }
+            kin[c].position = m.trans.0;
+            kin[c].rotation = m.rot.0;
         }
     }
 

@@ -101,6 +101,56 @@ pub trait RobotModel: Sync {
         self.d_difference(q0, q1, false, dq0);
         self.d_difference(q0, q1, true, dq1);
     }
+    /// `∂(q1 ⊖ q0)/∂q1` into rows `i < nv` of a row-major matrix (`rows[i * ld + col..][..nv]`)
+    /// and, if given, `∂/∂q0` into `dq0` (nv × nv, every entry written). Entries that are zero
+    /// for every argument may be left unwritten in `rows`, which must hold zeros there (e.g. a
+    /// matrix zeroed for its layout and written there by this method only). `scratch`: nv × nv.
+    /// By default [`Self::d_difference_both`] or [`Self::d_difference`] into `scratch`, copied.
+    #[allow(clippy::too_many_arguments)]
+    fn d_difference_rows(
+        &self,
+        q0: &[f64],
+        q1: &[f64],
+        dq0: Option<&mut [f64]>,
+        rows: &mut [f64],
+        ld: usize,
+        col: usize,
+        scratch: &mut [f64],
+    ) {
+        let nv = self.nv();
+        match dq0 {
+            Some(dq0) => self.d_difference_both(q0, q1, dq0, scratch),
+            None => self.d_difference(q0, q1, true, scratch),
+        }
+        for i in 0..nv {
+            rows[i * ld + col..i * ld + col + nv].copy_from_slice(&scratch[i * nv..(i + 1) * nv]);
+        }
+    }
+    /// [`Self::lifted_linearization`] with the derivative blocks written straight into a stage
+    /// Jacobian's rows (see [`EqRows`]). Entries that are zero for every argument with this
+    /// mask may be left unwritten: `rows` must hold zeros there (a matrix zeroed for its layout
+    /// and written there by this method only). `out` receives `nf` and the values `id`, `c`;
+    /// its matrices are scratch. By default [`Self::lifted_linearization`] into `out`, copied
+    /// by [`EqRows::write`].
+    #[allow(clippy::too_many_arguments)]
+    fn lifted_linearization_rows(
+        &self,
+        d: &mut Self::Data,
+        q: &[f64],
+        v: &[f64],
+        a: &[f64],
+        mask: ContactMask,
+        f: &[f64],
+        kp: f64,
+        kv: f64,
+        p_ref: &[[f64; 3]],
+        world_forces: bool,
+        out: &mut EqLinearization,
+        mut rows: EqRows<'_>,
+    ) {
+        self.lifted_linearization(d, q, v, a, mask, f, kp, kv, p_ref, world_forces, out);
+        rows.write(out, true);
+    }
     /// `∂(q ⊕ v)/∂q` (`wrt_v = false`) or `/∂v`, nv × nv (in the tangent space at q ⊕ v).
     fn d_integrate(&self, q: &[f64], v: &[f64], wrt_v: bool, out: &mut [f64]);
     /// Lifted contact dynamics `E` and its derivatives (see [`EqLinearization`]); `p_ref` indexed
@@ -144,6 +194,19 @@ pub trait RobotModel: Sync {
         ang_local: &mut [f64],
         kin: &mut [ContactKinematics],
     );
+    /// [`Self::contact_jacobians`] without the linear rows (the angular ones, positions and
+    /// rotations only); `lin_scratch` (3 × nv per contact) is the default's buffer for them.
+    fn contact_angular_jacobians(
+        &self,
+        d: &mut Self::Data,
+        q: &[f64],
+        mask: ContactMask,
+        ang_local: &mut [f64],
+        kin: &mut [ContactKinematics],
+        lin_scratch: &mut [f64],
+    ) {
+        self.contact_jacobians(d, q, mask, lin_scratch, ang_local, kin);
+    }
     /// World position of a frame and `∂p/∂q` (3 × nv).
     fn frame_position_jacobian(
         &self,
@@ -180,6 +243,44 @@ pub struct EqLinearization {
     /// ∂c/∂q, ∂c/∂v (nf × nv).
     pub c_dq: Vec<f64>,
     pub c_dv: Vec<f64>,
+}
+
+/// The rows of a stage Jacobian (row-major, row stride `ld`) that hold `E`'s derivatives: the
+/// nv inverse-dynamics rows from row 0 of `buf` with `[∂ID/∂q, ∂ID/∂v, M, ∂ID/∂f = −jfᵀ]` at
+/// columns `cq, cv, ca, cf`, then the nf contact rows with `[∂c/∂q, ∂c/∂v, jc]` at `cq, cv, ca`.
+#[derive(Debug)]
+pub struct EqRows<'a> {
+    pub buf: &'a mut [f64],
+    pub ld: usize,
+    pub cq: usize,
+    pub cv: usize,
+    pub ca: usize,
+    pub cf: usize,
+}
+
+impl EqRows<'_> {
+    /// Copies `eq`'s blocks into the rows (every entry of them; `∂ID/∂v` only if `dv`).
+    pub fn write(&mut self, eq: &EqLinearization, dv: bool) {
+        let (nv, nf, ld) = (eq.nv, eq.nf, self.ld);
+        let (cq, cv, ca, cf) = (self.cq, self.cv, self.ca, self.cf);
+        for i in 0..nv {
+            let row = &mut self.buf[i * ld..(i + 1) * ld];
+            row[cq..cq + nv].copy_from_slice(&eq.id_dq[i * nv..(i + 1) * nv]);
+            if dv {
+                row[cv..cv + nv].copy_from_slice(&eq.id_dv[i * nv..(i + 1) * nv]);
+            }
+            row[ca..ca + nv].copy_from_slice(&eq.m[i * nv..(i + 1) * nv]);
+            for c in 0..nf {
+                row[cf + c] = -eq.jf[c * nv + i];
+            }
+        }
+        for c in 0..nf {
+            let row = &mut self.buf[(nv + c) * ld..(nv + c + 1) * ld];
+            row[cq..cq + nv].copy_from_slice(&eq.c_dq[c * nv..(c + 1) * nv]);
+            row[cv..cv + nv].copy_from_slice(&eq.c_dv[c * nv..(c + 1) * nv]);
+            row[ca..ca + nv].copy_from_slice(&eq.jc[c * nv..(c + 1) * nv]);
+        }
+    }
 }
 
 impl EqLinearization {

@@ -289,3 +289,111 @@ fn kinematic_jacobians_match_fd() {
         });
     }
 }
+
+/// The E rows of a test matrix: after two spare rows.
+fn eq_rows(buf: &mut [f64], ld: usize, c: [usize; 4]) -> kairos_ocp::robot::EqRows<'_> {
+    kairos_ocp::robot::EqRows {
+        buf: &mut buf[2 * ld..],
+        ld,
+        cq: c[0],
+        cv: c[1],
+        ca: c[2],
+        cf: c[3],
+    }
+}
+
+/// The blocks that `lifted_linearization_rows`, `d_difference_rows` and
+/// `contact_angular_jacobians` write straight into a Jacobian's rows (only where they can be
+/// nonzero) equal, bit for bit, the whole matrices of `lifted_linearization`, `d_difference`
+/// and `contact_jacobians` copied there, on one matrix reused over changing states, masks and
+/// calls (the rows left unwritten must stay zero). The one exception is the sign of zeros:
+/// the copy of `−jfᵀ` writes −0 where jf is 0, the direct rows leave +0.
+#[test]
+fn written_rows_equal_the_copied_matrices_bit_for_bit() {
+    let r = a1(RootJoint::FreeFlyer, &FEET);
+    let mut rng = Lcg(17);
+    let (kp, kv) = (400.0, 40.0);
+    let p_ref = [[0.05, -0.02, 0.01]; MAX_CONTACTS];
+    let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+    // Columns [q | v | gap | a | f] with an offset, rows [ID; contacts] after two spare rows.
+    let (cq, cv, ca) = (1, 1 + NV, 3 + 2 * NV);
+    let cf = ca + NV;
+    let ld = cf + 12 + 2;
+    for mask in [
+        ContactMask::from_indices(&[0, 1, 2, 3]),
+        ContactMask::from_indices(&[1, 3]),
+        ContactMask::from_indices(&[]),
+    ] {
+        let nf = 3 * mask.count();
+        let mut direct = vec![0.0; (2 + NV + 12) * ld];
+        let mut d = r.new_data();
+        let mut eq = EqLinearization::new(NV, 12);
+        for _ in 0..4 {
+            let (q, v, a, f) = random_state(&r, &mut rng);
+            r.lifted_linearization_rows(
+                &mut d,
+                &q,
+                &v,
+                &a,
+                mask,
+                &f[..nf],
+                kp,
+                kv,
+                &p_ref,
+                false,
+                &mut eq,
+                eq_rows(&mut direct, ld, [cq, cv, ca, cf]),
+            );
+            let (id, c) = (eq.id.clone(), eq.c[..nf].to_vec());
+            let mut copied = vec![0.0; direct.len()];
+            let mut eq2 = EqLinearization::new(NV, 12);
+            r.lifted_linearization(
+                &mut r.new_data(),
+                &q,
+                &v,
+                &a,
+                mask,
+                &f[..nf],
+                kp,
+                kv,
+                &p_ref,
+                false,
+                &mut eq2,
+            );
+            eq_rows(&mut copied, ld, [cq, cv, ca, cf]).write(&eq2, true);
+            let diff: Vec<(usize, usize, f64, f64)> = (0..direct.len())
+                .filter(|&i| direct[i].to_bits() != copied[i].to_bits() && direct[i] != 0.0)
+                .map(|i| (i / ld, i % ld, direct[i], copied[i]))
+                .take(8)
+                .collect();
+            assert!(
+                diff.is_empty(),
+                "E rows, mask {mask:?}: (row, col, direct, copied) {diff:?}"
+            );
+            assert_eq!(bits(&id), bits(&eq2.id), "ID values");
+            assert_eq!(bits(&c), bits(&eq2.c[..nf]), "contact values");
+
+            let (q1, ..) = random_state(&r, &mut rng);
+            let (mut dm_rows, mut dm_copy) = (vec![0.0; NV * ld], vec![0.0; NV * ld]);
+            let mut scratch = vec![0.0; NV * NV];
+            let (mut dq0, mut dq0_ref) = (vec![0.0; NV * NV], vec![0.0; NV * NV]);
+            r.d_difference_rows(&q1, &q, Some(&mut dq0), &mut dm_rows, ld, cq, &mut scratch);
+            r.d_difference_both(&q1, &q, &mut dq0_ref, &mut scratch);
+            for i in 0..NV {
+                dm_copy[i * ld + cq..i * ld + cq + NV]
+                    .copy_from_slice(&scratch[i * NV..(i + 1) * NV]);
+            }
+            assert_eq!(bits(&dm_rows), bits(&dm_copy), "d_difference rows");
+            assert_eq!(bits(&dq0), bits(&dq0_ref), "d_difference w.r.t. q0");
+
+            let mut kin = [ContactKinematics::default(); MAX_CONTACTS];
+            let mut kin2 = kin;
+            let (mut ang, mut ang2, mut lin) =
+                (vec![0.0; 36 * NV], vec![0.0; 36 * NV], vec![0.0; 36 * NV]);
+            r.contact_angular_jacobians(&mut d, &q, mask, &mut ang, &mut kin, &mut lin);
+            r.contact_jacobians(&mut r.new_data(), &q, mask, &mut lin, &mut ang2, &mut kin2);
+            assert_eq!(bits(&ang), bits(&ang2), "angular Jacobians");
+            assert_eq!(kin, kin2, "contact placements");
+        }
+    }
+}

@@ -18,7 +18,7 @@ use crate::frames_derivatives::for_each_column;
 use crate::kinematics::Placements;
 use crate::kinematics_derivatives::KinematicsDerivatives;
 use crate::model::{FrameIndex, Model};
-use crate::rnea_derivatives::{ExternalForces, RneaDerivatives};
+use crate::rnea_derivatives::{DerivativeRows, ExternalForces, RneaDerivatives};
 use crate::spatial::{Motion, SE3, Vec3};
 
 /// Baumgarte gains of eq. (3): `K_v = 2α`, `K_p = β²`.
@@ -47,6 +47,25 @@ impl Baumgarte {
             kv: 2.0 / dt,
         }
     }
+}
+
+/// Where [`ContactDynamicsDerivatives::compute_into`] writes the derivatives in a caller's
+/// row-major matrix (row stride `ld`): the nv inverse-dynamics rows from row `id_row` with
+/// `∂r_ID/∂q, ∂r_ID/∂v, M` at columns `cq, cv, ca` and `∂r_ID/∂f = −Jᵀ` at `cf` (3 per
+/// contact), the 3 nc contact rows from `c_row` with `∂r_C/∂q, ∂r_C/∂v, J` at `cq, cv, ca`.
+/// Only entries that can be nonzero are written (dof pairs on one chain, the dofs supporting
+/// each contact): the others must be zero in `buf` already (e.g. from an earlier call with
+/// the same contacts).
+#[derive(Debug)]
+pub struct ResidualRows<'a> {
+    pub buf: &'a mut [f64],
+    pub ld: usize,
+    pub id_row: usize,
+    pub c_row: usize,
+    pub cq: usize,
+    pub cv: usize,
+    pub ca: usize,
+    pub cf: usize,
 }
 
 /// Values and derivatives of the contact-dynamics residuals for up to `max_contacts` point
@@ -182,6 +201,79 @@ impl ContactDynamicsDerivatives {
         rf: ReferenceFrame,
         placements: Placements,
     ) {
+        self.compute_impl(
+            model, data, q, v, a, tau, contacts, forces, p_ref, gains, rf, placements, None,
+        );
+    }
+
+    /// [`Self::compute_with_placements`] with the derivatives written into `rows` (a caller's
+    /// row-major matrix, see [`ResidualRows`]) instead of the workspace's matrices (which keep
+    /// the last values computed without `rows`); `rf` must be `Local`. The residual values
+    /// and [`Self::kd`] are filled as there. The same values, bit for bit.
+    #[track_caller]
+    #[allow(clippy::too_many_arguments)]
+    pub fn compute_into(
+        &mut self,
+        model: &Model,
+        data: &mut Data,
+        q: &[f64],
+        v: &[f64],
+        a: &[f64],
+        tau: &[f64],
+        contacts: &[FrameIndex],
+        forces: &[Vec3],
+        p_ref: &[Vec3],
+        gains: Baumgarte,
+        placements: Placements,
+        rows: ResidualRows<'_>,
+    ) {
+        let nv = model.nv;
+        let nc = contacts.len();
+        let n_rows = (rows.id_row + nv).max(rows.c_row + 3 * nc);
+        assert!(
+            [rows.cq, rows.cv, rows.ca]
+                .iter()
+                .all(|c| c + nv <= rows.ld)
+                && rows.cf + 3 * nc <= rows.ld
+                && rows.buf.len() >= n_rows * rows.ld,
+            "ResidualRows too small"
+        );
+        self.compute_impl(
+            model,
+            data,
+            q,
+            v,
+            a,
+            tau,
+            contacts,
+            forces,
+            p_ref,
+            gains,
+            ReferenceFrame::Local,
+            placements,
+            Some(rows),
+        );
+    }
+
+    #[inline(always)]
+    #[track_caller]
+    #[allow(clippy::too_many_arguments)]
+    fn compute_impl(
+        &mut self,
+        model: &Model,
+        data: &mut Data,
+        q: &[f64],
+        v: &[f64],
+        a: &[f64],
+        tau: &[f64],
+        contacts: &[FrameIndex],
+        forces: &[Vec3],
+        p_ref: &[Vec3],
+        gains: Baumgarte,
+        rf: ReferenceFrame,
+        placements: Placements,
+        mut rows: Option<ResidualRows<'_>>,
+    ) {
         check_sizes!(model, data, q => model.nq, v => model.nv, a => model.nv, tau => model.nv);
         let nc = contacts.len();
         assert!(
@@ -205,8 +297,23 @@ impl ContactDynamicsDerivatives {
         };
         // The kinematics derivatives come from the RNEA sweep (the same v and a).
         let kd = if nc > 0 { Some(&mut self.kd) } else { None };
-        self.rnea
-            .compute_with_kinematics(model, data, q, v, a, fx, true, kd, placements);
+        match rows.as_mut() {
+            Some(r) => {
+                let dr = DerivativeRows {
+                    buf: &mut r.buf[r.id_row * r.ld..],
+                    ld: r.ld,
+                    dq: r.cq,
+                    dv: r.cv,
+                    m: r.ca,
+                };
+                self.rnea.compute_with_kinematics_into(
+                    model, data, q, v, a, fx, true, kd, placements, dr,
+                )
+            }
+            None => self
+                .rnea
+                .compute_with_kinematics(model, data, q, v, a, fx, true, kd, placements),
+        }
         for k in 0..nv {
             self.id_residual[k] = self.rnea.tau[k] - tau[k];
         }
@@ -226,6 +333,32 @@ impl ContactDynamicsDerivatives {
             for r in 0..3 {
                 self.contact_residual
                     .push(acl.0[r] + gains.kv * vel.lin.0[r] + gains.kp * e.0[r]);
+            }
+            if let Some(r) = rows.as_mut() {
+                // Into the caller's rows (zero off the chain already); −Jᵀ into the ID rows.
+                let ResidualRows {
+                    buf,
+                    ld,
+                    id_row,
+                    c_row,
+                    cq,
+                    cv,
+                    ca,
+                    cf,
+                } = r;
+                let (ld, id_row, c_row) = (*ld, *id_row, *c_row);
+                let (cq, cv, ca, cf) = (*cq, *cv, *ca, *cf);
+                let put = |d: usize, dq: Vec3, dv: Vec3, da: Vec3| {
+                    for x in 0..3 {
+                        let at = (c_row + 3 * k + x) * ld;
+                        buf[at + cq + d] = dq.0[x];
+                        buf[at + cv + d] = dv.0[x];
+                        buf[at + ca + d] = da.0[x];
+                        buf[(id_row + d) * ld + cf + 3 * k + x] = -da.0[x];
+                    }
+                };
+                local_point_columns(model, &self.kd, fr.parent_joint, &omf, ew, gains, put);
+                continue;
             }
             // Derivatives, row-major (3nc × nv); columns of dofs off the frame's chain are zero.
             let rows = 3 * k * nv..(3 * k + 3) * nv;

@@ -295,6 +295,49 @@ pub fn d_difference_row_major(
     d_difference_impl(model, q0, q1, a, b);
 }
 
+/// [`d_difference_row_major`] with `∂/∂q1` written into rows of a caller's row-major matrix
+/// (row i at `rows[i * ld + col..][..nv]`), only its entries that can be nonzero (the free
+/// flyer's 6 × 6 block, the diagonal of the other joints): the others must be zero in `rows`
+/// already. `dq0`, if given, is a whole row-major `nv × nv` as there. The same values.
+#[track_caller]
+pub fn d_difference_rows(
+    model: &Model,
+    q0: &[f64],
+    q1: &[f64],
+    dq0: Option<&mut [f64]>,
+    rows: &mut [f64],
+    ld: usize,
+    col: usize,
+) {
+    let n = model.nv;
+    assert!(
+        col + n <= ld && (n == 0 || rows.len() >= (n - 1) * ld + col + n),
+        "rows too small"
+    );
+    let a = dq0.map(|s| RowMajor(s, n));
+    d_difference_impl(model, q0, q1, a, Some(Strided { rows, ld, col }));
+}
+
+/// Rows of a caller's matrix that hold zeros off the structure already.
+struct Strided<'a> {
+    rows: &'a mut [f64],
+    ld: usize,
+    col: usize,
+}
+
+impl SquareOut for Strided<'_> {
+    fn zero(&mut self, _n: usize) {}
+    fn set(&mut self, r: usize, c: usize, x: f64) {
+        self.rows[r * self.ld + self.col + c] = x;
+    }
+    fn block(&mut self, i0: usize, b: &Mat6) {
+        for r in 0..6 {
+            let at = (i0 + r) * self.ld + self.col + i0;
+            self.rows[at..at + 6].copy_from_slice(&b.0[r]);
+        }
+    }
+}
+
 /// Where [`d_difference_impl`] writes an nv × nv result.
 trait SquareOut {
     fn zero(&mut self, n: usize);

@@ -42,9 +42,10 @@ pub use jacobian::{
     update_joint_jacobians, update_joint_jacobians_time_variation,
 };
 pub use joint_configuration::{
-    ArgumentPosition, d_difference, d_difference_both, d_difference_row_major, d_integrate,
-    d_integrate_transport, d_integrate_transport_in_place, difference, integrate, interpolate,
-    is_normalized, neutral, normalize, random_configuration, random_configuration_within,
+    ArgumentPosition, d_difference, d_difference_both, d_difference_row_major, d_difference_rows,
+    d_integrate, d_integrate_transport, d_integrate_transport_in_place, difference, integrate,
+    interpolate, is_normalized, neutral, normalize, random_configuration,
+    random_configuration_within,
 };
 pub use kinematics::{
     Placements, forward_kinematics, forward_kinematics_acc, forward_kinematics_acc_from_placements,
@@ -65,7 +66,7 @@ pub use kinematics_derivatives::{
     KinematicsDerivatives, WorldInertia, compute_forward_kinematics_derivatives,
     compute_world_kinematics_derivatives,
 };
-pub use rnea_derivatives::{ExternalForces, RneaDerivatives};
+pub use rnea_derivatives::{DerivativeRows, ExternalForces, RneaDerivatives};
 pub mod aba_derivatives;
 pub use aba_derivatives::{AbaDerivatives, TreeLtdl};
 pub mod center_of_mass_derivatives;
@@ -79,5 +80,5 @@ pub use frames_derivatives::{
 };
 pub mod contact_dynamics_derivatives;
 pub mod impulse_dynamics_derivatives;
-pub use contact_dynamics_derivatives::{Baumgarte, ContactDynamicsDerivatives};
+pub use contact_dynamics_derivatives::{Baumgarte, ContactDynamicsDerivatives, ResidualRows};
 pub use impulse_dynamics_derivatives::ImpulseDynamicsDerivatives;

@@ -140,6 +140,90 @@ impl RootFreeFlyer {
     }
 }
 
+/// Where a sweep writes `∂τ/∂q`, `∂τ/∂v` and `M` into a caller's row-major matrix (row stride
+/// `ld`): row c of `∂τ/∂q` at `buf[c * ld + dq..][..nv]`, of `∂τ/∂v` at `dv`, of `M` at `m`.
+/// Only the entries of dof pairs on one chain are written: the others are zero for every
+/// argument and must be zero in `buf` already (e.g. left from an earlier sweep).
+#[derive(Debug)]
+pub struct DerivativeRows<'a> {
+    pub buf: &'a mut [f64],
+    pub ld: usize,
+    pub dq: usize,
+    pub dv: usize,
+    pub m: usize,
+}
+
+/// The destination of the backward pass's derivative entries.
+trait Sink {
+    fn dq(&mut self, c: usize, d: usize, x: f64);
+    fn dv(&mut self, c: usize, d: usize, x: f64);
+    fn add_dq(&mut self, c: usize, d: usize, x: f64);
+    /// `M[c][d] = M[d][c] = x`.
+    fn m(&mut self, c: usize, d: usize, x: f64);
+    /// Row c, columns 0..6 of `∂τ/∂q` and `∂τ/∂v`.
+    fn dq_dv6(&mut self, c: usize, dq: &[f64; 6], dv: &[f64; 6]);
+}
+
+/// The workspace's own `nv × nv` matrices.
+struct Own<'a> {
+    nv: usize,
+    dq: &'a mut [f64],
+    dv: &'a mut [f64],
+    m: &'a mut [f64],
+}
+
+impl Sink for Own<'_> {
+    #[inline(always)]
+    fn dq(&mut self, c: usize, d: usize, x: f64) {
+        self.dq[c * self.nv + d] = x;
+    }
+    #[inline(always)]
+    fn dv(&mut self, c: usize, d: usize, x: f64) {
+        self.dv[c * self.nv + d] = x;
+    }
+    #[inline(always)]
+    fn add_dq(&mut self, c: usize, d: usize, x: f64) {
+        self.dq[c * self.nv + d] += x;
+    }
+    #[inline(always)]
+    fn m(&mut self, c: usize, d: usize, x: f64) {
+        self.m[d * self.nv + c] = x;
+        self.m[c * self.nv + d] = x;
+    }
+    #[inline(always)]
+    fn dq_dv6(&mut self, c: usize, dq: &[f64; 6], dv: &[f64; 6]) {
+        let at = c * self.nv;
+        self.dq[at..at + 6].copy_from_slice(dq);
+        self.dv[at..at + 6].copy_from_slice(dv);
+    }
+}
+
+impl Sink for DerivativeRows<'_> {
+    #[inline(always)]
+    fn dq(&mut self, c: usize, d: usize, x: f64) {
+        self.buf[c * self.ld + self.dq + d] = x;
+    }
+    #[inline(always)]
+    fn dv(&mut self, c: usize, d: usize, x: f64) {
+        self.buf[c * self.ld + self.dv + d] = x;
+    }
+    #[inline(always)]
+    fn add_dq(&mut self, c: usize, d: usize, x: f64) {
+        self.buf[c * self.ld + self.dq + d] += x;
+    }
+    #[inline(always)]
+    fn m(&mut self, c: usize, d: usize, x: f64) {
+        self.buf[d * self.ld + self.m + c] = x;
+        self.buf[c * self.ld + self.m + d] = x;
+    }
+    #[inline(always)]
+    fn dq_dv6(&mut self, c: usize, dq: &[f64; 6], dv: &[f64; 6]) {
+        let at = c * self.ld;
+        self.buf[at + self.dq..at + self.dq + 6].copy_from_slice(dq);
+        self.buf[at + self.dv..at + self.dv + 6].copy_from_slice(dv);
+    }
+}
+
 /// Workspace and outputs of [`RneaDerivatives::compute`]. Matrices are `nv × nv`, stored
 /// row-major; read them with [`RneaDerivatives::dtau_dq`] etc.
 #[derive(Clone, Debug)]
@@ -262,6 +346,7 @@ impl RneaDerivatives {
             gravity,
             None,
             Placements::Compute,
+            None,
         );
     }
 
@@ -283,7 +368,7 @@ impl RneaDerivatives {
         gravity: bool,
         placements: Placements,
     ) {
-        self.compute_impl::<false>(model, data, q, v, a, fext, gravity, None, placements);
+        self.compute_impl::<false>(model, data, q, v, a, fext, gravity, None, placements, None);
     }
 
     /// [`Self::compute_with`] that also fills `kd` with the kinematics derivatives at the same
@@ -312,7 +397,54 @@ impl RneaDerivatives {
                 "KinematicsDerivatives built for another model"
             );
         }
-        self.compute_impl::<true>(model, data, q, v, a, fext, gravity, kd, placements);
+        self.compute_impl::<true>(model, data, q, v, a, fext, gravity, kd, placements, None);
+    }
+
+    /// [`Self::compute_with_kinematics`] with `∂τ/∂q`, `∂τ/∂v` and `M` written into `rows` (a
+    /// caller's matrix, see [`DerivativeRows`]) instead of the workspace's matrices, which keep
+    /// the values of the last sweep without `rows` ([`Self::dtau_dq`] etc. do not see this one).
+    /// The same values, bit for bit.
+    #[track_caller]
+    #[allow(clippy::too_many_arguments)]
+    pub fn compute_with_kinematics_into(
+        &mut self,
+        model: &Model,
+        data: &mut Data,
+        q: &[f64],
+        v: &[f64],
+        a: &[f64],
+        fext: ExternalForces<'_>,
+        gravity: bool,
+        kd: Option<&mut KinematicsDerivatives>,
+        placements: Placements,
+        rows: DerivativeRows<'_>,
+    ) {
+        if let Some(kd) = &kd {
+            assert_eq!(
+                kd.j.len(),
+                model.nv,
+                "KinematicsDerivatives built for another model"
+            );
+        }
+        let nv = model.nv;
+        assert!(
+            rows.ld >= nv
+                && rows.dq.max(rows.dv).max(rows.m) + nv <= rows.ld
+                && rows.buf.len() >= (nv - 1) * rows.ld + rows.dq.max(rows.dv).max(rows.m) + nv,
+            "DerivativeRows too small"
+        );
+        self.compute_impl::<true>(
+            model,
+            data,
+            q,
+            v,
+            a,
+            fext,
+            gravity,
+            kd,
+            placements,
+            Some(rows),
+        );
     }
 
     /// The sweep, compiled for AVX2 where the CPU has it (wider vectors for the 3- and
@@ -330,17 +462,18 @@ impl RneaDerivatives {
         gravity: bool,
         kd: Option<&mut KinematicsDerivatives>,
         placements: Placements,
+        rows: Option<DerivativeRows<'_>>,
     ) {
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU supports AVX2 (checked above).
             return unsafe {
                 self.compute_avx2::<DERIVATIVES>(
-                    model, data, q, v, a, fext, gravity, kd, placements,
+                    model, data, q, v, a, fext, gravity, kd, placements, rows,
                 )
             };
         }
-        self.compute_body::<DERIVATIVES>(model, data, q, v, a, fext, gravity, kd, placements);
+        self.compute_body::<DERIVATIVES>(model, data, q, v, a, fext, gravity, kd, placements, rows);
     }
 
     /// [`Self::compute_body`] compiled for AVX2.
@@ -361,8 +494,9 @@ impl RneaDerivatives {
         gravity: bool,
         kd: Option<&mut KinematicsDerivatives>,
         placements: Placements,
+        rows: Option<DerivativeRows<'_>>,
     ) {
-        self.compute_body::<DERIVATIVES>(model, data, q, v, a, fext, gravity, kd, placements);
+        self.compute_body::<DERIVATIVES>(model, data, q, v, a, fext, gravity, kd, placements, rows);
     }
 
     #[inline(always)]
@@ -379,18 +513,11 @@ impl RneaDerivatives {
         gravity: bool,
         mut kd: Option<&mut KinematicsDerivatives>,
         placements: Placements,
+        rows: Option<DerivativeRows<'_>>,
     ) {
         check_sizes!(model, data, q => model.nq, v => model.nv, a => model.nv);
         assert_eq!(self.nv, model.nv, "RneaDerivatives built for another model");
         let nv = self.nv;
-        // Every entry of a dof pair on one chain is written below; the others stay zero for
-        // the tree the matrices were last filled for.
-        if DERIVATIVES && self.zero_pattern_of != model.parent_dof {
-            self.dq.fill(0.0);
-            self.dv.fill(0.0);
-            self.m.fill(0.0);
-            self.zero_pattern_of.clone_from(&model.parent_dof);
-        }
 
         // Forward pass: world kinematics, body forces, Coriolis operators.
         self.ov[0] = Motion::ZERO;
@@ -501,6 +628,46 @@ impl RneaDerivatives {
             return;
         }
 
+        match rows {
+            Some(mut r) => self.backward(model, data, fext, &mut r),
+            None => {
+                // Every entry of a dof pair on one chain is written by the backward pass; the
+                // others stay zero for the tree the matrices were last filled for.
+                if self.zero_pattern_of != model.parent_dof {
+                    self.dq.fill(0.0);
+                    self.dv.fill(0.0);
+                    self.m.fill(0.0);
+                    self.zero_pattern_of.clone_from(&model.parent_dof);
+                }
+                // Taken out for the pass and put back (no allocation).
+                let (mut dq, mut dv, mut m) = (
+                    std::mem::take(&mut self.dq),
+                    std::mem::take(&mut self.dv),
+                    std::mem::take(&mut self.m),
+                );
+                let mut own = Own {
+                    nv,
+                    dq: &mut dq,
+                    dv: &mut dv,
+                    m: &mut m,
+                };
+                self.backward(model, data, fext, &mut own);
+                (self.dq, self.dv, self.m) = (dq, dv, m);
+            }
+        }
+    }
+
+    /// The backward pass of the sweep (after the forward pass and the external forces), its
+    /// derivative entries into `out`.
+    #[inline(always)]
+    fn backward<S: Sink>(
+        &mut self,
+        model: &Model,
+        data: &Data,
+        fext: ExternalForces<'_>,
+        out: &mut S,
+    ) {
+        let nv = self.nv;
         // Backward pass. The pairs (c, d) of the inner loop read the per-dof columns packed
         // into 12-vectors, so each product is one short dot.
         for d in 0..nv {
@@ -521,9 +688,6 @@ impl RneaDerivatives {
         let ff_end = if root_ff.is_some() { 6 } else { 0 };
         let (a0, ov_ff) = (self.oa[0], self.ov[1.min(model.njoints - 1)]);
         let pk = &self.packed[..nv];
-        let dq = &mut self.dq;
-        let dv = &mut self.dv;
-        let mm = &mut self.m;
         for i in (1..model.njoints).rev() {
             let jm = &model.joints[i];
             let iv = jm.idx_v;
@@ -536,28 +700,27 @@ impl RneaDerivatives {
                 let w = y.mul_motion(&jc);
                 // [u; w]: dq = ψ·u + φ·w, dv = J·u + (J̇ + ψ)·w, M = J·w.
                 let uw = pack_forces(&u, &w);
-                let (dq_c, dv_c) = (&mut dq[c * nv..(c + 1) * nv], &mut dv[c * nv..(c + 1) * nv]);
                 // d runs over the dofs supporting c (own joint included).
                 let mut d = iv + jm.nv() - 1;
                 loop {
                     if let (Some(ff), true) = (&root_ff, d < ff_end) {
                         // The chain ends with all six flyer dofs: φ_k·w = −J_k·(a₀ ×* w),
                         // J_k·u + (J̇_k + ψ_k)·w = J_k·(u − ov ×* w), M = J_k·w.
-                        dq_c[..6].copy_from_slice(&ff.dots(&(-a0).cross_force(&w)));
-                        dv_c[..6].copy_from_slice(&ff.dots(&(u - ov_ff.cross_force(&w))));
+                        out.dq_dv6(
+                            c,
+                            &ff.dots(&(-a0).cross_force(&w)),
+                            &ff.dots(&(u - ov_ff.cross_force(&w))),
+                        );
                         let mc = ff.dots(&w);
                         for k in 0..6 {
-                            mm[k * nv + c] = mc[k];
-                            mm[c * nv + k] = mc[k];
+                            out.m(c, k, mc[k]);
                         }
                         break;
                     }
                     let col = &pk[d];
-                    dq_c[d] = dot12(&col.psi_phi, &uw);
-                    dv_c[d] = dot12(&col.j_djpsi, &uw);
-                    let mcd = dot6(&col.j_djpsi[..6], &uw[6..]);
-                    mm[d * nv + c] = mcd;
-                    mm[c * nv + d] = mcd;
+                    out.dq(c, d, dot12(&col.psi_phi, &uw));
+                    out.dv(c, d, dot12(&col.j_djpsi, &uw));
+                    out.m(c, d, dot6(&col.j_djpsi[..6], &uw[6..]));
                     d = model.parent_dof[d];
                     if d == usize::MAX {
                         break;
@@ -576,8 +739,8 @@ impl RneaDerivatives {
                     if let Some(ff) = &root_ff {
                         let (rq, rv) = (ff.dots(&gq), ff.dots(&gv));
                         for k in 0..6 {
-                            dq[k * nv + d] = rq[k];
-                            dv[k * nv + d] = rv[k];
+                            out.dq(k, d, rq[k]);
+                            out.dv(k, d, rv[k]);
                         }
                     }
                     let (gq, gv) = (gq.to_array(), gv.to_array());
@@ -587,8 +750,8 @@ impl RneaDerivatives {
                             break;
                         }
                         let jc = &pk[c].j_djpsi[..6];
-                        dq[c * nv + d] = dot6(jc, &gq);
-                        dv[c * nv + d] = dot6(jc, &gv);
+                        out.dq(c, d, dot6(jc, &gq));
+                        out.dv(c, d, dot6(jc, &gv));
                         c = model.parent_dof[c];
                         if c == usize::MAX {
                             break;
@@ -628,7 +791,7 @@ impl RneaDerivatives {
                 }
                 for &c in &self.chain {
                     for &d in &self.chain {
-                        self.dq[c * nv + d] += self.jp[c].dot(self.j[d].ang);
+                        out.add_dq(c, d, self.jp[c].dot(self.j[d].ang));
                     }
                 }
             }
@@ -691,6 +854,7 @@ mod tests {
                     true,
                     Some(&mut kd_p),
                     pl,
+                    None,
                 );
                 // SAFETY: AVX2 is available (checked above).
                 unsafe {
@@ -704,6 +868,7 @@ mod tests {
                         true,
                         Some(&mut kd_a),
                         pl,
+                        None,
                     )
                 };
                 assert_eq!(bits(&portable.tau), bits(&avx2.tau));

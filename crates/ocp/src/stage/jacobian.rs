@@ -7,7 +7,7 @@ use super::fast::WORLD_FORCES;
 use super::{StageData, StageModel, StageSolution};
 use crate::contact::ContactSequence;
 use crate::grid::{GridInfo, StageKind};
-use crate::robot::RobotModel;
+use crate::robot::{EqRows, RobotModel};
 
 impl<R: RobotModel> StageModel<R> {
     /// Residual stack at the iterate and its analytical Jacobian in z (the
@@ -46,6 +46,15 @@ impl<R: RobotModel> StageModel<R> {
         match g.kind {
             StageKind::Intermediate | StageKind::Lift | StageKind::Impact => {
                 let impact = g.kind == StageKind::Impact;
+                // The E rows (ID, then contacts): written by the robot into the Jacobian.
+                let rows = EqRows {
+                    buf: jac.as_mut_slice(),
+                    ld: nz,
+                    cq,
+                    cv,
+                    ca: cw,
+                    cf: cw + nv,
+                };
                 if impact {
                     rob.impulse_linearization(
                         &mut dd.robot,
@@ -57,9 +66,11 @@ impl<R: RobotModel> StageModel<R> {
                         WORLD_FORCES,
                         eq,
                     );
+                    let mut rows = rows;
+                    rows.write(eq, false);
                 } else {
                     let ph = cs.phase(g.phase);
-                    rob.lifted_linearization(
+                    rob.lifted_linearization_rows(
                         &mut dd.robot,
                         &s.q,
                         &s.v,
@@ -71,37 +82,26 @@ impl<R: RobotModel> StageModel<R> {
                         &ph.positions,
                         WORLD_FORCES,
                         eq,
+                        rows,
                     );
-                }
-                for i in 0..nv {
-                    let row = jac.row_mut(i);
-                    row[cq..cq + nv].copy_from_slice(&eq.id_dq[i * nv..(i + 1) * nv]);
-                    if !impact {
-                        row[cv..cv + nv].copy_from_slice(&eq.id_dv[i * nv..(i + 1) * nv]);
-                    }
-                    row[cw..cw + nv].copy_from_slice(&eq.m[i * nv..(i + 1) * nv]);
-                    for c in 0..nf {
-                        row[cw + nv + c] = -eq.jf[c * nv + i];
-                    }
-                }
-                if !impact {
                     for j in 0..nu {
                         *jac.at_mut(nv - nu + j, cu + j) = -1.0;
                     }
                 }
-                for c in 0..nf {
-                    let row = jac.row_mut(nv + c);
-                    row[cq..cq + nv].copy_from_slice(&eq.c_dq[c * nv..(c + 1) * nv]);
-                    row[cv..cv + nv].copy_from_slice(&eq.c_dv[c * nv..(c + 1) * nv]);
-                    row[cw..cw + nv].copy_from_slice(&eq.jc[c * nv..(c + 1) * nv]);
-                }
                 let (qn, _) = next.expect("grid with dynamics has a successor");
                 // ∂c_q/∂q into the rows, ∂c_q/∂q' (whole) into tq for the Lie-group transformation.
                 dd.tq.reshape_uninit(nv, nv);
-                rob.d_difference_both(qn, &s.q, dd.tq.as_mut_slice(), &mut fd.dm);
+                rob.d_difference_rows(
+                    qn,
+                    &s.q,
+                    Some(dd.tq.as_mut_slice()),
+                    &mut jac.as_mut_slice()[rd * nz..],
+                    nz,
+                    cq,
+                    &mut fd.dm,
+                );
                 for i in 0..nv {
                     let row = jac.row_mut(rd + i);
-                    row[cq..cq + nv].copy_from_slice(&fd.dm[i * nv..(i + 1) * nv]);
                     if !impact {
                         row[cv + i] = g.dt;
                     }
@@ -151,13 +151,23 @@ impl<R: RobotModel> StageModel<R> {
             for r in 0..l.ns {
                 let row = jac.row_mut(l.row_p() + r);
                 let jr = &fd.jl[r * nv..(r + 1) * nv];
-                for j in 0..nv {
-                    let (mut a, mut b) = (0.0, 0.0);
-                    for k in 0..nv {
-                        a += jr[k] * fd.dm[k * nv + j];
-                        b += jr[k] * fd.dm2[k * nv + j];
+                // a = jr·dm, b = jr·dm2 summed over k in order into the row; a zero jr[k] adds
+                // ±0 to every sum, which leaves it unchanged, so it is skipped (the same bits).
+                row[cq..cq + nv].fill(0.0);
+                row[cv..cv + nv].fill(0.0);
+                for k in 0..nv {
+                    let x = jr[k];
+                    if x == 0.0 {
+                        continue;
                     }
-                    row[cq + j] = a;
+                    let (dm, dm2) = (&fd.dm[k * nv..(k + 1) * nv], &fd.dm2[k * nv..(k + 1) * nv]);
+                    for j in 0..nv {
+                        row[cq + j] += x * dm[j];
+                        row[cv + j] += x * dm2[j];
+                    }
+                }
+                for j in 0..nv {
+                    let b = row[cv + j];
                     row[cv + j] = (dt1 + dt2) * b;
                     if nw > 0 {
                         row[cw + j] = dt1 * dt2 * b;
@@ -167,9 +177,16 @@ impl<R: RobotModel> StageModel<R> {
         }
         // Costs.
         let mut r = l.row_cost();
-        rob.d_difference(&self.q_ref, &s.q, true, &mut fd.dm);
+        rob.d_difference_rows(
+            &self.q_ref,
+            &s.q,
+            None,
+            &mut jac.as_mut_slice()[r * nz..],
+            nz,
+            cq,
+            &mut fd.dm,
+        );
         for i in 0..nv {
-            jac.row_mut(r + i)[cq..cq + nv].copy_from_slice(&fd.dm[i * nv..(i + 1) * nv]);
             *jac.at_mut(r + nv + i, cv + i) = 1.0;
         }
         r += 2 * nv;
@@ -220,13 +237,14 @@ impl<R: RobotModel> StageModel<R> {
         }
         if l.cone {
             if !WORLD_FORCES {
-                rob.contact_jacobians(
+                // The rows below read the angular Jacobians only.
+                rob.contact_angular_jacobians(
                     &mut dd.robot,
                     &s.q,
                     l.mask,
-                    &mut fd.jl,
                     &mut fd.ja,
                     &mut fd.kin,
+                    &mut fd.jl,
                 );
             }
             for (k, c) in l.mask.iter().enumerate() {
