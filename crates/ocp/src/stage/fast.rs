@@ -38,7 +38,8 @@ pub struct FastData {
     pub(super) tv: Vec<f64>,
     pub(super) qp: Vec<f64>,
     pub(super) kin: [ContactKinematics; MAX_CONTACTS],
-    pub(super) idx: Vec<usize>,
+    /// Weights of the cost rows ([`StageModel::cost_weights_into`]).
+    cost_w: Vec<f64>,
     group: RowGroup,
     /// ny × ny accumulator of the condensed Hessian.
     hyy: DMat,
@@ -62,7 +63,15 @@ pub struct FastData {
 }
 
 impl FastData {
-    pub fn new(nq: usize, nv: usize, nu: usize, nf_max: usize, nz_max: usize) -> Self {
+    /// Sized for `m_max` residual rows (at least the cost rows).
+    pub fn new(
+        nq: usize,
+        nv: usize,
+        nu: usize,
+        nf_max: usize,
+        nz_max: usize,
+        m_max: usize,
+    ) -> Self {
         let ny = 2 * nv + nu;
         Self {
             eq: EqLinearization::new(nv, nf_max),
@@ -74,7 +83,7 @@ impl FastData {
             tv: vec![0.0; nv],
             qp: vec![0.0; nq],
             kin: [ContactKinematics::default(); MAX_CONTACTS],
-            idx: vec![0; nz_max],
+            cost_w: vec![0.0; m_max],
             group: RowGroup::new(nz_max),
             hyy: DMat::with_capacity(ny, ny),
             chol: vec![0.0; nv * nv],
@@ -100,14 +109,16 @@ impl FastData {
 /// The solver keeps one per pool thread so they stay in that core's cache
 /// instead of coming back from L3/DRAM once per grid.
 pub struct FastScratch<D> {
-    robot: D,
-    fast: FastData,
+    robot: Box<D>,
+    fast: Box<FastData>,
     m1: DMat,
     m3: DMat,
 }
 
 impl<D> FastScratch<D> {
-    /// Swaps the scratch parts with those of `dd` (pointer swaps, no copies).
+    /// Swaps the scratch parts with those of `dd` (pointer swaps, no copies:
+    /// the robot data and [`FastData`] are boxed, ~5.6 KB moved twice per grid
+    /// before).
     fn swap(&mut self, dd: &mut StageData<D>) {
         std::mem::swap(&mut self.robot, &mut dd.robot);
         std::mem::swap(&mut self.fast, &mut dd.fast);
@@ -268,20 +279,6 @@ fn mat_col(m: &mut faer::Mat<f64>, j: usize) -> &mut [f64] {
         .as_slice_mut()
 }
 
-/// Column indices of the nonzeros of `row` within the column ranges `segs`
-/// (ascending) into `idx`; returns their count. Branch-free: the zero pattern
-/// is irregular, so a branch mispredicts.
-fn nonzeros_in(row: &[f64], segs: &[(usize, usize)], idx: &mut [usize]) -> usize {
-    let mut n = 0;
-    for &(a, b) in segs {
-        for (j, &x) in row[a..b].iter().enumerate() {
-            idx[n] = a + j;
-            n += (x != 0.0) as usize;
-        }
-    }
-    n
-}
-
 /// y += Σ_k a[k]·row(k), four rows per pass over y (y loaded and stored a
 /// quarter as often as by one [`axpy`] per row).
 #[inline(always)] // into eval_fast's AVX2 build
@@ -303,24 +300,6 @@ fn axpy_rows<'a>(y: &mut [f64], a: &[f64], row: impl Fn(usize) -> &'a [f64]) {
     }
     for k in k..a.len() {
         axpy(y, a[k], row(k));
-    }
-}
-
-/// h += w·rowᵀ·row over the nonzeros `idx` of `row`.
-fn outer_idx(h: &mut DMat, row: &[f64], w: f64, idx: &[usize]) {
-    for &i in idx {
-        let ri = w * row[i];
-        let hr = h.row_mut(i);
-        for &j in idx {
-            hr[j] += ri * row[j];
-        }
-    }
-}
-
-/// y += a·row over the nonzeros `idx` of `row`.
-fn axpy_idx(y: &mut [f64], a: f64, row: &[f64], idx: &[usize]) {
-    for &j in idx {
-        y[j] += a * row[j];
     }
 }
 
@@ -404,13 +383,15 @@ fn invert_block_diag(
     if !structured {
         return invert(a, work).map(|_| false);
     }
-    blk.reshape(nb, nb);
-    for i in 0..nb {
-        blk.row_mut(i).copy_from_slice(&a.row(i)[..nb]);
-    }
-    invert(blk, blkw)?;
-    for i in 0..nb {
-        a.row_mut(i)[..nb].copy_from_slice(blk.row(i));
+    if !(nb == BASE_DOFS && invert_block_upper6(a)) {
+        blk.reshape(nb, nb);
+        for i in 0..nb {
+            blk.row_mut(i).copy_from_slice(&a.row(i)[..nb]);
+        }
+        invert(blk, blkw)?;
+        for i in 0..nb {
+            a.row_mut(i)[..nb].copy_from_slice(blk.row(i));
+        }
     }
     let scale = (0..n).map(|i| a.at(i, i).abs()).fold(0.0, f64::max);
     for i in nb..n {
@@ -421,6 +402,86 @@ fn invert_block_diag(
         *a.at_mut(i, i) = 1.0 / d;
     }
     Ok(true)
+}
+
+/// The inverse of the 3 × 3 matrix `m` by its adjugate; `None` when its
+/// determinant is zero or tiny against its entries (or not finite).
+#[inline(always)] // into eval_fast's AVX2 build
+fn inv3(m: &[[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
+    let c00 = m[1][1] * m[2][2] - m[1][2] * m[2][1];
+    let c01 = m[1][2] * m[2][0] - m[1][0] * m[2][2];
+    let c02 = m[1][0] * m[2][1] - m[1][1] * m[2][0];
+    let det = m[0][0] * c00 + m[0][1] * c01 + m[0][2] * c02;
+    let amax = m.iter().flatten().fold(0.0f64, |a, x| a.max(x.abs()));
+    if !det.is_finite() || det.abs() <= 1e-12 * amax * amax * amax {
+        return None;
+    }
+    let r = 1.0 / det;
+    Some([
+        [
+            c00 * r,
+            (m[0][2] * m[2][1] - m[0][1] * m[2][2]) * r,
+            (m[0][1] * m[1][2] - m[0][2] * m[1][1]) * r,
+        ],
+        [
+            c01 * r,
+            (m[0][0] * m[2][2] - m[0][2] * m[2][0]) * r,
+            (m[0][2] * m[1][0] - m[0][0] * m[1][2]) * r,
+        ],
+        [
+            c02 * r,
+            (m[0][1] * m[2][0] - m[0][0] * m[2][1]) * r,
+            (m[0][0] * m[1][1] - m[0][1] * m[1][0]) * r,
+        ],
+    ])
+}
+
+/// In-place inverse of the leading 6 × 6 block of `a` when it is block upper
+/// triangular in 3 × 3 blocks, [[C1, E], [0, C2]] (the Lie-group Jacobians of
+/// an SE(3) free flyer, `Jlog6` times an adjoint): [[C1⁻¹, −C1⁻¹E C2⁻¹],
+/// [0, C2⁻¹]] by two closed-form 3 × 3 inverses (one when C2 = C1) instead of
+/// the 6 × 6 elimination. Returns `false` (and leaves `a` unchanged) for any
+/// other block or a near-singular C1, C2.
+#[inline(always)] // into eval_fast's AVX2 build
+fn invert_block_upper6(a: &mut DMat) -> bool {
+    let blk = |r0: usize, c0: usize| {
+        let mut m = [[0.0; 3]; 3];
+        for (i, mr) in m.iter_mut().enumerate() {
+            mr.copy_from_slice(&a.row(r0 + i)[c0..c0 + 3]);
+        }
+        m
+    };
+    let (c1, e, c2, low) = (blk(0, 0), blk(0, 3), blk(3, 3), blk(3, 0));
+    if low.iter().flatten().any(|&x| x != 0.0) {
+        return false;
+    }
+    let Some(i1) = inv3(&c1) else {
+        return false;
+    };
+    let i2 = if c2 == c1 {
+        i1
+    } else {
+        match inv3(&c2) {
+            Some(i) => i,
+            None => return false,
+        }
+    };
+    // T = C1⁻¹E, upper right = −T C2⁻¹.
+    let mut t = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            t[i][j] = i1[i][0] * e[0][j] + i1[i][1] * e[1][j] + i1[i][2] * e[2][j];
+        }
+    }
+    for i in 0..3 {
+        let r = a.row_mut(i);
+        r[..3].copy_from_slice(&i1[i]);
+        for j in 0..3 {
+            r[3 + j] = -(t[i][0] * i2[0][j] + t[i][1] * i2[1][j] + t[i][2] * i2[2][j]);
+        }
+        a.row_mut(3 + i)[3..6].copy_from_slice(&i2[i]);
+    }
+    true
 }
 
 /// `inv = A⁻¹` (n × n) of the SPD matrix with rows `a(i)`: the Cholesky
@@ -690,13 +751,16 @@ fn kkt_inverse(
     // With the forces in the contact frames J_f = J_c: Q = Pᵀ, S is SPD and
     // P S⁻¹ = (S⁻¹Q)ᵀ, so two of the products are transposes.
     // (Branch-free: a short-circuit per entry costs more than the compares.)
-    let symmetric = (0..nf).fold(true, |ok, c| {
-        let jc_row = &jac.row(nv + c)[ny..ny + nv];
-        jc_row
-            .iter()
-            .enumerate()
-            .fold(ok, |ok, (i, &x)| ok & (x == -jac.at(i, ny + nv + c)))
-    });
+    // Row i of J_fᵀ (contiguous) against column i of J_c (stride `ld`).
+    let (jd, ld) = (jac.as_slice(), jac.cols());
+    let mut symmetric = true;
+    for i in 0..nv {
+        let jft = &jd[i * ld + ny + nv..i * ld + ny + nv + nf];
+        let jc_col = jd[nv * ld + ny + i..].iter().step_by(ld);
+        for (&x, &y) in jft.iter().zip(jc_col) {
+            symmetric &= x == -y;
+        }
+    }
     let p = blk(&fd.pm[..nv * nf], nv, nf);
     if symmetric {
         store_col_major(
@@ -812,6 +876,37 @@ impl<R: RobotModel> StageModel<R> {
             }
         }
         (0, nv)
+    }
+
+    /// The cost rows of [`Self::cost_cols`] as blocks (first row, rows,
+    /// first column of a one-column-per-row block or `None` for the q block);
+    /// returns them and their count.
+    fn cost_blocks(
+        &self,
+        l: &StageLayout,
+        kind: StageKind,
+    ) -> ([(usize, usize, Option<usize>); 7], usize) {
+        let (nv, nu) = (self.nv, self.nu);
+        let (cv, cu, cw) = (nv, 2 * nv, l.ny);
+        let mut b = [(0, 0, None); 7];
+        let (mut n, mut k) = (0, 0);
+        let mut push = |rows: usize, c0: Option<usize>| {
+            b[n] = (k, rows, c0);
+            n += 1;
+            k += rows;
+            k
+        };
+        push(nv, None);
+        let mut k = push(nv, Some(cv));
+        if kind != StageKind::Terminal {
+            push(nv, Some(cw));
+            if kind != StageKind::Impact {
+                push(nu, Some(cu));
+            }
+            k = push(l.nf, Some(cw + nv));
+        }
+        push(l.n_cost - k, None);
+        (b, n)
     }
 
     /// Column ranges that [`Self::analytic_jacobian`] writes in each
@@ -935,26 +1030,64 @@ impl<R: RobotModel> StageModel<R> {
         }
         dd.g[..nz].fill(0.0);
         let rc = l.row_cost();
-        for k in 0..l.n_cost {
-            let wk = self.cost_weight(&l, g, k);
-            if wk == 0.0 {
+        self.cost_weights_into(&l, g, &mut dd.fast.cost_w);
+        debug_assert!((0..l.n_cost).all(|k| dd.fast.cost_w[k] == self.cost_weight(&l, g, k)));
+        let (cblocks, ncb) = self.cost_blocks(&l, g.kind);
+        debug_assert!(cblocks[..ncb].iter().all(|&(k0, n, c0)| {
+            (k0..k0 + n).all(|k| {
+                let c = self.cost_cols(&l, g.kind, k);
+                c == c0.map_or((0, self.nv), |c0| (c0 + k - k0, c0 + k - k0 + 1))
+            })
+        }));
+        for &(k0, n, diag) in &cblocks[..ncb] {
+            let Some(c0) = diag else {
+                for k in k0..k0 + n {
+                    let wk = dd.fast.cost_w[k];
+                    if wk == 0.0 {
+                        continue;
+                    }
+                    let rk = dd.r[rc + k];
+                    ev.cost += 0.5 * wk * rk * rk;
+                    // The q block: the outer product over the span of the
+                    // row's nonzeros (contiguous, vectorized). Its zero rows
+                    // are skipped and its zero columns add ±0, so the sums
+                    // are those over the nonzeros.
+                    let row = &dd.jac.row(rc + k)[..nv];
+                    let Some(a) = row.iter().position(|&x| x != 0.0) else {
+                        continue;
+                    };
+                    let b = row.iter().rposition(|&x| x != 0.0).map_or(a, |j| j) + 1;
+                    let span = &row[a..b];
+                    for (i, &x) in (a..b).zip(span) {
+                        if x != 0.0 {
+                            let ri = wk * x;
+                            for (h, y) in dd.h.row_mut(i)[a..b].iter_mut().zip(span) {
+                                *h += ri * y;
+                            }
+                        }
+                    }
+                    let wr = wk * rk;
+                    for (y, x) in dd.g[a..b].iter_mut().zip(span) {
+                        *y += wr * x;
+                    }
+                }
                 continue;
-            }
-            let rk = dd.r[rc + k];
-            ev.cost += 0.5 * wk * rk * rk;
-            let row = dd.jac.row(rc + k);
-            let cols = self.cost_cols(&l, g.kind, k);
-            if cols.1 == cols.0 + 1 {
-                // One column (v, a, u, f costs): a diagonal entry.
-                let (c, x) = (cols.0, row[cols.0]);
-                *dd.h.at_mut(c, c) += wk * x * x;
+            };
+            // One column per row (v, a, u, f costs): diagonal entries.
+            let (jd, ld) = (dd.jac.as_slice(), dd.jac.cols());
+            let (hd, ldh) = (dd.h.as_mut_slice(), nz);
+            for i in 0..n {
+                let (k, c) = (k0 + i, c0 + i);
+                let wk = dd.fast.cost_w[k];
+                if wk == 0.0 {
+                    continue;
+                }
+                let rk = dd.r[rc + k];
+                ev.cost += 0.5 * wk * rk * rk;
+                let x = jd[(rc + k) * ld + c];
+                hd[c * ldh + c] += wk * x * x;
                 dd.g[c] += wk * rk * x;
-                continue;
             }
-            let n = nonzeros_in(row, &[cols], &mut dd.fast.idx);
-            let idx = &dd.fast.idx[..n];
-            outer_idx(&mut dd.h, row, wk, idx);
-            axpy_idx(&mut dd.g[..nz], wk * rk, row, idx);
         }
         // STO: the stage cost is dt·ℓ, so ∂/∂dt of it and of its gradient is 1/dt of them.
         dd.has_sto = g.sto && matches!(g.kind, StageKind::Intermediate | StageKind::Lift);

@@ -253,7 +253,8 @@ pub struct StageModel<R: RobotModel> {
 
 /// Per-grid work data (own robot scratch, residual stack, Jacobians, condensing).
 pub struct StageData<D> {
-    pub robot: D,
+    /// Boxed (as `fast`): [`fast::FastScratch`] swaps it per grid, a pointer swap.
+    pub robot: Box<D>,
     pub layout: StageLayout,
     /// Residual stack and its Jacobian in z.
     pub r: Vec<f64>,
@@ -316,8 +317,8 @@ pub struct StageData<D> {
     m3: DMat,
     v1: Vec<f64>,
     v2: Vec<f64>,
-    /// Scratch of the analytical path ([`fast`]).
-    pub fast: fast::FastData,
+    /// Scratch of the analytical path ([`fast`]), boxed like `robot`.
+    pub fast: Box<fast::FastData>,
 }
 
 /// Numerical failure in a stage (singular condensing matrix).
@@ -399,7 +400,7 @@ impl<R: RobotModel> StageModel<R> {
         let nw = nv + self.nf_max;
         let ny = 2 * nv + self.nu;
         StageData {
-            robot: self.robot.new_data(),
+            robot: Box::new(self.robot.new_data()),
             layout: StageLayout::default(),
             r: vec![0.0; m],
             jac: DMat::with_capacity(m, nz),
@@ -441,7 +442,7 @@ impl<R: RobotModel> StageModel<R> {
             m3: DMat::with_capacity(nz, nz),
             v1: vec![0.0; nz.max(m)],
             v2: vec![0.0; nz.max(m)],
-            fast: fast::FastData::new(nq, nv, self.nu, self.nf_max, nz),
+            fast: Box::new(fast::FastData::new(nq, nv, self.nu, self.nf_max, nz, m)),
         }
     }
 
@@ -695,6 +696,63 @@ impl<R: RobotModel> StageModel<R> {
         }
         let cc = c.com.as_ref().expect("row beyond frames is the CoM");
         pick(&cc.weight, &cc.weight_terminal, &cc.weight_impact)
+    }
+
+    /// [`Self::cost_weight`] of every cost row (`l.n_cost`) into `out`, block
+    /// by block (the same expressions, so the same values).
+    pub(crate) fn cost_weights_into(&self, l: &StageLayout, g: &GridInfo, out: &mut [f64]) {
+        let (nv, nu) = (self.nv, self.nu);
+        let c = &self.settings.cost;
+        let (wq, wv) = match g.kind {
+            StageKind::Terminal => (&c.q_weight_terminal, &c.v_weight_terminal),
+            StageKind::Impact => (&c.q_weight_impact, &c.v_weight_impact),
+            _ => (&c.q_weight, &c.v_weight),
+        };
+        let scale = match g.kind {
+            StageKind::Intermediate | StageKind::Lift => g.dt,
+            _ => 1.0,
+        };
+        let out = &mut out[..l.n_cost];
+        let mut k = 0;
+        fn fill(out: &mut [f64], k: &mut usize, n: usize, w: impl Fn(usize) -> f64) {
+            for (i, o) in out[*k..*k + n].iter_mut().enumerate() {
+                *o = w(i);
+            }
+            *k += n;
+        }
+        let (fq, fv) = (self.weights(wq), self.weights(wv));
+        fill(out, &mut k, nv, |i| scale * fq(i));
+        fill(out, &mut k, nv, |i| scale * fv(i));
+        match g.kind {
+            StageKind::Intermediate | StageKind::Lift => {
+                let (fa, fu) = (self.weights(&c.a_weight), self.weights(&c.u_weight));
+                fill(out, &mut k, nv, |i| scale * fa(i));
+                fill(out, &mut k, nu, |i| scale * fu(i));
+                fill(out, &mut k, l.nf, |_| scale * c.force_weight);
+            }
+            StageKind::Impact => {
+                let fd = self.weights(&c.dv_weight_impact);
+                fill(out, &mut k, nv, |i| fd(i));
+                fill(out, &mut k, l.nf, |_| c.impulse_weight);
+            }
+            StageKind::Terminal => {}
+        }
+        let pick = |w: &[f64; 3], wt: &[f64; 3], wi: &[f64; 3], a: usize| match g.kind {
+            StageKind::Terminal => wt[a],
+            StageKind::Impact => wi[a],
+            _ => scale * w[a],
+        };
+        for fc in &c.frames {
+            fill(out, &mut k, 3, |a| {
+                pick(&fc.weight, &fc.weight_terminal, &fc.weight_impact, a)
+            });
+        }
+        if let Some(cc) = c.com.as_ref() {
+            fill(out, &mut k, 3, |a| {
+                pick(&cc.weight, &cc.weight_terminal, &cc.weight_impact, a)
+            });
+        }
+        debug_assert_eq!(k, l.n_cost);
     }
 
     /// Writes the point `z ⊕ h·e_k` into the data's perturbation buffers.

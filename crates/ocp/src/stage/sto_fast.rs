@@ -88,7 +88,7 @@ impl<R: RobotModel> StageModel<R> {
             kin,
             j3,
             ..
-        } = &mut dd.fast;
+        } = &mut *dd.fast;
         let acc = &s.w[..nv];
         for j in 0..nv {
             tv[j] = (dt1 + dt2) * s.v[j] + dt1 * dt2 * acc[j];
