@@ -29,6 +29,8 @@ pub struct RbdData {
     /// The calls of one grid share a q: the first computes the placements, the others read
     /// them (every pass composes them the same way, so reading equals recomputing).
     placements_q: Vec<f64>,
+    /// Per frame: `data.omf` holds its placement at `placements_q` (reset when that changes).
+    omf_at_q: Vec<bool>,
     frames: [FrameIndex; MAX_CONTACTS],
     forces: [Vec3; MAX_CONTACTS],
     rots: [[[f64; 3]; 3]; MAX_CONTACTS],
@@ -75,6 +77,7 @@ impl RobotModel for RbdRobot {
         RbdData {
             data: Data::new(&self.model),
             placements_q: Vec::with_capacity(self.model.nq),
+            omf_at_q: vec![false; self.model.frames.len()],
             frames: [0; MAX_CONTACTS],
             forces: [Vec3::ZERO; MAX_CONTACTS],
             rots: [[[0.0; 3]; 3]; MAX_CONTACTS],
@@ -185,7 +188,7 @@ impl RobotModel for RbdRobot {
         };
         for c in mask.iter() {
             let fid = self.contact_frames[c];
-            let m = update_frame_placement(&self.model, &mut d.data, fid);
+            let m = frame_placement(&mut d.data, &mut d.omf_at_q, &self.model, fid);
             let k = &mut out[c];
             k.position = m.trans.0;
             k.rotation = m.rot.0;
@@ -210,14 +213,19 @@ impl RobotModel for RbdRobot {
     ) {
         self.ensure_placements(d, q);
         for c in mask.iter() {
-            let m = update_frame_placement(&self.model, &mut d.data, self.contact_frames[c]);
+            let m = frame_placement(
+                &mut d.data,
+                &mut d.omf_at_q,
+                &self.model,
+                self.contact_frames[c],
+            );
             out[c].position = m.trans.0;
             out[c].rotation = m.rot.0;
         }
     }
     fn frame_position(&self, d: &mut RbdData, q: &[f64], frame: usize) -> [f64; 3] {
         self.ensure_placements(d, q);
-        update_frame_placement(&self.model, &mut d.data, frame)
+        frame_placement(&mut d.data, &mut d.omf_at_q, &self.model, frame)
             .trans
             .0
     }
@@ -417,6 +425,7 @@ impl RobotModel for RbdRobot {
                 cv,
                 ca,
                 cf,
+                world_kp: kp,
             },
         );
         d.placements_computed_at(q);
@@ -424,27 +433,13 @@ impl RobotModel for RbdRobot {
             .record_sweep(Source::Contact, [q, v, a], Some((f, mask, true)), n > 0);
         out.nf = 3 * n;
         out.id.copy_from_slice(&d.cdd.id_residual);
+        // The world position error's ∂/∂q (kp R J) was added by the rows (`world_kp`).
         for (k, ci) in mask.iter().enumerate() {
             let fr = &self.model.frames[d.frames[k]];
             let omf = d.data.omi[fr.parent_joint].compose(&fr.placement);
-            let r = &omf.rot.0;
-            let jm = &self.model.joints[fr.parent_joint];
             for x in 0..3 {
                 let row = 3 * k + x;
                 out.c[row] = d.cdd.contact_residual[row] + kp * (omf.trans.0[x] - p_ref[ci][x]);
-                // Along the frame's dof chain (jc is zero elsewhere).
-                let mut j = if fr.parent_joint > 0 {
-                    jm.idx_v + jm.nv() - 1
-                } else {
-                    usize::MAX
-                };
-                let jl = (nv + 3 * k) * ld + ca;
-                let at = (nv + row) * ld + cq;
-                while j != usize::MAX {
-                    let (j0, j1, j2) = (buf[jl + j], buf[jl + ld + j], buf[jl + 2 * ld + j]);
-                    buf[at + j] += kp * (r[x][0] * j0 + r[x][1] * j1 + r[x][2] * j2);
-                    j = self.model.parent_dof[j];
-                }
             }
         }
     }
@@ -553,6 +548,28 @@ impl RobotModel for RbdRobot {
     }
 }
 
+/// The bit patterns of `x` (what `f64::to_bits` gives for each entry), without a copy.
+fn bits(x: &[f64]) -> &[u64] {
+    // SAFETY: f64 and u64 have the same size and alignment, and every bit pattern is a valid
+    // u64; the slice borrows `x`.
+    unsafe { std::slice::from_raw_parts(x.as_ptr().cast::<u64>(), x.len()) }
+}
+
+/// The world placement of a frame at the placements in `data` (those at `RbdData::placements_q`):
+/// `data.omf` if `omf_at_q` says it was computed there already, else computed (the same values).
+fn frame_placement(
+    data: &mut Data,
+    omf_at_q: &mut [bool],
+    model: &Model,
+    fid: FrameIndex,
+) -> kairos_rbd::SE3 {
+    if omf_at_q[fid] {
+        return data.omf[fid];
+    }
+    omf_at_q[fid] = true;
+    update_frame_placement(model, data, fid)
+}
+
 /// Which workspace holds a memoized result.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Source {
@@ -575,22 +592,24 @@ impl MemoEntry {
     }
     fn holds(&self, parts: &[&[f64]], tag: u64) -> bool {
         let n: usize = parts.iter().map(|p| p.len()).sum();
-        self.key.len() == n + 1
-            && self.key[n] == tag
-            && parts
-                .iter()
-                .flat_map(|p| p.iter())
-                .zip(&self.key)
-                .all(|(x, k)| x.to_bits() == *k)
+        if self.key.len() != n + 1 || self.key[n] != tag {
+            return false;
+        }
+        let mut at = 0;
+        parts.iter().all(|p| {
+            let k = &self.key[at..at + p.len()];
+            at += p.len();
+            k == bits(p)
+        })
     }
     /// Whether the key's first part is `x`.
     fn starts_with(&self, x: &[f64]) -> bool {
-        self.key.len() > x.len() && x.iter().zip(&self.key).all(|(x, k)| x.to_bits() == *k)
+        self.key.len() > x.len() && self.key[..x.len()] == *bits(x)
     }
     fn set(&mut self, parts: &[&[f64]], tag: u64, source: Source) {
         self.key.clear();
         for p in parts {
-            self.key.extend(p.iter().map(|x| x.to_bits()));
+            self.key.extend_from_slice(bits(p));
         }
         self.key.push(tag);
         self.source = source;
@@ -649,12 +668,7 @@ impl SweepMemo {
 
 impl RbdData {
     fn has_placements_at(&self, q: &[f64]) -> bool {
-        self.placements_q.len() == q.len()
-            && self
-                .placements_q
-                .iter()
-                .zip(q)
-                .all(|(a, b)| a.to_bits() == b.to_bits())
+        bits(&self.placements_q) == bits(q)
     }
     fn placements_for(&self, q: &[f64]) -> Placements {
         if self.has_placements_at(q) {
@@ -665,8 +679,11 @@ impl RbdData {
     }
     /// Records that `data.limi, omi` now hold the placements at q.
     fn placements_computed_at(&mut self, q: &[f64]) {
-        self.placements_q.clear();
-        self.placements_q.extend_from_slice(q);
+        if !self.has_placements_at(q) {
+            self.placements_q.clear();
+            self.placements_q.extend_from_slice(q);
+            self.omf_at_q.fill(false);
+        }
     }
 }
 
@@ -689,6 +706,9 @@ impl RbdRobot {
         ang_local: &mut [f64],
         kin: &mut [ContactKinematics],
     ) {
+        if mask.count() == 0 {
+            return;
+        }
         let nv = self.model.nv;
         self.ensure_placements(d, q);
         // The world columns depend on q only: a sweep's at q, else computed (the same values).
@@ -698,7 +718,7 @@ impl RbdRobot {
         }
         for (k, c) in mask.iter().enumerate() {
             let fid = self.contact_frames[c];
-            let m = update_frame_placement(&self.model, &mut d.data, fid);
+            let m = frame_placement(&mut d.data, &mut d.omf_at_q, &self.model, fid);
             let columns = match (from_sweep, d.memo.kinematics.source) {
                 (true, Source::Contact) => &d.cdd.kd.j,
                 (true, Source::Impulse) => &d.idd.kd.j,

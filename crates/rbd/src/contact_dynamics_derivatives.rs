@@ -66,6 +66,10 @@ pub struct ResidualRows<'a> {
     pub cv: usize,
     pub ca: usize,
     pub cf: usize,
+    /// A world-axes position-error gain: `world_kp · R ∂r_C/∂a` is added to `∂r_C/∂q`
+    /// (`world_kp (p − p_ref)` in world axes on top of the rows, `R` the contact rotation;
+    /// `∂(p)/∂q = R J`), in the same sum as adding it to the written rows afterwards. 0: none.
+    pub world_kp: f64,
 }
 
 /// Values and derivatives of the contact-dynamics residuals for up to `max_contacts` point
@@ -345,16 +349,23 @@ impl ContactDynamicsDerivatives {
                     cv,
                     ca,
                     cf,
+                    world_kp,
                 } = r;
                 let (ld, id_row, c_row) = (*ld, *id_row, *c_row);
-                let (cq, cv, ca, cf) = (*cq, *cv, *ca, *cf);
+                let (cq, cv, ca, cf, wk) = (*cq, *cv, *ca, *cf, *world_kp);
+                let rot = omf.rot.0;
                 let put = |d: usize, dq: Vec3, dv: Vec3, da: Vec3| {
                     for x in 0..3 {
                         let at = (c_row + 3 * k + x) * ld;
-                        buf[at + cq + d] = dq.0[x];
+                        let j = da.0;
+                        buf[at + cq + d] = if wk != 0.0 {
+                            dq.0[x] + wk * (rot[x][0] * j[0] + rot[x][1] * j[1] + rot[x][2] * j[2])
+                        } else {
+                            dq.0[x]
+                        };
                         buf[at + cv + d] = dv.0[x];
-                        buf[at + ca + d] = da.0[x];
-                        buf[(id_row + d) * ld + cf + 3 * k + x] = -da.0[x];
+                        buf[at + ca + d] = j[x];
+                        buf[(id_row + d) * ld + cf + 3 * k + x] = -j[x];
                     }
                 };
                 local_point_columns(model, &self.kd, fr.parent_joint, &omf, ew, gains, put);

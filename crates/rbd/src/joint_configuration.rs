@@ -7,7 +7,7 @@ use faer::{MatMut, MatRef};
 use rand::Rng;
 
 use crate::model::{JointKind, Model};
-use crate::spatial::{Mat6, Motion, Quat, SE3, Vec3, exp6, jexp6, jlog6, log6};
+use crate::spatial::{Mat3, Mat6, Motion, Quat, SE3, Vec3, exp6, jexp6, jlog6_blocks, log6};
 
 /// Which argument a configuration Jacobian is taken with respect to.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -330,23 +330,20 @@ impl SquareOut for Strided<'_> {
     fn set(&mut self, r: usize, c: usize, x: f64) {
         self.rows[r * self.ld + self.col + c] = x;
     }
-    fn block(&mut self, i0: usize, b: &Mat6) {
-        for r in 0..6 {
-            let at = (i0 + r) * self.ld + self.col + i0;
-            self.rows[at..at + 6].copy_from_slice(&b.0[r]);
-        }
-    }
 }
 
 /// Where [`d_difference_impl`] writes an nv × nv result.
 trait SquareOut {
     fn zero(&mut self, n: usize);
     fn set(&mut self, r: usize, c: usize, x: f64);
-    /// The 6 × 6 block at (i0, i0).
-    fn block(&mut self, i0: usize, b: &Mat6) {
-        for r in 0..6 {
-            for c in 0..6 {
-                self.set(i0 + r, i0 + c, b.0[r][c]);
+    /// The 6 × 6 block `[[a, b], [0, d]]` at (i0, i0) after [`Self::zero`]: the lower-left
+    /// zeros are not written.
+    fn upper_blocks(&mut self, i0: usize, a: &Mat3, b: &Mat3, d: &Mat3) {
+        for r in 0..3 {
+            for c in 0..3 {
+                self.set(i0 + r, i0 + c, a.0[r][c]);
+                self.set(i0 + r, i0 + 3 + c, b.0[r][c]);
+                self.set(i0 + 3 + r, i0 + 3 + c, d.0[r][c]);
             }
         }
     }
@@ -378,12 +375,6 @@ impl SquareOut for RowMajor<'_> {
     fn set(&mut self, r: usize, c: usize, x: f64) {
         self.0[r * self.1 + c] = x;
     }
-    fn block(&mut self, i0: usize, b: &Mat6) {
-        for r in 0..6 {
-            let at = (i0 + r) * self.1 + i0;
-            self.0[at..at + 6].copy_from_slice(&b.0[r]);
-        }
-    }
 }
 
 #[track_caller]
@@ -406,22 +397,18 @@ fn d_difference_impl(
         match jm.kind {
             JointKind::FreeFlyer => {
                 let m = ff_se3(&q0[iq..]).inv_compose(&ff_se3(&q1[iq..]));
-                let jl = jlog6(&m);
+                // Jlog6(M) = [[ji, tr], [0, ji]]; the outputs' lower-left zeros are not written.
+                let (ji, tr) = jlog6_blocks(&m);
                 if let Some(out) = &mut dq0 {
                     // −Jlog6(M) Ad(M⁻¹) blockwise, with M = (R, p) and
                     // Ad(M⁻¹) = [[Rᵀ, −Rᵀ[p]], [0, Rᵀ]]: the zero block skipped.
                     let rt = m.rot.transpose();
-                    let (ji, tr) = (jl.block(0, 0), jl.block(0, 3));
-                    let a = ji * rt;
-                    let upper_right = tr * rt - a * m.trans.skew();
-                    let mut b = Mat6::ZERO;
-                    b.set_block(0, 0, &a.scale(-1.0));
-                    b.set_block(0, 3, &upper_right.scale(-1.0));
-                    b.set_block(3, 3, &a.scale(-1.0));
-                    out.block(iv, &b);
+                    let a = (ji * rt).scale(-1.0);
+                    let upper_right = (tr * rt - (ji * rt).mul_skew(m.trans)).scale(-1.0);
+                    out.upper_blocks(iv, &a, &upper_right, &a);
                 }
                 if let Some(out) = &mut dq1 {
-                    out.block(iv, &jl);
+                    out.upper_blocks(iv, &ji, &tr, &ji);
                 }
             }
             _ => {

@@ -46,8 +46,8 @@ impl Coriolis {
         //     = −(mc vlᵀ + vl mcᵀ) + 2 (vl·mc) 1 + [va] I_o − I_o [va] − [h_ang].
         let mc = y.mc;
         let s = 2.0 * vl.dot(mc);
-        let w = va.skew();
-        let comm = w * y.io - y.io * w;
+        // [va] I_o − I_o [va] without the zero terms of the skew products (the same sums).
+        let comm = Mat3::skew_mul(va, &y.io) - y.io.mul_skew(va);
         let hs = h.ang.skew();
         let mut b = comm - hs;
         for r in 0..3 {
@@ -519,6 +519,10 @@ impl RneaDerivatives {
         assert_eq!(self.nv, model.nv, "RneaDerivatives built for another model");
         let nv = self.nv;
 
+        // A free flyer at the root: the backward pass has its columns in closed form.
+        let root_ff_joint = model.njoints > 1
+            && model.parents[1] == 0
+            && matches!(model.joints[1].kind, JointKind::FreeFlyer);
         // Forward pass: world kinematics, body forces, Coriolis operators.
         self.ov[0] = Motion::ZERO;
         self.oa[0] = if gravity {
@@ -549,10 +553,18 @@ impl RneaDerivatives {
                 let jc = self.j[d];
                 let dj = ov.cross(&jc);
                 if DERIVATIVES {
-                    let psi = ovp.cross(&jc);
+                    // Off the universe (at rest) ψ = 0 and φ = oa₀ × J.
+                    let psi = if p == 0 { Motion::ZERO } else { ovp.cross(&jc) };
                     self.psi[d] = psi;
-                    self.phi[d] = ovp.cross(&psi) + oap.cross(&jc);
-                    self.djpsi[d] = dj + psi;
+                    // A root flyer's φ, J̇ + ψ are not read (its columns are in closed form).
+                    if !(root_ff_joint && i == 1) {
+                        self.phi[d] = if p == 0 {
+                            oap.cross(&jc)
+                        } else {
+                            ovp.cross(&psi) + oap.cross(&jc)
+                        };
+                        self.djpsi[d] = dj + psi;
+                    }
                 }
                 oa += dj.scale(v[d]);
             }
@@ -569,7 +581,12 @@ impl RneaDerivatives {
                     let dj = ov.cross(&jc);
                     kd.j[d] = jc;
                     kd.dvdq[d] = psi;
-                    kd.dadq[d] = ovp.cross(&psi) + oakp.cross(&jc);
+                    // Off the universe (at rest, no gravity in kd): φ = 0.
+                    kd.dadq[d] = if p == 0 {
+                        Motion::ZERO
+                    } else {
+                        ovp.cross(&psi) + oakp.cross(&jc)
+                    };
                     kd.dj[d] = dj;
                     oak += dj.scale(v[d]);
                 }
@@ -670,22 +687,21 @@ impl RneaDerivatives {
         let nv = self.nv;
         // Backward pass. The pairs (c, d) of the inner loop read the per-dof columns packed
         // into 12-vectors, so each product is one short dot.
-        for d in 0..nv {
+        let root_ff = (model.njoints > 1
+            && model.parents[1] == 0
+            && matches!(model.joints[1].kind, JointKind::FreeFlyer))
+        .then(|| RootFreeFlyer {
+            rot: data.omi[1].rot,
+            trans: data.omi[1].trans,
+        });
+        // Dofs below `ff_end` are the root flyer's (closed form, not packed), the others generic.
+        let ff_end = if root_ff.is_some() { 6 } else { 0 };
+        for d in ff_end..nv {
             self.packed[d] = PackedColumns {
                 psi_phi: pack(&self.psi[d], &self.phi[d]),
                 j_djpsi: pack(&self.j[d], &self.djpsi[d]),
             };
         }
-        let root = &model.joints[1.min(model.njoints - 1)];
-        let root_ff = (model.njoints > 1
-            && model.parents[1] == 0
-            && matches!(root.kind, JointKind::FreeFlyer))
-        .then(|| RootFreeFlyer {
-            rot: data.omi[1].rot,
-            trans: data.omi[1].trans,
-        });
-        // Dofs below `ff_end` are the root flyer's (closed form), the others generic.
-        let ff_end = if root_ff.is_some() { 6 } else { 0 };
         let (a0, ov_ff) = (self.oa[0], self.ov[1.min(model.njoints - 1)]);
         let pk = &self.packed[..nv];
         for i in (1..model.njoints).rev() {

@@ -254,6 +254,39 @@ impl Mul<Mat3> for Mat3 {
         Mat3(r)
     }
 }
+impl Mat3 {
+    /// `self · [w]×`: the product with the skew matrix without its zero terms (the sums of
+    /// `self * w.skew()` in the same order, equal up to the sign of zero results).
+    #[inline(always)]
+    pub fn mul_skew(&self, w: Vec3) -> Mat3 {
+        let [x, y, z] = w.0;
+        let a = &self.0;
+        let mut r = [[0.0; 3]; 3];
+        for i in 0..3 {
+            r[i] = [
+                a[i][1] * z + a[i][2] * -y,
+                a[i][0] * -z + a[i][2] * x,
+                a[i][0] * y + a[i][1] * -x,
+            ];
+        }
+        Mat3(r)
+    }
+    /// `[w]× · self`, as [`Self::mul_skew`] (the sums of `w.skew() * self` without the zero
+    /// terms).
+    #[inline(always)]
+    pub fn skew_mul(w: Vec3, m: &Mat3) -> Mat3 {
+        let [x, y, z] = w.0;
+        let b = &m.0;
+        let mut r = [[0.0; 3]; 3];
+        for j in 0..3 {
+            r[0][j] = -z * b[1][j] + y * b[2][j];
+            r[1][j] = z * b[0][j] + -x * b[2][j];
+            r[2][j] = -y * b[0][j] + x * b[1][j];
+        }
+        Mat3(r)
+    }
+}
+
 impl Add for Mat3 {
     type Output = Mat3;
     #[inline(always)]
@@ -950,7 +983,7 @@ pub fn exp3(w: Vec3) -> Mat3 {
         (th.sin() / th, (1.0 - th.cos()) / th2)
     };
     let k = w.skew();
-    Mat3::IDENTITY + k.scale(a) + (k * k).scale(b)
+    Mat3::IDENTITY + k.scale(a) + Mat3::skew_mul(w, &k).scale(b)
 }
 
 /// Rotation vector of a rotation matrix (angle in [0, π]).
@@ -977,7 +1010,7 @@ fn so3_jac_coeffs(th2: f64) -> (f64, f64) {
 pub fn jexp3(w: Vec3) -> Mat3 {
     let (c1, c2) = so3_jac_coeffs(w.norm_squared());
     let k = w.skew();
-    Mat3::IDENTITY - k.scale(c1) + (k * k).scale(c2)
+    Mat3::IDENTITY - k.scale(c1) + Mat3::skew_mul(w, &k).scale(c2)
 }
 
 /// Inverse of [`jexp3`].
@@ -990,7 +1023,7 @@ pub fn jlog3_of_vec(w: Vec3) -> Mat3 {
         jlog3_coeff(th2, th, th.sin(), th.cos())
     };
     let k = w.skew();
-    Mat3::IDENTITY + k.scale(0.5) + (k * k).scale(c)
+    Mat3::IDENTITY + k.scale(0.5) + Mat3::skew_mul(w, &k).scale(c)
 }
 
 /// `c` of `J_r⁻¹(w) = 1 + ½ [w] + c [w]²` for small θ² (series).
@@ -1061,21 +1094,22 @@ fn se3_q_left(rho: Vec3, phi: Vec3) -> Mat3 {
         let (s, co) = th.sin_cos();
         se3_q_coeffs(th2, th, s, co)
     };
-    se3_q_left_from(rho.skew(), phi.skew(), coeffs)
+    se3_q_left_from(rho.skew(), phi, coeffs)
 }
 
 /// [`se3_q_left`] from `[ρ]`, `[φ]` and its coefficients.
 #[inline]
-fn se3_q_left_from(pr: Mat3, pp: Mat3, (a, b, c): (f64, f64, f64)) -> Mat3 {
-    let pprr = pp * pr;
-    let rrpp = pr * pp;
-    let prp = pprr * pp;
-    let ppr = pp * pprr;
-    let rpp = rrpp * pp;
+fn se3_q_left_from(pr: Mat3, phi: Vec3, (a, b, c): (f64, f64, f64)) -> Mat3 {
+    // With pp = [φ]×: the products with pp without their zero terms.
+    let pprr = Mat3::skew_mul(phi, &pr);
+    let rrpp = pr.mul_skew(phi);
+    let prp = pprr.mul_skew(phi);
+    let ppr = Mat3::skew_mul(phi, &pprr);
+    let rpp = rrpp.mul_skew(phi);
     pr.scale(0.5)
         + (pprr + rrpp + prp).scale(a)
         + (ppr + rpp - prp.scale(3.0)).scale(b)
-        + (prp * pp + pp * prp).scale(c)
+        + (prp.mul_skew(phi) + Mat3::skew_mul(phi, &prp)).scale(c)
 }
 
 /// Right Jacobian of SE(3) at `v`: `exp6(v + δ) ≈ exp6(v) exp6(Jexp6(v) δ)`.
@@ -1093,6 +1127,16 @@ pub fn jexp6(v: &Motion) -> Mat6 {
 /// Inverse of [`jexp6`] at `log6(m)`. The same arithmetic as composing [`log6`],
 /// [`jlog3_of_vec`] and [`se3_q_left`], with θ's sine and cosine and `[w]²` computed once.
 pub fn jlog6(m: &SE3) -> Mat6 {
+    let (ji, tr) = jlog6_blocks(m);
+    let mut out = Mat6::ZERO;
+    out.set_block(0, 0, &ji);
+    out.set_block(0, 3, &tr);
+    out.set_block(3, 3, &ji);
+    out
+}
+
+/// The blocks of [`jlog6`]`(m) = [[A, B], [0, A]]` as `(A, B)`.
+pub fn jlog6_blocks(m: &SE3) -> (Mat3, Mat3) {
     let w = log3(&m.rot);
     let th2 = w.norm_squared();
     let (cj, cq) = if th2 < 1e-4 {
@@ -1104,15 +1148,11 @@ pub fn jlog6(m: &SE3) -> Mat6 {
     };
     // J_r⁻¹(w) = 1 + ½[w] + c[w]²; log6's J_l⁻¹(w) = J_r⁻¹(−w) = 1 − ½[w] + c[w]².
     let k = w.skew();
-    let k2c = (k * k).scale(cj);
+    let k2c = Mat3::skew_mul(w, &k).scale(cj);
     let half = k.scale(0.5);
     let ji = Mat3::IDENTITY + half + k2c;
     let lin = (Mat3::IDENTITY - half + k2c) * m.trans;
-    let q = se3_q_left_from((-lin).skew(), (-w).skew(), cq);
+    let q = se3_q_left_from((-lin).skew(), -w, cq);
     let tr = (ji * q * ji).scale(-1.0);
-    let mut out = Mat6::ZERO;
-    out.set_block(0, 0, &ji);
-    out.set_block(0, 3, &tr);
-    out.set_block(3, 3, &ji);
-    out
+    (ji, tr)
 }

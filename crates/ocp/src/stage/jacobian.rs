@@ -292,15 +292,14 @@ impl<R: RobotModel> StageModel<R> {
                     for a in 0..3 {
                         dfw[a] = -(rot[a][0] * x[0] + rot[a][1] * x[1] + rot[a][2] * x[2]);
                     }
-                    for (i, cf) in coef.iter().enumerate() {
-                        *jac.at_mut(r + i, cq + j) =
-                            cf[0] * dfw[0] + cf[1] * dfw[1] + cf[2] * dfw[2];
+                    for (i, y) in cone_rows(mm, dfw).into_iter().enumerate() {
+                        *jac.at_mut(r + i, cq + j) = y;
                     }
                 }
-                for (i, cf) in coef.iter().enumerate() {
-                    for y in 0..3 {
-                        *jac.at_mut(r + i, cf0 + y) =
-                            cf[0] * rot[0][y] + cf[1] * rot[1][y] + cf[2] * rot[2][y];
+                for y in 0..3 {
+                    let col = cone_rows(mm, [rot[0][y], rot[1][y], rot[2][y]]);
+                    for (i, x) in col.into_iter().enumerate() {
+                        *jac.at_mut(r + i, cf0 + y) = x;
                     }
                 }
                 r += 5;
@@ -308,4 +307,12 @@ impl<R: RobotModel> StageModel<R> {
         }
         debug_assert_eq!(r, rd);
     }
+}
+
+/// `coef · d` for the five cone rows `coef = [[0, 0, −1], [1, 0, −m], [−1, 0, −m], [0, 1, −m],
+/// [0, −1, −m]]` without the products by 0 and ±1 (the same sums up to the sign of zeros).
+#[inline(always)]
+fn cone_rows(m: f64, d: [f64; 3]) -> [f64; 5] {
+    let t = -m * d[2];
+    [-d[2], d[0] + t, -d[0] + t, d[1] + t, -d[1] + t]
 }
