@@ -205,6 +205,179 @@ pub fn gemm(
     }
 }
 
+/// A further product `A·B` of [`gemm_ext`] (`m × k` times `k × n`, its own `k`). `cols` flags
+/// the columns of B that may be nonzero (bit `j` for column `j`; columns from 64 on count as
+/// flagged): the kernel may skip the others, whose contribution is zero.
+#[derive(Clone, Copy)]
+pub struct Seg<'a> {
+    /// Left factor, `m × k`.
+    pub a: MatRef<'a, f64>,
+    /// Right factor, `k × n`.
+    pub b: MatRef<'a, f64>,
+    /// Columns of B that may be nonzero.
+    pub cols: u64,
+}
+
+impl<'a> Seg<'a> {
+    /// A product on every column.
+    pub fn all(a: MatRef<'a, f64>, b: MatRef<'a, f64>) -> Self {
+        Self {
+            a,
+            b,
+            cols: u64::MAX,
+        }
+    }
+}
+
+/// The diagonal term of [`gemm_ext`].
+#[derive(Clone, Copy)]
+pub enum Diag<'a> {
+    /// None.
+    None,
+    /// `C[i, j] += d[i]·S[i, j]` (`d`: `m` long, `S`: `m × n`). Not used by the recursion
+    /// (the `Yᵀ` diagonal rows this way cost more than their own loop, session 7); tested.
+    #[allow(dead_code)]
+    Rows {
+        /// Row scales.
+        d: &'a [f64],
+        /// Scaled matrix.
+        s: MatRef<'a, f64>,
+    },
+    /// `C[i, j] += d[j]·S[i, j mod ns]` (`d`: `n` long, `S`: `m × ns`).
+    Cols {
+        /// Column scales.
+        d: &'a [f64],
+        /// Scaled matrix (its columns repeat).
+        s: MatRef<'a, f64>,
+    },
+}
+
+/// `C (=|+=) α·(Σ_s A_s·B_s + diagonal term)` as told by `init`, `lower` as in [`gemm`]; the
+/// AVX2 kernel sums all terms of a register block in its accumulators (one load and store of C
+/// for all of them), the other levels run them as [`gemm`]s and loops one after the other.
+///
+/// # Panics
+/// On mismatched dimensions or non-unit row strides, no product, or more than 3.
+#[track_caller]
+pub fn gemm_ext(
+    isa: Isa,
+    c: MatMut<'_, f64>,
+    init: Init<'_>,
+    segs: &[Seg<'_>],
+    diag: Diag<'_>,
+    alpha: f64,
+    lower: bool,
+) {
+    let mut c = c;
+    let (m, n) = (c.nrows(), c.ncols());
+    assert!(
+        !segs.is_empty() && segs.len() <= 3,
+        "gemm_ext: 1 to 3 products"
+    );
+    for s in segs {
+        assert!(
+            s.a.nrows() == m && s.b.ncols() == n && s.a.ncols() == s.b.nrows(),
+            "gemm_ext dims"
+        );
+    }
+    match diag {
+        Diag::None => {}
+        Diag::Rows { d, s } => assert!(d.len() >= m && s.nrows() == m && s.ncols() == n),
+        Diag::Cols { d, s } => assert!(d.len() >= n && s.nrows() == m && s.ncols() > 0),
+    }
+    #[cfg(target_arch = "x86_64")]
+    if isa == Isa::Avx2 && m > 0 && n > 0 {
+        let c0 = match init {
+            Init::From(c0) => {
+                assert!(c0.nrows() == m && c0.ncols() == n, "gemm init dims");
+                Some(raw(c0))
+            }
+            _ => None,
+        };
+        assert!(
+            c.row_stride() == 1 || m <= 1,
+            "kernels need unit row stride"
+        );
+        if lower {
+            assert!(m == n, "lower gemm needs a square C");
+        }
+        let mut raws = [avx2::Seg::NONE; avx2::MAX_SEGS];
+        for (r, s) in raws.iter_mut().zip(segs) {
+            let (a, b) = (raw(s.a), raw(s.b));
+            *r = avx2::Seg {
+                a: a.ptr,
+                lda: a.ld,
+                b: b.ptr,
+                ldb: b.ld,
+                k: a.n,
+                cols: s.cols,
+            };
+        }
+        let dg = match diag {
+            Diag::None => avx2::Diag::None,
+            Diag::Rows { d, s } => {
+                let s = raw(s);
+                avx2::Diag::Rows {
+                    d: d.as_ptr(),
+                    s: s.ptr,
+                    lds: s.ld,
+                }
+            }
+            Diag::Cols { d, s } => {
+                let s = raw(s);
+                avx2::Diag::Cols {
+                    d: d.as_ptr(),
+                    s: s.ptr,
+                    lds: s.ld,
+                    ns: s.n,
+                }
+            }
+        };
+        let ldc = (c.col_stride() as usize).max(m);
+        let acc = !matches!(init, Init::Zero);
+        // SAFETY: AVX2 + FMA detected; every operand's extent was checked above (S of a
+        // column term has m rows and the kernel reads its columns j mod ns).
+        unsafe {
+            avx2::gemm_ext(
+                m,
+                n,
+                &raws[..segs.len()],
+                dg,
+                c.rb_mut().as_ptr_mut(),
+                ldc,
+                c0,
+                alpha,
+                acc,
+                lower,
+            )
+        };
+        return;
+    }
+    gemm(isa, c.rb_mut(), init, segs[0].a, segs[0].b, alpha, lower);
+    for s in &segs[1..] {
+        gemm(isa, c.rb_mut(), Init::Acc, s.a, s.b, alpha, lower);
+    }
+    let at = |j: usize| if lower { j } else { 0 };
+    match diag {
+        Diag::None => {}
+        Diag::Rows { d, s } => {
+            for j in 0..n {
+                for i in at(j)..m {
+                    c[(i, j)] += alpha * (d[i] * s[(i, j)]);
+                }
+            }
+        }
+        Diag::Cols { d, s } => {
+            let ns = s.ncols();
+            for j in 0..n {
+                for i in at(j)..m {
+                    c[(i, j)] += alpha * (d[j] * s[(i, j % ns)]);
+                }
+            }
+        }
+    }
+}
+
 /// `dst = srcᵀ`.
 #[track_caller]
 pub fn transpose_into(isa: Isa, dst: MatMut<'_, f64>, src: MatRef<'_, f64>) {
@@ -321,7 +494,9 @@ pub fn fill_upper(isa: Isa, m: MatMut<'_, f64>) {
 }
 
 /// In-place Cholesky `A = L Lᵀ` of the lower triangle (the upper triangle is left as is);
-/// `false` if a pivot is not positive (or not finite).
+/// `false` if a pivot is not positive (or not finite). With AVX2 (unless [`SIMD_ENV`] asks for
+/// the portable level) the column updates run 4 rows at a time, with the same operations per
+/// entry: the same bits.
 pub fn chol_lower(a: MatMut<'_, f64>) -> bool {
     let mut a = a;
     let n = a.nrows();
@@ -334,6 +509,11 @@ pub fn chol_lower(a: MatMut<'_, f64>) -> bool {
     }
     let ld = (a.col_stride() as usize).max(n);
     let p = a.rb_mut().as_ptr_mut();
+    #[cfg(target_arch = "x86_64")]
+    if Isa::detect() != Isa::Portable && Isa::Avx2.supported() {
+        // SAFETY: AVX2 + FMA detected; n × n extent checked above.
+        return unsafe { avx2::chol_lower(n, p, ld) };
+    }
     // SAFETY: all indices < n inside the n × n view.
     let at = |i: usize, j: usize| unsafe { p.add(i + j * ld) };
     for j in 0..n {
@@ -613,7 +793,11 @@ mod avx512 {
     }
 
     fn mask(r: usize) -> __mmask8 {
-        if r >= 8 { 0xff } else { (1u8 << r) - 1 }
+        if r >= 8 {
+            0xff
+        } else {
+            (1u8 << r) - 1
+        }
     }
 
     /// `dst = α·srcᵀ` (α = ±1 in practice) by 8×8 register transposes (masked at the edges).
@@ -967,6 +1151,97 @@ mod tests {
         assert_eq!(Isa::parse(" AVX2 "), Some(Isa::Avx2));
         assert_eq!(Isa::parse("sse"), None);
         assert!(Isa::detect().supported());
+    }
+
+    /// `gemm_ext` on every level against the sum of plain products: 1–3 products (one zero
+    /// outside its column mask), each diagonal kind, every init, lower, partial blocks.
+    #[test]
+    fn gemm_ext_matches_the_sum_of_products() {
+        for isa in Isa::available() {
+            for (m, n, lower) in [
+                (36, 36, true),
+                (36, 36, false),
+                (13, 7, false),
+                (9, 9, true),
+                (48, 12, false),
+                (5, 1, false),
+            ] {
+                let (k1, k2, k3) = (18, 6, 4);
+                let a1 = rnd(m, k1, 31);
+                let b1 = rnd(k1, n, 32);
+                let a2 = rnd(m, k2, 33);
+                let cols: u64 = 0b1011_0000_0111;
+                let b2 = Mat::<f64>::from_fn(k2, n, |i, j| {
+                    if j < 64 && cols >> j & 1 == 1 {
+                        (i + 2 * j) as f64 * 0.1 - 0.3
+                    } else {
+                        0.0
+                    }
+                });
+                let a3 = rnd(m, k3, 34);
+                let b3 = rnd(k3, n, 35);
+                let c0 = rnd(m, n, 36);
+                let d: Vec<f64> = (0..m.max(n)).map(|i| 0.5 - i as f64 * 0.03).collect();
+                let sr = rnd(m, n, 37);
+                let ns = n.div_ceil(2);
+                let sc = rnd(m, ns, 38);
+                for nseg in 1..=3 {
+                    for dk in 0..3 {
+                        for init in 0..3 {
+                            let alpha = -0.7;
+                            let segs_all = [
+                                Seg::all(a1.as_ref(), b1.as_ref()),
+                                Seg {
+                                    a: a2.as_ref(),
+                                    b: b2.as_ref(),
+                                    cols,
+                                },
+                                Seg::all(a3.as_ref(), b3.as_ref()),
+                            ];
+                            let segs = &segs_all[..nseg];
+                            let mut want = Mat::<f64>::zeros(m, n);
+                            for s in segs {
+                                want += s.a * s.b;
+                            }
+                            let diag = match dk {
+                                0 => Diag::None,
+                                1 => Diag::Rows {
+                                    d: &d,
+                                    s: sr.as_ref(),
+                                },
+                                _ => Diag::Cols {
+                                    d: &d,
+                                    s: sc.as_ref(),
+                                },
+                            };
+                            for j in 0..n {
+                                for i in 0..m {
+                                    want[(i, j)] += match dk {
+                                        0 => 0.0,
+                                        1 => d[i] * sr[(i, j)],
+                                        _ => d[j] * sc[(i, j % ns)],
+                                    };
+                                }
+                            }
+                            let start = rnd(m, n, 39);
+                            let (mut c, base, it) = match init {
+                                0 => (start.clone(), Mat::<f64>::zeros(m, n), Init::Zero),
+                                1 => (c0.clone(), c0.clone(), Init::Acc),
+                                _ => (start.clone(), c0.clone(), Init::From(c0.as_ref())),
+                            };
+                            let want = &base + &want * faer::Scale(alpha);
+                            gemm_ext(isa, c.as_mut(), it, segs, diag, alpha, lower);
+                            for j in 0..n {
+                                for i in (if lower { j } else { 0 })..m {
+                                    let e = (c[(i, j)] - want[(i, j)]).abs();
+                                    assert!(e < 1e-13, "{isa:?} {m}x{n} lower {lower} segs {nseg} diag {dk} init {init} ({i}, {j}): {e:e}");
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
     }
 
     #[test]

@@ -24,7 +24,7 @@
 
 pub(crate) mod kernels;
 mod structure;
-use kernels::Init;
+use kernels::{Diag, Init, Seg};
 pub use kernels::{Isa, SIMD_ENV};
 use structure::ConfigRows;
 
@@ -949,21 +949,30 @@ fn step(
     let nd = nx - r0;
     // [A B]ᵀ (those rows as columns; the rows of A's leading block too) and Yᵀ = [A B]ᵀ P′
     let nb = if rows { w.rows.block() } else { 0 };
+    // whole 4-row tiles where they fit (rows 0..8 and 16.. for the A1: the extra columns of
+    // [A B]ᵀ are read by no product; partial tiles need masked moves)
+    let t0 = r0 & !3;
+    let tb = if nb.next_multiple_of(4) <= t0 {
+        nb.next_multiple_of(4)
+    } else {
+        nb
+    };
+    let t0 = if tb <= t0 { t0 } else { r0 };
     kernels::transpose_into(
         isa,
-        w.abt.as_mut().submatrix_mut(0, 0, nx, nb),
-        a.subrows(0, nb),
+        w.abt.as_mut().submatrix_mut(0, 0, nx, tb),
+        a.subrows(0, tb),
     );
     kernels::transpose_into(
         isa,
-        w.abt.as_mut().submatrix_mut(0, r0, nx, nd),
-        a.subrows(r0, nd),
+        w.abt.as_mut().submatrix_mut(0, t0, nx, nx - t0),
+        a.subrows(t0, nx - t0),
     );
     if nu > 0 {
         kernels::transpose_into(
             isa,
-            w.abt.as_mut().submatrix_mut(nx, r0, nu, nd),
-            b.subrows(r0, nd),
+            w.abt.as_mut().submatrix_mut(nx, t0, nu, nx - t0),
+            b.subrows(t0, nx - t0),
         );
     }
     let abt = w.abt.as_ref().submatrix(0, r0, nab, nd);
@@ -993,14 +1002,6 @@ fn step(
             .add_transposed_product(isa, at, w.yt.as_mut().subrows_mut(0, nx), pn);
     }
     let yt = w.yt.as_ref().subrows(0, nab);
-    // P = Qxx + AᵀP′A (lower)
-    let qxx = Init::From(g.qxx.as_ref());
-    let ytd = yt.submatrix(0, r0, nx, nd);
-    kernels::gemm(isa, f.v.P.as_mut(), qxx, ytd, a.subrows(r0, nd), 1.0, true);
-    if rows {
-        w.rows
-            .add_product(isa, f.v.P.as_mut(), yt.subrows(0, nx), true, a);
-    }
     // P′[d ft]; rhs = [pbs pf φ′] with pbs = P′d + s′, pf = P′ft + Ψ′
     let nv = 1 + sto as usize;
     copy_col(w.vin.col_mut(0), g.defect.as_ref());
@@ -1146,16 +1147,7 @@ fn step(
         // K = −(H G⁻¹)ᵀ
         let kt = w.kt.as_ref().submatrix(0, 0, nx, nu);
         kernels::transpose_scaled(isa, f.K.as_mut().subrows_mut(0, nu), kt, -1.0);
-        // P += H K (lower); [s Ψ Φ] += H [k T W]
-        kernels::gemm(
-            isa,
-            f.v.P.as_mut(),
-            Init::Acc,
-            h,
-            f.K.as_ref().subrows(0, nu),
-            1.0,
-            true,
-        );
+        // [s Ψ Φ] += H [k T W]
         kernels::gemm(
             isa,
             w.hk3.as_mut().subcols_mut(0, ncol),
@@ -1174,6 +1166,34 @@ fn step(
         if stob {
             add_to(f.v.phi.as_mut(), w.hk3.col(2));
             copy_col(f.W.as_mut().subrows_mut(0, nu), w.ktw.col(2).subrows(0, nu));
+        }
+    }
+    // P = Qxx + AᵀP′A + HK (lower) in one product: the v rows of A, with `rows` A's block
+    // rows (on the block's columns) and the q diagonal (P's column c gains Yᵀ's column
+    // c mod nv scaled), and HK
+    {
+        let qxx = Init::From(g.qxx.as_ref());
+        let ytd = yt.submatrix(0, r0, nx, nd);
+        let h = w.hg.as_ref().submatrix(0, 0, nx, nu);
+        let hk = Seg::all(h, f.K.as_ref().subrows(0, nu));
+        let pm = f.v.P.as_mut();
+        if rows {
+            let blk = Seg {
+                a: yt.submatrix(0, 0, nx, nb),
+                b: a.subrows(0, nb),
+                cols: w.rows.block_cols(),
+            };
+            let segs = [Seg::all(ytd, a.subrows(r0, nd)), blk, hk];
+            let diag = Diag::Cols {
+                d: w.rows.drow(),
+                s: yt.submatrix(0, 0, nx, r0),
+            };
+            let ns = if nu > 0 { 3 } else { 2 };
+            kernels::gemm_ext(isa, pm, qxx, &segs[..ns], diag, 1.0, true);
+        } else {
+            let segs = [Seg::all(ytd, a.subrows(r0, nd)), hk];
+            let ns = if nu > 0 { 2 } else { 1 };
+            kernels::gemm_ext(isa, pm, qxx, &segs[..ns], Diag::None, 1.0, true);
         }
     }
     // Cholesky factor of G (lower), stacked under H

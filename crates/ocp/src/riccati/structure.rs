@@ -18,6 +18,9 @@ pub(super) struct ConfigRows {
     /// `A[r, r]` and `A[r, nv + r]` for `r` in `nb..nv` (from index 0).
     diag_qq: Vec<f64>,
     diag_qv: Vec<f64>,
+    /// The same per row of `[A B]` (`nx`): `A[r, r]` for `r` in `nb..nv`, `A[r − nv, r]` for
+    /// `r` in `nv + nb..nx`, 0 on the block rows `0..nb` and `nv..nv + nb`.
+    drow: Vec<f64>,
     /// Entries of A's q rows that are zero under the pattern with this `nb` (all ones) or free
     /// (0), column-major, `nvp` per column: the q rows padded to whole 4-lane chunks (the padding
     /// rows, v rows of the matrix, are free), so that the check has no scalar tails.
@@ -54,6 +57,7 @@ impl ConfigRows {
             nb: 0,
             diag_qq: vec![0.0; nv],
             diag_qv: vec![0.0; nv],
+            drow: vec![0.0; nx],
             must_be_zero: vec![0; 2 * nv * nvp],
             b_must_be_zero: (0..nvp)
                 .map(|r| if r < nv { u64::MAX } else { 0 })
@@ -131,7 +135,29 @@ impl ConfigRows {
             self.diag_qq[r - self.nb] = a[(r, r)];
             self.diag_qv[r - self.nb] = a[(r, nv + r)];
         }
+        let nb = self.nb;
+        let (dq, dv) = self.drow.split_at_mut(nv);
+        dq[..nb].fill(0.0);
+        dv[..nb].fill(0.0);
+        dq[nb..].copy_from_slice(&self.diag_qq[..nv - nb]);
+        dv[nb..].copy_from_slice(&self.diag_qv[..nv - nb]);
         true
+    }
+
+    /// The diagonals per row of `[A B]`'s A part (`nx`; see the field `drow`): the scale of
+    /// row `r` of `A_qᵀX` is `drow[r]` on `X`'s row `r` (`r < nv`) or `r − nv`.
+    pub(super) fn drow(&self) -> &[f64] {
+        &self.drow
+    }
+
+    /// Columns `0..nb` and `nv..nv + nb` (the block's) as a bit mask.
+    pub(super) fn block_cols(&self) -> u64 {
+        let bits = |lo: usize, n: usize| -> u64 {
+            (lo..lo + n)
+                .map(|j| if j < 64 { 1u64 << j } else { 0 })
+                .fold(0, |a, b| a | b)
+        };
+        bits(0, self.nb) | bits(self.nv, self.nb)
     }
 
     /// `y += A_qᵀ x_q` (`y`, `x`: `nx × n`; only the q rows of `x` are read). `at` holds
@@ -145,57 +171,38 @@ impl ConfigRows {
     ) {
         let mut y = y;
         let (nv, nb, nd) = (self.nv, self.nb, self.nv - self.nb);
-        if nb > 0 {
-            let xb = x.subrows(0, nb);
-            // Rows up to a whole vector: A[0..nb, nb..] is zero in both halves, so the extra
-            // rows add exact zeros, and the kernel stores without lane masks (slow on AMD).
-            let rows = nb.next_multiple_of(4).min(nv);
-            for r in [0, nv] {
-                let blk = at.submatrix(r, 0, rows, nb);
-                kernels::gemm(
-                    isa,
-                    y.rb_mut().subrows_mut(r, rows),
-                    Init::Acc,
-                    blk,
-                    xb,
-                    1.0,
-                    false,
-                );
-            }
-        }
+        self.add_block_product(isa, at, y.rb_mut(), x);
         let (dqq, dqv) = (&self.diag_qq[..nd], &self.diag_qv[..nd]);
         add_rows_scaled(self.simd(isa), nv, nb, y, dqq, dqv, x);
     }
 
-    /// `c += y_{·q} A_q` (`c`, `y`: `m × nx`). With `lower` (square `c`), the diagonal columns
-    /// are updated on and below the diagonal only (the block columns in full).
-    pub(super) fn add_product(
+    /// The leading block's part of [`Self::add_transposed_product`] alone (the diagonals are
+    /// left to the caller).
+    pub(super) fn add_block_product(
         &self,
         isa: Isa,
-        c: MatMut<'_, f64>,
-        y: MatRef<'_, f64>,
-        lower: bool,
-        a: MatRef<'_, f64>,
+        at: MatRef<'_, f64>,
+        y: MatMut<'_, f64>,
+        x: MatRef<'_, f64>,
     ) {
-        let mut c = c;
-        let (nv, nb, nd) = (self.nv, self.nb, self.nv - self.nb);
+        let mut y = y;
+        let (nv, nb) = (self.nv, self.nb);
         if nb > 0 {
-            let yb = y.subcols(0, nb);
-            for col in [0, nv] {
-                let blk = a.submatrix(0, col, nb, nb);
-                kernels::gemm(
-                    isa,
-                    c.rb_mut().subcols_mut(col, nb),
-                    Init::Acc,
-                    yb,
-                    blk,
-                    1.0,
-                    false,
-                );
-            }
+            // One product over rows 0..nv + nb (the block's rows in both halves and the q rows
+            // between them, where A[0..nb, nb..nv] is zero: exact zeros added): for the A1 two
+            // whole 12-row register blocks, instead of two 8-row products (the per-block cost
+            // of a short partial block exceeded its arithmetic).
+            let rows = (nv + nb).min(y.nrows());
+            kernels::gemm(
+                isa,
+                y.rb_mut().subrows_mut(0, rows),
+                Init::Acc,
+                at.submatrix(0, 0, rows, nb),
+                x.subrows(0, nb),
+                1.0,
+                false,
+            );
         }
-        let (dqq, dqv) = (&self.diag_qq[..nd], &self.diag_qv[..nd]);
-        add_cols_scaled(self.simd(isa), nv, nb, c, dqq, dqv, y, lower);
     }
 
     /// The diagonal loops run compiled for AVX2 + FMA.
@@ -204,32 +211,93 @@ impl ConfigRows {
     }
 }
 
-/// `$name(simd, args…)` runs `$imp(args…)` compiled for AVX2 + FMA when `simd` (LLVM
-/// vectorizes its loops 4-wide), plain otherwise.
-macro_rules! simd_variant {
-    ($(fn $name:ident($($arg:ident: $ty:ty),*) $(-> $ret:ty)? = $imp:ident;)*) => {$(
-        #[allow(clippy::too_many_arguments)]
-        fn $name(simd: bool, $($arg: $ty),*) $(-> $ret)? {
-            #[cfg(target_arch = "x86_64")]
-            #[target_feature(enable = "avx2,fma")]
-            #[allow(clippy::too_many_arguments)]
-            unsafe fn avx2($($arg: $ty),*) $(-> $ret)? {
-                $imp($($arg),*)
-            }
-            #[cfg(target_arch = "x86_64")]
-            if simd {
-                // SAFETY: `simd` is set only when the CPU has AVX2 and FMA.
-                return unsafe { avx2($($arg),*) };
-            }
-            let _ = simd;
-            $imp($($arg),*)
-        }
-    )*};
+/// `add_rows_scaled_impl`, 4 rows at a time with AVX2 when `simd` (LLVM's vectorization of
+/// the loop checks lengths and aliasing per column: it cost 4× the arithmetic).
+fn add_rows_scaled(
+    simd: bool,
+    nv: usize,
+    nb: usize,
+    y: MatMut<'_, f64>,
+    dqq: &[f64],
+    dqv: &[f64],
+    x: MatRef<'_, f64>,
+) {
+    let mut y = y;
+    let n = nv - nb;
+    assert!(dqq.len() >= n && dqv.len() >= n && x.nrows() >= nv && y.nrows() >= 2 * nv);
+    assert!(
+        y.ncols() >= x.ncols()
+            && (x.ncols() == 0 || n == 0 || (x.row_stride() == 1 && y.row_stride() == 1))
+    );
+    assert!(x.col_stride() >= 0 && y.col_stride() >= 0);
+    #[cfg(target_arch = "x86_64")]
+    if simd && n > 0 {
+        let (ldx, ldy) = (x.col_stride() as usize, y.col_stride() as usize);
+        // SAFETY: AVX2 detected (`simd`); rows < 2·nv of each of the x.ncols() columns, checked
+        // above; y is borrowed mutably, so it does not overlap x.
+        unsafe {
+            add_rows_scaled_avx2(
+                nv,
+                nb,
+                y.rb_mut().as_ptr_mut(),
+                ldy,
+                dqq.as_ptr(),
+                dqv.as_ptr(),
+                x.as_ptr(),
+                ldx,
+                x.ncols(),
+            )
+        };
+        return;
+    }
+    let _ = simd;
+    add_rows_scaled_impl(nv, nb, y, dqq, dqv, x);
 }
 
-simd_variant! {
-    fn add_rows_scaled(nv: usize, nb: usize, y: MatMut<'_, f64>, dqq: &[f64], dqv: &[f64], x: MatRef<'_, f64>) = add_rows_scaled_impl;
-    fn add_cols_scaled(nv: usize, nb: usize, c: MatMut<'_, f64>, dqq: &[f64], dqv: &[f64], y: MatRef<'_, f64>, lower: bool) = add_cols_scaled_impl;
+/// [`add_rows_scaled_impl`] on raw columns: the same product and sum per entry (no FMA), so
+/// the same bits.
+///
+/// # Safety
+/// AVX2; rows `nb..2·nv` of `ncols` columns of y (stride `ldy`) and rows `nb..nv` of x
+/// (stride `ldx`) are valid and do not overlap; `dqq`, `dqv` hold `nv − nb` entries.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn add_rows_scaled_avx2(
+    nv: usize,
+    nb: usize,
+    y: *mut f64,
+    ldy: usize,
+    dqq: *const f64,
+    dqv: *const f64,
+    x: *const f64,
+    ldx: usize,
+    ncols: usize,
+) {
+    use core::arch::x86_64::*;
+    let n = nv - nb;
+    let n4 = n & !3;
+    // SAFETY: the caller's contract.
+    unsafe {
+        for j in 0..ncols {
+            let xc = x.add(nb + j * ldx);
+            let yq = y.add(nb + j * ldy);
+            let yv = y.add(nv + nb + j * ldy);
+            let mut i = 0;
+            while i < n4 {
+                let xv = _mm256_loadu_pd(xc.add(i));
+                let q = _mm256_mul_pd(_mm256_loadu_pd(dqq.add(i)), xv);
+                let v = _mm256_mul_pd(_mm256_loadu_pd(dqv.add(i)), xv);
+                _mm256_storeu_pd(yq.add(i), _mm256_add_pd(_mm256_loadu_pd(yq.add(i)), q));
+                _mm256_storeu_pd(yv.add(i), _mm256_add_pd(_mm256_loadu_pd(yv.add(i)), v));
+                i += 4;
+            }
+            for i in n4..n {
+                *yq.add(i) += *dqq.add(i) * *xc.add(i);
+                *yv.add(i) += *dqv.add(i) * *xc.add(i);
+            }
+        }
+    }
 }
 
 /// Whether every entry of the first `nvp` rows of `a` and `b` flagged in the masks (`a`'s:
@@ -328,33 +396,6 @@ fn add_rows_scaled_impl(
         for i in 0..n {
             yq[i] += dqq[i] * xc[i];
             yv[i] += dqv[i] * xc[i];
-        }
-    }
-}
-
-/// `c[·, r] += dqq[r−nb]·y[·, r]`, `c[·, nv+r] += dqv[r−nb]·y[·, r]` for `r` in `nb..nv`; with
-/// `lower` only on and below the diagonal of `c`.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn add_cols_scaled_impl(
-    nv: usize,
-    nb: usize,
-    c: MatMut<'_, f64>,
-    dqq: &[f64],
-    dqv: &[f64],
-    y: MatRef<'_, f64>,
-    lower: bool,
-) {
-    let mut c = c;
-    for r in nb..nv {
-        let yc = col_slice(y, r);
-        for (col, d) in [(r, dqq[r - nb]), (nv + r, dqv[r - nb])] {
-            let i0 = if lower { col } else { 0 };
-            let cc = &mut col_slice_mut(c.rb_mut(), col)[i0..];
-            let yc = &yc[i0..cc.len() + i0];
-            for i in 0..cc.len() {
-                cc[i] += d * yc[i];
-            }
         }
     }
 }

@@ -596,3 +596,342 @@ pub(super) unsafe fn fill_upper(n: usize, p: *mut f64, ld: usize) {
         }
     }
 }
+
+/// A further product of [`gemm_ext`], pointers at the origin of the whole product: `k` columns
+/// of A (`lda`), `k` rows of B (`ldb`); `cols` flags the columns of C it may touch (bit `j`,
+/// columns from 64 on always).
+#[derive(Clone, Copy)]
+pub(super) struct Seg {
+    pub a: *const f64,
+    pub lda: usize,
+    pub b: *const f64,
+    pub ldb: usize,
+    pub k: usize,
+    pub cols: u64,
+}
+
+impl Seg {
+    pub(super) const NONE: Seg = Seg {
+        a: core::ptr::null(),
+        lda: 0,
+        b: core::ptr::null(),
+        ldb: 0,
+        k: 0,
+        cols: 0,
+    };
+}
+
+/// The diagonal term of [`gemm_ext`], pointers at the origin of the whole product.
+#[derive(Clone, Copy)]
+pub(super) enum Diag {
+    None,
+    /// `C[i, j] += d[i]·S[i, j]`.
+    Rows {
+        d: *const f64,
+        s: *const f64,
+        lds: usize,
+    },
+    /// `C[i, j] += d[j]·S[i, j mod ns]`.
+    Cols {
+        d: *const f64,
+        s: *const f64,
+        lds: usize,
+        ns: usize,
+    },
+}
+
+/// The diagonal term at one column block (row offsets added per row block).
+#[derive(Clone, Copy)]
+enum DiagBlk {
+    None,
+    Rows {
+        d: *const f64,
+        s: *const f64,
+        lds: usize,
+    },
+    Cols {
+        d: *const f64,
+        s: [*const f64; NR],
+    },
+}
+
+/// Up to this many products in one [`gemm_ext`].
+pub(super) const MAX_SEGS: usize = 3;
+
+/// `C (=|+=) α·(Σ_s A_s·B_s + diagonal term)`: every product of `segs` (all `m × n`, each its
+/// own `k`) and the diagonal term go into the same accumulators of each register block, so C
+/// is loaded and stored once (the blocks, order and lower-triangle rule of [`gemm`]). A
+/// product is skipped on the column blocks outside its `cols`.
+///
+/// # Safety
+/// AVX2 + FMA; every operand covers the rows and columns it is read at.
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+pub(super) unsafe fn gemm_ext(
+    m: usize,
+    n: usize,
+    segs: &[Seg],
+    diag: Diag,
+    c: *mut f64,
+    ldc: usize,
+    c0: Option<super::Raw>,
+    alpha: f64,
+    acc: bool,
+    lower: bool,
+) {
+    let mut j0 = 0;
+    while j0 < n {
+        let nr = NR.min(n - j0);
+        let i0 = if lower { j0 & !3 } else { 0 };
+        let bits = if j0 >= 64 {
+            u64::MAX
+        } else {
+            ((1u64 << nr) - 1) << j0
+        };
+        // SAFETY: block rows i0..m, cols j0..j0+nr < n (the caller's contract for every
+        // operand); the last vector of a partial block is masked.
+        unsafe {
+            let mut act = [Seg::NONE; MAX_SEGS];
+            let mut na = 0;
+            for s in segs {
+                if s.k > 0 && (j0 >= 64 || s.cols & bits != 0) {
+                    act[na] = Seg {
+                        a: s.a.add(i0),
+                        b: s.b.add(j0 * s.ldb),
+                        ..*s
+                    };
+                    na += 1;
+                }
+            }
+            let dg = match diag {
+                Diag::None => DiagBlk::None,
+                Diag::Rows { d, s, lds } => DiagBlk::Rows {
+                    d: d.add(i0),
+                    s: s.add(i0 + j0 * lds),
+                    lds,
+                },
+                Diag::Cols { d, s, lds, ns } => {
+                    let mut sc = [s; NR];
+                    for (jj, p) in sc.iter_mut().enumerate().take(nr) {
+                        *p = s.add(i0 + ((j0 + jj) % ns) * lds);
+                    }
+                    DiagBlk::Cols {
+                        d: d.add(j0),
+                        s: sc,
+                    }
+                }
+            };
+            let cp = c.add(i0 + j0 * ldc);
+            let (sp, lds) = match c0 {
+                Some(r) => (r.ptr.add(i0 + j0 * r.ld) as *const f64, r.ld),
+                None => (cp as *const f64, ldc),
+            };
+            let act = &act[..na];
+            let (full, rest) = ((m - i0) / MR, (m - i0) % MR);
+            let mk = mask(4);
+            for t in 0..full {
+                let o = t * MR;
+                let args = (act, dg, o, cp.add(o), ldc, sp.add(o), lds, alpha, acc, mk);
+                match nr {
+                    1 => kern_ext::<3, 1, false>(args),
+                    2 => kern_ext::<3, 2, false>(args),
+                    _ => kern_ext::<3, 3, false>(args),
+                }
+            }
+            if rest > 0 {
+                let o = full * MR;
+                let mv = rest.div_ceil(4);
+                let rem = rest - 4 * (mv - 1);
+                let args = (
+                    act,
+                    dg,
+                    o,
+                    cp.add(o),
+                    ldc,
+                    sp.add(o),
+                    lds,
+                    alpha,
+                    acc,
+                    mask(rem),
+                );
+                macro_rules! table {
+                    ($(($a:literal, $b:literal)),*) => {
+                        match (mv, nr, rem == 4) {
+                            $(
+                                ($a, $b, true) => kern_ext::<$a, $b, false>(args),
+                                ($a, $b, false) => kern_ext::<$a, $b, true>(args),
+                            )*
+                            _ => unreachable!(),
+                        }
+                    };
+                }
+                table!(
+                    (1, 1),
+                    (1, 2),
+                    (1, 3),
+                    (2, 1),
+                    (2, 2),
+                    (2, 3),
+                    (3, 1),
+                    (3, 2),
+                    (3, 3)
+                );
+            }
+        }
+        j0 += nr;
+    }
+}
+
+/// Arguments of [`kern_ext`]: the active products and the diagonal term at the column block,
+/// the row offset of the register block in it, C, the initial values, α, whether to add, the
+/// lane mask of a partial last vector.
+type ExtArgs<'a> = (
+    &'a [Seg],
+    DiagBlk,
+    usize,
+    *mut f64,
+    usize,
+    *const f64,
+    usize,
+    f64,
+    bool,
+    __m256i,
+);
+
+/// One `4·MV × NRB` register block of [`gemm_ext`]: the products one after the other (each
+/// as in [`kern`], two rank-1 updates per trip), then the diagonal term, then the store.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn kern_ext<const MV: usize, const NRB: usize, const MASKED: bool>(
+    (segs, dg, o, c, ldc, src, lds, alpha, acc, mask): ExtArgs<'_>,
+) {
+    // SAFETY: pointer arithmetic stays inside the block described by the caller; masked loads
+    // and stores do not touch the masked-out lanes.
+    unsafe {
+        let last = |v: usize| MASKED && v + 1 == MV;
+        let load = |p: *const f64, v: usize| {
+            if last(v) {
+                _mm256_maskload_pd(p.add(4 * v), mask)
+            } else {
+                _mm256_loadu_pd(p.add(4 * v))
+            }
+        };
+        let mut r = [[_mm256_setzero_pd(); MV]; NRB];
+        for s in segs {
+            let (a, lda, b, ldb) = (s.a.add(o), s.lda, s.b, s.ldb);
+            macro_rules! rank1 {
+                ($p:expr) => {{
+                    let ap = a.add($p * lda);
+                    let mut av = [_mm256_setzero_pd(); MV];
+                    for (v, x) in av.iter_mut().enumerate() {
+                        *x = load(ap, v);
+                    }
+                    for (j, rj) in r.iter_mut().enumerate() {
+                        let bj = _mm256_broadcast_sd(&*b.add($p + j * ldb));
+                        for v in 0..MV {
+                            rj[v] = _mm256_fmadd_pd(av[v], bj, rj[v]);
+                        }
+                    }
+                }};
+            }
+            let k = s.k;
+            let mut p = 0;
+            while p + 1 < k {
+                rank1!(p);
+                rank1!(p + 1);
+                p += 2;
+            }
+            if p < k {
+                rank1!(p);
+            }
+        }
+        match dg {
+            DiagBlk::None => {}
+            DiagBlk::Rows { d, s, lds } => {
+                let mut dv = [_mm256_setzero_pd(); MV];
+                for (v, x) in dv.iter_mut().enumerate() {
+                    *x = load(d.add(o), v);
+                }
+                for (j, rj) in r.iter_mut().enumerate() {
+                    let sj = s.add(o + j * lds);
+                    for v in 0..MV {
+                        rj[v] = _mm256_fmadd_pd(dv[v], load(sj, v), rj[v]);
+                    }
+                }
+            }
+            DiagBlk::Cols { d, s } => {
+                for (j, rj) in r.iter_mut().enumerate() {
+                    let dj = _mm256_broadcast_sd(&*d.add(j));
+                    let sj = s[j].add(o);
+                    for v in 0..MV {
+                        rj[v] = _mm256_fmadd_pd(load(sj, v), dj, rj[v]);
+                    }
+                }
+            }
+        }
+        let al = _mm256_set1_pd(alpha);
+        for (j, rj) in r.iter().enumerate() {
+            let cj = c.add(j * ldc);
+            let sj = src.add(j * lds);
+            for (v, &x) in rj.iter().enumerate() {
+                let y = if acc {
+                    _mm256_fmadd_pd(x, al, load(sj, v))
+                } else {
+                    _mm256_mul_pd(x, al)
+                };
+                if last(v) {
+                    _mm256_maskstore_pd(cj.add(4 * v), mask, y);
+                } else {
+                    _mm256_storeu_pd(cj.add(4 * v), y);
+                }
+            }
+        }
+    }
+}
+
+/// See [`super::chol_lower`]: the entries of column `j` below the diagonal 4 rows at a time,
+/// each with the scalar loop's operations in its order (a product, then a subtraction; no FMA),
+/// so the factor is bit-identical to the portable one.
+///
+/// # Safety
+/// AVX2; `p` is an `n × n` matrix with column stride `ld`.
+#[target_feature(enable = "avx2,fma")]
+pub(super) unsafe fn chol_lower(n: usize, p: *mut f64, ld: usize) -> bool {
+    // SAFETY: rows and columns < n (the tail of a column masked).
+    unsafe {
+        for j in 0..n {
+            let cj = p.add(j * ld);
+            let mut d = *cj.add(j);
+            for k in 0..j {
+                let x = *p.add(j + k * ld);
+                d -= x * x;
+            }
+            if !(d > 0.0 && d.is_finite()) {
+                return false;
+            }
+            let d = d.sqrt();
+            *cj.add(j) = d;
+            let inv = _mm256_set1_pd(1.0 / d);
+            let mut i = j + 1;
+            while i < n {
+                let lanes = (n - i).min(4);
+                let mk = mask(lanes);
+                let load = |q: *const f64| {
+                    if lanes == 4 {
+                        _mm256_loadu_pd(q)
+                    } else {
+                        _mm256_maskload_pd(q, mk)
+                    }
+                };
+                let mut s = load(cj.add(i));
+                for k in 0..j {
+                    let l = _mm256_broadcast_sd(&*p.add(j + k * ld));
+                    s = _mm256_sub_pd(s, _mm256_mul_pd(load(p.add(i + k * ld)), l));
+                }
+                store(cj.add(i), lanes, mk, _mm256_mul_pd(s, inv));
+                i += 4;
+            }
+        }
+    }
+    true
+}
