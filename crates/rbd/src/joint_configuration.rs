@@ -330,6 +330,22 @@ impl SquareOut for Strided<'_> {
     fn set(&mut self, r: usize, c: usize, x: f64) {
         self.rows[r * self.ld + self.col + c] = x;
     }
+    fn upper_blocks(&mut self, i0: usize, a: &Mat3, b: &Mat3, d: &Mat3) {
+        let (ld, c0) = (self.ld, self.col + i0);
+        upper_blocks_strided(self.rows, ld, i0 * ld + c0, a, b, d);
+    }
+}
+
+/// `[[a, b], [0, d]]` into rows of stride `ld` from `at`, row by row (the zeros not written).
+#[inline(always)]
+fn upper_blocks_strided(rows: &mut [f64], ld: usize, at: usize, a: &Mat3, b: &Mat3, d: &Mat3) {
+    for r in 0..3 {
+        let top = &mut rows[at + r * ld..at + r * ld + 6];
+        top[..3].copy_from_slice(&a.0[r]);
+        top[3..].copy_from_slice(&b.0[r]);
+        let at_d = at + (r + 3) * ld + 3;
+        rows[at_d..at_d + 3].copy_from_slice(&d.0[r]);
+    }
 }
 
 /// Where [`d_difference_impl`] writes an nv × nv result.
@@ -374,6 +390,10 @@ impl SquareOut for RowMajor<'_> {
     }
     fn set(&mut self, r: usize, c: usize, x: f64) {
         self.0[r * self.1 + c] = x;
+    }
+    fn upper_blocks(&mut self, i0: usize, a: &Mat3, b: &Mat3, d: &Mat3) {
+        let n = self.1;
+        upper_blocks_strided(self.0, n, i0 * n + i0, a, b, d);
     }
 }
 

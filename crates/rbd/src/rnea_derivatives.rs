@@ -95,6 +95,12 @@ fn pack(a: &Motion, b: &Motion) -> [f64; 12] {
     ]
 }
 
+/// The motion `[lin; ang]` of 6 packed entries.
+#[inline(always)]
+fn unpack(a: &[f64]) -> Motion {
+    Motion::new(Vec3([a[0], a[1], a[2]]), Vec3([a[3], a[4], a[5]]))
+}
+
 #[inline(always)]
 fn pack_forces(a: &Force, b: &Force) -> [f64; 12] {
     pack(&Motion::new(a.lin, a.ang), &Motion::new(b.lin, b.ang))
@@ -243,8 +249,6 @@ pub struct RneaDerivatives {
     // Per dof, world frame.
     j: Vec<Motion>,
     psi: Vec<Motion>,
-    phi: Vec<Motion>,
-    djpsi: Vec<Motion>,
     /// ψ, φ, J, J̇ + ψ per dof as the backward pass reads them.
     packed: Vec<PackedColumns>,
     // Scratch for the point-force correction.
@@ -284,8 +288,6 @@ impl RneaDerivatives {
             of: vec![Force::ZERO; nj],
             j: vec![Motion::ZERO; nv],
             psi: vec![Motion::ZERO; nv],
-            phi: vec![Motion::ZERO; nv],
-            djpsi: vec![Motion::ZERO; nv],
             packed: vec![PackedColumns::default(); nv],
             jp: vec![Vec3::ZERO; nv],
             chain: Vec::with_capacity(nv),
@@ -556,14 +558,18 @@ impl RneaDerivatives {
                     // Off the universe (at rest) ψ = 0 and φ = oa₀ × J.
                     let psi = if p == 0 { Motion::ZERO } else { ovp.cross(&jc) };
                     self.psi[d] = psi;
-                    // A root flyer's φ, J̇ + ψ are not read (its columns are in closed form).
+                    // Packed for the backward pass as it reads them; a root flyer's are not
+                    // read (its columns are in closed form).
                     if !(root_ff_joint && i == 1) {
-                        self.phi[d] = if p == 0 {
+                        let phi = if p == 0 {
                             oap.cross(&jc)
                         } else {
                             ovp.cross(&psi) + oap.cross(&jc)
                         };
-                        self.djpsi[d] = dj + psi;
+                        self.packed[d] = PackedColumns {
+                            psi_phi: pack(&psi, &phi),
+                            j_djpsi: pack(&jc, &(dj + psi)),
+                        };
                     }
                 }
                 oa += dj.scale(v[d]);
@@ -696,12 +702,6 @@ impl RneaDerivatives {
         });
         // Dofs below `ff_end` are the root flyer's (closed form, not packed), the others generic.
         let ff_end = if root_ff.is_some() { 6 } else { 0 };
-        for d in ff_end..nv {
-            self.packed[d] = PackedColumns {
-                psi_phi: pack(&self.psi[d], &self.phi[d]),
-                j_djpsi: pack(&self.j[d], &self.djpsi[d]),
-            };
-        }
         let (a0, ov_ff) = (self.oa[0], self.ov[1.min(model.njoints - 1)]);
         let pk = &self.packed[..nv];
         for i in (1..model.njoints).rev() {
@@ -748,10 +748,9 @@ impl RneaDerivatives {
             if first_above != usize::MAX {
                 for k in 0..jm.nv() {
                     let d = iv + k;
-                    let gq = b.mul(&self.psi[d])
-                        + y.mul_motion(&self.phi[d])
-                        + self.j[d].cross_force(&f);
-                    let gv = y.mul_motion(&self.djpsi[d]) + b.mul(&self.j[d]);
+                    let (phi, djpsi) = (unpack(&pk[d].psi_phi[6..]), unpack(&pk[d].j_djpsi[6..]));
+                    let gq = b.mul(&self.psi[d]) + y.mul_motion(&phi) + self.j[d].cross_force(&f);
+                    let gv = y.mul_motion(&djpsi) + b.mul(&self.j[d]);
                     if let Some(ff) = &root_ff {
                         let (rq, rv) = (ff.dots(&gq), ff.dots(&gv));
                         for k in 0..6 {

@@ -32,8 +32,11 @@ impl<R: RobotModel> StageModel<R> {
         // Every entry written below is written on every call with the same
         // layout and kind, so the zeros elsewhere survive from the last call:
         // re-zeroing the whole (~150 KB) Jacobian only on a new pattern.
+        // The constant entries (±1 of the cost, inequality and dynamics rows) likewise survive:
+        // they are written only with a new pattern (`fresh`).
         let key = (l, g.kind);
-        if dd.jac_pattern != Some(key) || dd.jac.rows() != m || dd.jac.cols() != nz {
+        let fresh = dd.jac_pattern != Some(key) || dd.jac.rows() != m || dd.jac.cols() != nz;
+        if fresh {
             dd.jac.reshape(m, nz);
             dd.jac_pattern = Some(key);
             self.ineq_cols(&l, &mut dd.ineq_cols);
@@ -84,8 +87,10 @@ impl<R: RobotModel> StageModel<R> {
                         eq,
                         rows,
                     );
-                    for j in 0..nu {
-                        *jac.at_mut(nv - nu + j, cu + j) = -1.0;
+                    if fresh {
+                        for j in 0..nu {
+                            *jac.at_mut(nv - nu + j, cu + j) = -1.0;
+                        }
                     }
                 }
                 let (qn, _) = next.expect("grid with dynamics has a successor");
@@ -100,14 +105,19 @@ impl<R: RobotModel> StageModel<R> {
                     cq,
                     &mut fd.dm,
                 );
-                for i in 0..nv {
-                    let row = jac.row_mut(rd + i);
-                    if !impact {
-                        row[cv + i] = g.dt;
+                if !impact {
+                    for i in 0..nv {
+                        *jac.at_mut(rd + i, cv + i) = g.dt;
+                        *jac.at_mut(rd + nv + i, cw + i) = g.dt;
                     }
-                    let row = jac.row_mut(rd + nv + i);
-                    row[cv + i] = 1.0;
-                    row[cw + i] = if impact { 1.0 } else { g.dt };
+                }
+                if fresh {
+                    for i in 0..nv {
+                        *jac.at_mut(rd + nv + i, cv + i) = 1.0;
+                        if impact {
+                            *jac.at_mut(rd + nv + i, cw + i) = 1.0;
+                        }
+                    }
                 }
             }
             StageKind::Terminal => {}
@@ -186,24 +196,32 @@ impl<R: RobotModel> StageModel<R> {
             cq,
             &mut fd.dm,
         );
-        for i in 0..nv {
-            *jac.at_mut(r + nv + i, cv + i) = 1.0;
+        if fresh {
+            for i in 0..nv {
+                *jac.at_mut(r + nv + i, cv + i) = 1.0;
+            }
         }
         r += 2 * nv;
         match g.kind {
             StageKind::Intermediate | StageKind::Lift | StageKind::Impact => {
-                for i in 0..nv {
-                    *jac.at_mut(r + i, cw + i) = 1.0;
+                if fresh {
+                    for i in 0..nv {
+                        *jac.at_mut(r + i, cw + i) = 1.0;
+                    }
                 }
                 r += nv;
                 if g.kind != StageKind::Impact {
-                    for j in 0..nu {
-                        *jac.at_mut(r + j, cu + j) = 1.0;
+                    if fresh {
+                        for j in 0..nu {
+                            *jac.at_mut(r + j, cu + j) = 1.0;
+                        }
                     }
                     r += nu;
                 }
-                for c in 0..nf {
-                    *jac.at_mut(r + c, cw + nv + c) = 1.0;
+                if fresh {
+                    for c in 0..nf {
+                        *jac.at_mut(r + c, cw + nv + c) = 1.0;
+                    }
                 }
                 r += nf;
             }
@@ -228,9 +246,11 @@ impl<R: RobotModel> StageModel<R> {
         let (qj, vj) = (cq + nv - nu, cv + nv - nu);
         for (on, c0) in [(l.joint_pos, qj), (l.joint_vel, vj), (l.joint_torque, cu)] {
             if on {
-                for j in 0..nu {
-                    *jac.at_mut(r + j, c0 + j) = -1.0;
-                    *jac.at_mut(r + nu + j, c0 + j) = 1.0;
+                if fresh {
+                    for j in 0..nu {
+                        *jac.at_mut(r + j, c0 + j) = -1.0;
+                        *jac.at_mut(r + nu + j, c0 + j) = 1.0;
+                    }
                 }
                 r += 2 * nu;
             }
