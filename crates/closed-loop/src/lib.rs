@@ -80,6 +80,18 @@ pub fn pattern_with_guess(p: &JumpPattern, horizon: f64, lift: f64, td: f64) -> 
 // other processes took the core (the machine is shared).
 use kairos_rt::clock::thread_cpu_s;
 
+/// Page faults (minor, major) of the calling thread so far, from `/proc/thread-self/stat`
+/// (read outside the timed update; None where unavailable).
+fn thread_faults() -> Option<[i64; 2]> {
+    let s = std::fs::read_to_string("/proc/thread-self/stat").ok()?;
+    // Fields after the parenthesized command: state is field 3, minflt 10, majflt 12.
+    let rest = &s[s.rfind(')')? + 2..];
+    let mut f = rest.split_ascii_whitespace();
+    let minflt = f.nth(7)?.parse().ok()?;
+    let majflt = f.nth(1)?.parse().ok()?;
+    Some([minflt, majflt])
+}
+
 fn command(p: &Policy) -> MotorCommand {
     MotorCommand {
         mode: [MotorMode::Servo; NJ],
@@ -162,12 +174,14 @@ fn run_into(rs: &RunSettings, log: &mut RunLog) -> Result<(), LoopError> {
                 mpc.solver_mut().solution_mut(i).dual.fill(1e300);
             }
         }
+        let faults0 = thread_faults();
         let cpu0 = thread_cpu_s();
         let fresh = match mpc.update(t, &st.q, &st.v) {
             Ok(p) => *p,
             Err(e) => return Err(LoopError::Mpc { t, source: e }),
         };
         let update_cpu_s = thread_cpu_s() - cpu0;
+        let faults1 = thread_faults();
         if !rs.feedback_delay {
             applied = fresh;
         }
@@ -175,7 +189,11 @@ fn run_into(rs: &RunSettings, log: &mut RunLog) -> Result<(), LoopError> {
         let forces = sim.foot_forces();
         let dwell_last = mpc.min_dwell_times().last().copied().unwrap_or(f64::NAN);
         log.push(t, &st.q, &st.v, mpc.info(), &forces, dwell_last);
-        log.records.last_mut().unwrap().update_cpu_s = update_cpu_s;
+        let rec = log.records.last_mut().unwrap();
+        rec.update_cpu_s = update_cpu_s;
+        if let (Some(a), Some(b)) = (faults0, faults1) {
+            rec.faults = [b[0] - a[0], b[1] - a[1]];
+        }
         applied = fresh;
         // Physics at 1 kHz up to the next MPC sample (2 or 3 steps: 2.5 ms).
         let target = ((k + 1) as f64 * dt / h).round() as usize;

@@ -2,7 +2,7 @@
 
 use crate::RunSettings;
 use kairos_mpc::planner::{JumpTarget, yaw_of};
-use kairos_mpc::{MAX_SWITCHES, MpcInfo, MpcPhase};
+use kairos_mpc::{MAX_SWITCHES, MpcInfo, MpcPhase, UpdateBreakdown};
 use kairos_plot::{Series, line_plot};
 use std::io::Write;
 use std::path::Path;
@@ -28,6 +28,10 @@ pub struct Record {
     pub dwell_last: f64,
     /// The update was retried from a cold interior point (`MpcInfo::retry_cause`).
     pub retried: bool,
+    /// Where the update's time went (`MpcInfo::breakdown`).
+    pub breakdown: UpdateBreakdown,
+    /// Page faults (minor, major) of the loop's thread during the update (`/proc`; -1: unknown).
+    pub faults: [i64; 2],
 }
 
 impl Record {
@@ -100,6 +104,8 @@ impl RunLog {
             foot_fz: [0.0; 4],
             dwell_last,
             retried: info.retry_cause.is_some(),
+            breakdown: info.breakdown,
+            faults: [-1; 2],
         };
         r.q.copy_from_slice(q);
         r.v.copy_from_slice(v);
@@ -165,7 +171,9 @@ impl RunLog {
         }
         writeln!(
             f,
-            ",fz_FL,fz_FR,fz_RL,fz_RR,dwell_last,iteration_time_s,retried,update_cpu_s"
+            ",fz_FL,fz_FR,fz_RL,fz_RR,dwell_last,iteration_time_s,retried,update_cpu_s,\
+             prepare_s,evaluation_s,riccati_s,step_s,iter0_s,iter1_s,finish_s,n_grids,\
+             reinit_grids,popped,minflt,majflt"
         )?;
         for r in &self.records {
             write!(f, "{:.4}", r.t)?;
@@ -196,10 +204,27 @@ impl RunLog {
             for x in &r.foot_fz {
                 write!(f, ",{x:.2}")?;
             }
-            writeln!(
+            write!(
                 f,
                 ",{:.4},{:.6},{},{:.6}",
                 r.dwell_last, r.iteration_time_s, r.retried as u8, r.update_cpu_s
+            )?;
+            let b = &r.breakdown;
+            writeln!(
+                f,
+                ",{:.7},{:.7},{:.7},{:.7},{:.7},{:.7},{:.7},{},{},{},{},{}",
+                b.prepare_s,
+                b.evaluation_s,
+                b.riccati_s,
+                b.step_s,
+                b.iteration_s[0],
+                b.iteration_s[1],
+                b.finish_s,
+                b.n_grids,
+                b.reinitialized_grids,
+                b.popped,
+                r.faults[0],
+                r.faults[1]
             )?;
         }
         f.flush()

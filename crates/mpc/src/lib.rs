@@ -11,7 +11,7 @@ pub mod planner;
 pub mod policy;
 pub mod settings;
 
-pub use mpc::{JumpMpc, MpcError, MpcInfo, MpcPhase};
+pub use mpc::{JumpMpc, MpcError, MpcInfo, MpcPhase, UpdateBreakdown};
 pub use pattern::JumpPattern;
 pub use policy::Policy;
 pub use settings::MpcSettings;

@@ -47,6 +47,32 @@ pub struct MpcInfo {
     pub retry_cause: Option<SolveStatus>,
     /// Retried updates since `init`.
     pub retries: u32,
+    /// Where the last update's time went.
+    pub breakdown: UpdateBreakdown,
+}
+
+/// Wall time of the parts of one update (s) and what it had to do: the decomposition of
+/// `MpcInfo::solve_time_s` (the closed-loop CSV logs it per update).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct UpdateBreakdown {
+    /// Before the iterations: event popping, contact targets, re-discretization, remap,
+    /// dwell bounds, interior-point warm start.
+    pub prepare_s: f64,
+    /// In the iterations (`SolverStats::times`; a retried update counts both tries):
+    /// evaluation and condensing, Riccati pass, expansion + step.
+    pub evaluation_s: f64,
+    pub riccati_s: f64,
+    pub step_s: f64,
+    /// Wall time of the first two iterations (NaN when fewer ran).
+    pub iteration_s: [f64; 2],
+    /// After the iterations: switching times read back, policy, info.
+    pub finish_s: f64,
+    /// Grids of the horizon.
+    pub n_grids: usize,
+    /// Grids whose slacks and duals the warm start re-initialized (a residual evaluation each).
+    pub reinitialized_grids: usize,
+    /// Events popped by this update.
+    pub popped: usize,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -510,9 +536,15 @@ impl JumpMpc {
             return Err(MpcError::NotInitialized);
         }
         self.check_state(t, q, v)?;
+        let times0 = self.solver.stats().times;
+        self.info.breakdown = UpdateBreakdown {
+            iteration_s: [f64::NAN; 2],
+            ..Default::default()
+        };
         let dt = self.settings.sample_period;
         // 1. Events that fall before the next sample are passed.
         let n_pop = self.plan.pop_passed(t, dt);
+        self.info.breakdown.popped = n_pop;
         for _ in 0..n_pop {
             self.solver.mpc_pop_front_event();
             self.popped += 1;
@@ -573,7 +605,8 @@ impl JumpMpc {
             }
         }
         let (kkt, iters) = result.map_err(|status| MpcError::Solver { t, status })?;
-        self.info.iteration_time_s = t_iter.elapsed().as_secs_f64();
+        let t_iter_end = Instant::now();
+        self.info.iteration_time_s = (t_iter_end - t_iter).as_secs_f64();
         // 6. Keep the moved switching times inside the dwell bounds (2 iterations do not
         //    always restore a violated bound; eq. 16 must hold absolutely).
         if self.settings.project_switching_times {
@@ -592,15 +625,33 @@ impl JumpMpc {
         self.last_t = t;
         self.last_q.copy_from_slice(q);
         self.last_v.copy_from_slice(v);
-        self.info.solve_time_s = t_start.elapsed().as_secs_f64();
+        let t_end = Instant::now();
+        self.info.solve_time_s = (t_end - t_start).as_secs_f64();
+        let times = self.solver.stats().times;
+        let b = &mut self.info.breakdown;
+        b.prepare_s = (t_iter - t_start).as_secs_f64();
+        b.evaluation_s = times.evaluation - times0.evaluation;
+        b.riccati_s = times.riccati - times0.riccati;
+        b.step_s = times.step - times0.step;
+        b.finish_s = (t_end - t_iter_end).as_secs_f64();
+        b.n_grids = self.solver.n_grids();
+        b.reinitialized_grids = if self.settings.warm_start_ipm {
+            self.warm.reinitialized_grids
+        } else {
+            b.n_grids
+        };
         Ok(&self.policy)
     }
 
     /// `newton_iterations` iterations; (KKT error before the last step, iterations).
     fn newton_iterations(&mut self) -> Result<(f64, u32), SolveStatus> {
         let mut kkt = f64::NAN;
-        for _ in 0..self.settings.newton_iterations {
+        for k in 0..self.settings.newton_iterations {
+            let t0 = Instant::now();
             kkt = self.solver.iterate()?;
+            if let Some(s) = self.info.breakdown.iteration_s.get_mut(k) {
+                *s = t0.elapsed().as_secs_f64();
+            }
         }
         Ok((kkt, self.settings.newton_iterations as u32))
     }

@@ -113,7 +113,15 @@ where
                 .is_some_and(|o| same_inequalities(&o, &l));
             if keep {
                 let s = &mut self.sols[i];
-                for k in 0..l.n_ineq {
+                let m = l.n_ineq;
+                // Almost always all valid: one branch-free pass (it vectorizes) before the
+                // repair loop (a finite positive x is one with 0 < x ≤ f64::MAX; NaN fails both).
+                let valid =
+                    |v: &[f64]| v.iter().fold(true, |a, &x| a & (x > 0.0) & (x <= f64::MAX));
+                if valid(&s.slack[..m]) && valid(&s.dual[..m]) {
+                    continue;
+                }
+                for k in 0..m {
                     let ok = |x: f64| x > 0.0 && x.is_finite();
                     if !ok(s.slack[k]) {
                         s.slack[k] = smin;
