@@ -793,11 +793,7 @@ mod avx512 {
     }
 
     fn mask(r: usize) -> __mmask8 {
-        if r >= 8 {
-            0xff
-        } else {
-            (1u8 << r) - 1
-        }
+        if r >= 8 { 0xff } else { (1u8 << r) - 1 }
     }
 
     /// `dst = α·srcᵀ` (α = ±1 in practice) by 8×8 register transposes (masked at the edges).
@@ -1234,7 +1230,10 @@ mod tests {
                             for j in 0..n {
                                 for i in (if lower { j } else { 0 })..m {
                                     let e = (c[(i, j)] - want[(i, j)]).abs();
-                                    assert!(e < 1e-13, "{isa:?} {m}x{n} lower {lower} segs {nseg} diag {dk} init {init} ({i}, {j}): {e:e}");
+                                    assert!(
+                                        e < 1e-13,
+                                        "{isa:?} {m}x{n} lower {lower} segs {nseg} diag {dk} init {init} ({i}, {j}): {e:e}"
+                                    );
                                 }
                             }
                         }
