@@ -27,8 +27,10 @@ fn lagrangian(s: &OcpSolver<RbdRobot>, td: &TimeDiscretization, cs: &ContactSequ
         m.eval_residuals(&mut dd, g, cs, si, next);
         let l = dd.layout;
         let r = &dd.r;
+        let mut w = vec![0.0; l.n_cost];
+        m.cost_weights_into(&l, g, &mut w);
         for k in 0..l.n_cost {
-            total += 0.5 * m.cost_weight(&l, g, k) * r[l.row_cost() + k].powi(2);
+            total += 0.5 * w[k] * r[l.row_cost() + k].powi(2);
         }
         for k in 0..l.nw {
             total += si.nu_eq[k] * r[k];

@@ -39,7 +39,7 @@ pub struct FastData {
     pub(super) qp: Vec<f64>,
     pub(super) kin: [ContactKinematics; MAX_CONTACTS],
     /// Weights of the cost rows ([`StageModel::cost_weights_into`]).
-    cost_w: Vec<f64>,
+    pub(super) cost_w: Vec<f64>,
     group: RowGroup,
     /// ny × ny accumulator of the condensed Hessian.
     hyy: DMat,
@@ -1031,7 +1031,6 @@ impl<R: RobotModel> StageModel<R> {
         dd.g[..nz].fill(0.0);
         let rc = l.row_cost();
         self.cost_weights_into(&l, g, &mut dd.fast.cost_w);
-        debug_assert!((0..l.n_cost).all(|k| dd.fast.cost_w[k] == self.cost_weight(&l, g, k)));
         let (cblocks, ncb) = self.cost_blocks(&l, g.kind);
         debug_assert!(cblocks[..ncb].iter().all(|&(k0, n, c0)| {
             (k0..k0 + n).all(|k| {

@@ -534,7 +534,7 @@ impl<R: RobotModel> StageModel<R> {
                 }
             }
         }
-        // Costs (unweighted residuals; weights applied in `cost_weight`).
+        // Costs (unweighted residuals; weights applied in `cost_weights_into`).
         let mut r = l.row_cost();
         rob.difference(&self.q_ref, q, &mut out[r..r + nv]);
         r += nv;
@@ -634,73 +634,9 @@ impl<R: RobotModel> StageModel<R> {
         debug_assert_eq!(r, l.row_dyn());
     }
 
-    /// Weight of cost row `k` (relative to `row_cost`), incl. the dt of stage terms.
-    pub fn cost_weight(&self, l: &StageLayout, g: &GridInfo, k: usize) -> f64 {
-        let (nv, nu) = (self.nv, self.nu);
-        let c = &self.settings.cost;
-        let (wq, wv) = match g.kind {
-            StageKind::Terminal => (&c.q_weight_terminal, &c.v_weight_terminal),
-            StageKind::Impact => (&c.q_weight_impact, &c.v_weight_impact),
-            _ => (&c.q_weight, &c.v_weight),
-        };
-        let scale = match g.kind {
-            StageKind::Intermediate | StageKind::Lift => g.dt,
-            _ => 1.0,
-        };
-        let mut k = k;
-        if k < nv {
-            return scale * self.weights(wq)(k);
-        }
-        k -= nv;
-        if k < nv {
-            return scale * self.weights(wv)(k);
-        }
-        k -= nv;
-        match g.kind {
-            StageKind::Intermediate | StageKind::Lift => {
-                if k < nv {
-                    return scale * self.weights(&c.a_weight)(k);
-                }
-                k -= nv;
-                if k < nu {
-                    return scale * self.weights(&c.u_weight)(k);
-                }
-                k -= nu;
-                if k < l.nf {
-                    return scale * c.force_weight;
-                }
-                k -= l.nf;
-            }
-            StageKind::Impact => {
-                if k < nv {
-                    return self.weights(&c.dv_weight_impact)(k);
-                }
-                k -= nv;
-                if k < l.nf {
-                    return c.impulse_weight;
-                }
-                k -= l.nf;
-            }
-            StageKind::Terminal => {}
-        }
-        let fi = k / 3;
-        let a = k % 3;
-        let pick = |w: &[f64; 3], wt: &[f64; 3], wi: &[f64; 3]| match g.kind {
-            StageKind::Terminal => wt[a],
-            StageKind::Impact => wi[a],
-            _ => scale * w[a],
-        };
-        if fi < c.frames.len() {
-            let fc = &c.frames[fi];
-            return pick(&fc.weight, &fc.weight_terminal, &fc.weight_impact);
-        }
-        let cc = c.com.as_ref().expect("row beyond frames is the CoM");
-        pick(&cc.weight, &cc.weight_terminal, &cc.weight_impact)
-    }
-
-    /// [`Self::cost_weight`] of every cost row (`l.n_cost`) into `out`, block
-    /// by block (the same expressions, so the same values).
-    pub(crate) fn cost_weights_into(&self, l: &StageLayout, g: &GridInfo, out: &mut [f64]) {
+    /// The weight of every cost row (`l.n_cost`, relative to `row_cost`, incl. the dt of stage
+    /// terms) into `out`, block by block.
+    pub fn cost_weights_into(&self, l: &StageLayout, g: &GridInfo, out: &mut [f64]) {
         let (nv, nu) = (self.nv, self.nu);
         let c = &self.settings.cost;
         let (wq, wv) = match g.kind {
@@ -909,8 +845,9 @@ impl<R: RobotModel> StageModel<R> {
         dd.g[..nz].fill(0.0);
         dd.g_kkt[..nz].fill(0.0);
         let rc = l.row_cost();
+        self.cost_weights_into(&l, g, &mut dd.fast.cost_w);
         for k in 0..l.n_cost {
-            let wk = self.cost_weight(&l, g, k);
+            let wk = dd.fast.cost_w[k];
             if wk == 0.0 {
                 continue;
             }
@@ -1724,9 +1661,10 @@ impl<R: RobotModel> StageModel<R> {
         self.eval_residuals(dd, g, cs, s, next);
         let l = dd.layout;
         let mut cost = 0.0;
+        self.cost_weights_into(&l, g, &mut dd.fast.cost_w);
         for k in 0..l.n_cost {
             let r = dd.r[l.row_cost() + k];
-            cost += 0.5 * self.cost_weight(&l, g, k) * r * r;
+            cost += 0.5 * dd.fast.cost_w[k] * r * r;
         }
         let mut viol: f64 = dd.r[..l.nw + l.ns].iter().map(|x| x.abs()).sum();
         if l.has_dyn {
