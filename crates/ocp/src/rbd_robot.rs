@@ -435,8 +435,7 @@ impl RobotModel for RbdRobot {
         out.id.copy_from_slice(&d.cdd.id_residual);
         // The world position error's ∂/∂q (kp R J) was added by the rows (`world_kp`).
         for (k, ci) in mask.iter().enumerate() {
-            let fr = &self.model.frames[d.frames[k]];
-            let omf = d.data.omi[fr.parent_joint].compose(&fr.placement);
+            let omf = frame_placement(&mut d.data, &mut d.omf_at_q, &self.model, d.frames[k]);
             for x in 0..3 {
                 let row = 3 * k + x;
                 out.c[row] = d.cdd.contact_residual[row] + kp * (omf.trans.0[x] - p_ref[ci][x]);
