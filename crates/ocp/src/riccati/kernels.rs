@@ -1243,6 +1243,73 @@ mod tests {
         }
     }
 
+    /// Digest of the bits of gemm and gemm_ext results on many shapes, inits, `lower`, on every
+    /// level (ignored study: a kernel change that keeps every sum's order keeps the digest).
+    #[test]
+    #[ignore]
+    fn kernel_bits_digest() {
+        let mut h = 0xcbf2_9ce4_8422_2325u64;
+        let fnv = |h: &mut u64, m: &Mat<f64>| {
+            for j in 0..m.ncols() {
+                for i in 0..m.nrows() {
+                    for b in m[(i, j)].to_bits().to_le_bytes() {
+                        *h ^= b as u64;
+                        *h = h.wrapping_mul(0x100_0000_01b3);
+                    }
+                }
+            }
+        };
+        for isa in Isa::available() {
+            for m in [1, 3, 4, 5, 8, 11, 12, 13, 17, 24, 36, 48] {
+                for n in [1, 2, 3, 4, 7, 12, 36] {
+                    for k in [1, 2, 3, 5, 6, 7, 12, 18, 36] {
+                        let a = rnd(m, k, 41);
+                        let b = rnd(k, n, 42);
+                        let c0 = rnd(m, n, 43);
+                        for (init, lower) in [(0, false), (1, false), (2, false), (1, true)] {
+                            if lower && m != n {
+                                continue;
+                            }
+                            let mut c = rnd(m, n, 44);
+                            let it = match init {
+                                0 => Init::Zero,
+                                1 => Init::Acc,
+                                _ => Init::From(c0.as_ref()),
+                            };
+                            gemm(isa, c.as_mut(), it, a.as_ref(), b.as_ref(), -0.7, lower);
+                            fnv(&mut h, &c);
+                        }
+                        let a2 = rnd(m, 6, 45);
+                        let b2 = rnd(6, n, 46);
+                        let d: Vec<f64> = (0..m.max(n)).map(|i| 0.5 - i as f64 * 0.03).collect();
+                        let sc = rnd(m, n.div_ceil(2), 47);
+                        for lower in [false, true] {
+                            if lower && m != n {
+                                continue;
+                            }
+                            let mut c = c0.clone();
+                            let segs = [
+                                Seg::all(a.as_ref(), b.as_ref()),
+                                Seg {
+                                    a: a2.as_ref(),
+                                    b: b2.as_ref(),
+                                    cols: 0b1001_0110_0011,
+                                },
+                            ];
+                            let diag = Diag::Cols {
+                                d: &d,
+                                s: sc.as_ref(),
+                            };
+                            gemm_ext(isa, c.as_mut(), Init::Acc, &segs, diag, 1.0, lower);
+                            fnv(&mut h, &c);
+                        }
+                    }
+                }
+            }
+            println!("{isa:?}: {h:016x}");
+        }
+    }
+
     #[test]
     fn gemm_on_strided_subviews() {
         for isa in Isa::available() {

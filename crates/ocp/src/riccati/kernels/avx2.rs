@@ -180,6 +180,246 @@ unsafe fn dispatch(
     }
 }
 
+/// One rank-1 update of a register block: `r[j][v] += A[4v.., p]·B[p, j]` with `ap` at
+/// `A[0, p]` and `bc[j]` at `B[0, j]` (the last vector masked if `MASKED`).
+macro_rules! rank1 {
+    ($mv:expr, $masked:expr, $mask:expr, $r:expr, $ap:expr, $bc:expr, $p:expr) => {{
+        let ap = $ap;
+        let mut av = [_mm256_setzero_pd(); $mv];
+        for (v, x) in av.iter_mut().enumerate() {
+            *x = if $masked && v + 1 == $mv {
+                _mm256_maskload_pd(ap.add(4 * v), $mask)
+            } else {
+                _mm256_loadu_pd(ap.add(4 * v))
+            };
+        }
+        for (j, rj) in $r.iter_mut().enumerate() {
+            let bj = _mm256_broadcast_sd(&*$bc[j].add($p));
+            for v in 0..$mv {
+                rj[v] = _mm256_fmadd_pd(av[v], bj, rj[v]);
+            }
+        }
+    }};
+}
+
+/// `r += A[.., 0..k]·B[0..k, ..]` in p order (one accumulator per entry vector), four rank-1
+/// updates per trip with one pointer bump and one compare (then 2 and 1): the same sums in the
+/// same order as one update per trip.
+macro_rules! kloop {
+    ($mv:expr, $masked:expr, $mask:expr, $r:expr, $k:expr, $a:expr, $lda:expr, $bc:expr) => {{
+        let (k, lda) = ($k, $lda);
+        let mut ap = $a;
+        let mut p = 0;
+        let k4 = k & !3;
+        if $mv == 3 && $r.len() == 3 && !$masked {
+            // the 12×3 block (the recursion's and the stage's bulk): the loop in assembly, as
+            // LLVM spills accumulators of the unrolled loop and shuffles registers in its tails
+            let r33 = &mut *($r.as_mut_ptr() as *mut [[__m256d; 3]; 3]);
+            let ldb = $bc[1].offset_from($bc[0]) as usize;
+            debug_assert!($bc[2] == $bc[0].add(2 * ldb));
+            k_12x3(r33, k, ap, lda, $bc[0], ldb);
+        } else {
+            while p < k4 {
+                rank1!($mv, $masked, $mask, $r, ap, $bc, p);
+                rank1!($mv, $masked, $mask, $r, ap.add(lda), $bc, p + 1);
+                rank1!($mv, $masked, $mask, $r, ap.add(2 * lda), $bc, p + 2);
+                rank1!($mv, $masked, $mask, $r, ap.add(3 * lda), $bc, p + 3);
+                ap = ap.add(4 * lda);
+                p += 4;
+            }
+            if k & 2 != 0 {
+                rank1!($mv, $masked, $mask, $r, ap, $bc, p);
+                rank1!($mv, $masked, $mask, $r, ap.add(lda), $bc, p + 1);
+                ap = ap.add(2 * lda);
+                p += 2;
+            }
+            if k & 1 != 0 {
+                rank1!($mv, $masked, $mask, $r, ap, $bc, p);
+            }
+        }
+    }};
+}
+
+/// `r[j][v] += Σ_p A[4v.., p]·B[p, j]` over `p < k` for a 12×3 register block, in p order
+/// with one `vfmadd231pd` per entry vector and p (the operations of [`rank1!`], so the same
+/// bits), four updates per trip and then 2 and 1: 3 loads of A and 3 broadcasts of B per
+/// update, 4 instructions of loop control per trip. `a` at `A[0, 0]` (column stride `lda`),
+/// `b` at `B[0, 0]` (column stride `ldb`).
+///
+/// # Safety
+/// AVX2 + FMA; A's 12 rows of `k` columns and B's `k` rows of 3 columns are readable.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn k_12x3(
+    r: &mut [[__m256d; 3]; 3],
+    k: usize,
+    a: *const f64,
+    lda: usize,
+    b: *const f64,
+    ldb: usize,
+) {
+    let [
+        [mut r00, mut r01, mut r02],
+        [mut r10, mut r11, mut r12],
+        [mut r20, mut r21, mut r22],
+    ] = *r;
+    // SAFETY: the caller's contract; the code reads A[0..12, 0..k] and B[0..k, 0..3] only.
+    unsafe {
+        core::arch::asm!(
+            "test {n}, {n}",
+            "jz 3f",
+            "2:",
+            // p + 0
+            "vmovupd {a0}, ymmword ptr [{ap}]",
+            "vmovupd {a1}, ymmword ptr [{ap} + 32]",
+            "vmovupd {a2}, ymmword ptr [{ap} + 64]",
+            "vbroadcastsd {t}, qword ptr [{bp}]",
+            "vfmadd231pd {r00}, {a0}, {t}",
+            "vfmadd231pd {r01}, {a1}, {t}",
+            "vfmadd231pd {r02}, {a2}, {t}",
+            "vbroadcastsd {t}, qword ptr [{bp} + {ldb}]",
+            "vfmadd231pd {r10}, {a0}, {t}",
+            "vfmadd231pd {r11}, {a1}, {t}",
+            "vfmadd231pd {r12}, {a2}, {t}",
+            "vbroadcastsd {t}, qword ptr [{bp} + {ldb}*2]",
+            "vfmadd231pd {r20}, {a0}, {t}",
+            "vfmadd231pd {r21}, {a1}, {t}",
+            "vfmadd231pd {r22}, {a2}, {t}",
+            // p + 1
+            "vmovupd {a0}, ymmword ptr [{ap} + {lda}]",
+            "vmovupd {a1}, ymmword ptr [{ap} + {lda} + 32]",
+            "vmovupd {a2}, ymmword ptr [{ap} + {lda} + 64]",
+            "vbroadcastsd {t}, qword ptr [{bp} + 8]",
+            "vfmadd231pd {r00}, {a0}, {t}",
+            "vfmadd231pd {r01}, {a1}, {t}",
+            "vfmadd231pd {r02}, {a2}, {t}",
+            "vbroadcastsd {t}, qword ptr [{bp} + {ldb} + 8]",
+            "vfmadd231pd {r10}, {a0}, {t}",
+            "vfmadd231pd {r11}, {a1}, {t}",
+            "vfmadd231pd {r12}, {a2}, {t}",
+            "vbroadcastsd {t}, qword ptr [{bp} + {ldb}*2 + 8]",
+            "vfmadd231pd {r20}, {a0}, {t}",
+            "vfmadd231pd {r21}, {a1}, {t}",
+            "vfmadd231pd {r22}, {a2}, {t}",
+            // p + 2
+            "vmovupd {a0}, ymmword ptr [{ap} + {lda}*2]",
+            "vmovupd {a1}, ymmword ptr [{ap} + {lda}*2 + 32]",
+            "vmovupd {a2}, ymmword ptr [{ap} + {lda}*2 + 64]",
+            "vbroadcastsd {t}, qword ptr [{bp} + 16]",
+            "vfmadd231pd {r00}, {a0}, {t}",
+            "vfmadd231pd {r01}, {a1}, {t}",
+            "vfmadd231pd {r02}, {a2}, {t}",
+            "vbroadcastsd {t}, qword ptr [{bp} + {ldb} + 16]",
+            "vfmadd231pd {r10}, {a0}, {t}",
+            "vfmadd231pd {r11}, {a1}, {t}",
+            "vfmadd231pd {r12}, {a2}, {t}",
+            "vbroadcastsd {t}, qword ptr [{bp} + {ldb}*2 + 16]",
+            "vfmadd231pd {r20}, {a0}, {t}",
+            "vfmadd231pd {r21}, {a1}, {t}",
+            "vfmadd231pd {r22}, {a2}, {t}",
+            // p + 3
+            "vmovupd {a0}, ymmword ptr [{ap} + {lda3}]",
+            "vmovupd {a1}, ymmword ptr [{ap} + {lda3} + 32]",
+            "vmovupd {a2}, ymmword ptr [{ap} + {lda3} + 64]",
+            "vbroadcastsd {t}, qword ptr [{bp} + 24]",
+            "vfmadd231pd {r00}, {a0}, {t}",
+            "vfmadd231pd {r01}, {a1}, {t}",
+            "vfmadd231pd {r02}, {a2}, {t}",
+            "vbroadcastsd {t}, qword ptr [{bp} + {ldb} + 24]",
+            "vfmadd231pd {r10}, {a0}, {t}",
+            "vfmadd231pd {r11}, {a1}, {t}",
+            "vfmadd231pd {r12}, {a2}, {t}",
+            "vbroadcastsd {t}, qword ptr [{bp} + {ldb}*2 + 24]",
+            "vfmadd231pd {r20}, {a0}, {t}",
+            "vfmadd231pd {r21}, {a1}, {t}",
+            "vfmadd231pd {r22}, {a2}, {t}",
+            "add {ap}, {lda4}",
+            "add {bp}, 32",
+            "dec {n}",
+            "jnz 2b",
+            "3:",
+            "test {k}, 2",
+            "jz 4f",
+            // two more
+            "vmovupd {a0}, ymmword ptr [{ap}]",
+            "vmovupd {a1}, ymmword ptr [{ap} + 32]",
+            "vmovupd {a2}, ymmword ptr [{ap} + 64]",
+            "vbroadcastsd {t}, qword ptr [{bp}]",
+            "vfmadd231pd {r00}, {a0}, {t}",
+            "vfmadd231pd {r01}, {a1}, {t}",
+            "vfmadd231pd {r02}, {a2}, {t}",
+            "vbroadcastsd {t}, qword ptr [{bp} + {ldb}]",
+            "vfmadd231pd {r10}, {a0}, {t}",
+            "vfmadd231pd {r11}, {a1}, {t}",
+            "vfmadd231pd {r12}, {a2}, {t}",
+            "vbroadcastsd {t}, qword ptr [{bp} + {ldb}*2]",
+            "vfmadd231pd {r20}, {a0}, {t}",
+            "vfmadd231pd {r21}, {a1}, {t}",
+            "vfmadd231pd {r22}, {a2}, {t}",
+            "vmovupd {a0}, ymmword ptr [{ap} + {lda}]",
+            "vmovupd {a1}, ymmword ptr [{ap} + {lda} + 32]",
+            "vmovupd {a2}, ymmword ptr [{ap} + {lda} + 64]",
+            "vbroadcastsd {t}, qword ptr [{bp} + 8]",
+            "vfmadd231pd {r00}, {a0}, {t}",
+            "vfmadd231pd {r01}, {a1}, {t}",
+            "vfmadd231pd {r02}, {a2}, {t}",
+            "vbroadcastsd {t}, qword ptr [{bp} + {ldb} + 8]",
+            "vfmadd231pd {r10}, {a0}, {t}",
+            "vfmadd231pd {r11}, {a1}, {t}",
+            "vfmadd231pd {r12}, {a2}, {t}",
+            "vbroadcastsd {t}, qword ptr [{bp} + {ldb}*2 + 8]",
+            "vfmadd231pd {r20}, {a0}, {t}",
+            "vfmadd231pd {r21}, {a1}, {t}",
+            "vfmadd231pd {r22}, {a2}, {t}",
+            "lea {ap}, [{ap} + {lda}*2]",
+            "add {bp}, 16",
+            "4:",
+            "test {k}, 1",
+            "jz 5f",
+            // the last
+            "vmovupd {a0}, ymmword ptr [{ap}]",
+            "vmovupd {a1}, ymmword ptr [{ap} + 32]",
+            "vmovupd {a2}, ymmword ptr [{ap} + 64]",
+            "vbroadcastsd {t}, qword ptr [{bp}]",
+            "vfmadd231pd {r00}, {a0}, {t}",
+            "vfmadd231pd {r01}, {a1}, {t}",
+            "vfmadd231pd {r02}, {a2}, {t}",
+            "vbroadcastsd {t}, qword ptr [{bp} + {ldb}]",
+            "vfmadd231pd {r10}, {a0}, {t}",
+            "vfmadd231pd {r11}, {a1}, {t}",
+            "vfmadd231pd {r12}, {a2}, {t}",
+            "vbroadcastsd {t}, qword ptr [{bp} + {ldb}*2]",
+            "vfmadd231pd {r20}, {a0}, {t}",
+            "vfmadd231pd {r21}, {a1}, {t}",
+            "vfmadd231pd {r22}, {a2}, {t}",
+            "5:",
+            ap = inout(reg) a => _,
+            bp = inout(reg) b => _,
+            n = inout(reg) k / 4 => _,
+            k = in(reg) k,
+            lda = in(reg) lda * 8,
+            lda3 = in(reg) lda * 24,
+            lda4 = in(reg) lda * 32,
+            ldb = in(reg) ldb * 8,
+            a0 = out(ymm_reg) _,
+            a1 = out(ymm_reg) _,
+            a2 = out(ymm_reg) _,
+            t = out(ymm_reg) _,
+            r00 = inout(ymm_reg) r00,
+            r01 = inout(ymm_reg) r01,
+            r02 = inout(ymm_reg) r02,
+            r10 = inout(ymm_reg) r10,
+            r11 = inout(ymm_reg) r11,
+            r12 = inout(ymm_reg) r12,
+            r20 = inout(ymm_reg) r20,
+            r21 = inout(ymm_reg) r21,
+            r22 = inout(ymm_reg) r22,
+            options(nostack, readonly),
+        );
+    }
+    *r = [[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]];
+}
+
 /// `C[0..4·MV (last vector masked if MASKED), 0..NRB] (+)= α·A[.., 0..k]·B[0..k, 0..NRB]`.
 #[target_feature(enable = "avx2,fma")]
 #[inline]
@@ -203,33 +443,26 @@ unsafe fn kern<const MV: usize, const NRB: usize, const MASKED: bool>(
     unsafe {
         let last = |v: usize| MASKED && v + 1 == MV;
         let mut r = [[_mm256_setzero_pd(); MV]; NRB];
-        macro_rules! rank1 {
-            ($r:expr, $p:expr) => {{
-                let ap = a.add($p * lda);
-                let mut av = [_mm256_setzero_pd(); MV];
-                for (v, x) in av.iter_mut().enumerate() {
-                    *x = if last(v) {
-                        _mm256_maskload_pd(ap.add(4 * v), mask)
-                    } else {
-                        _mm256_loadu_pd(ap.add(4 * v))
-                    };
-                }
-                for (j, rj) in $r.iter_mut().enumerate() {
-                    let bj = _mm256_broadcast_sd(&*b.add($p + j * ldb));
-                    for v in 0..MV {
-                        rj[v] = _mm256_fmadd_pd(av[v], bj, rj[v]);
-                    }
-                }
-            }};
-        }
-        let mut p = 0;
+        let bc: [*const f64; NRB] = core::array::from_fn(|j| b.add(j * ldb));
         if MV * NRB < 6 {
             // few accumulators: a second set for odd p halves the FMA-latency chain (both sets
             // and the A vectors still fit in 16 registers)
             let mut r2 = [[_mm256_setzero_pd(); MV]; NRB];
-            while p + 1 < k {
-                rank1!(r, p);
-                rank1!(r2, p + 1);
+            let mut ap = a;
+            let mut p = 0;
+            let (k4, k2) = (k & !3, k & !1);
+            while p < k4 {
+                rank1!(MV, MASKED, mask, r, ap, bc, p);
+                rank1!(MV, MASKED, mask, r2, ap.add(lda), bc, p + 1);
+                rank1!(MV, MASKED, mask, r, ap.add(2 * lda), bc, p + 2);
+                rank1!(MV, MASKED, mask, r2, ap.add(3 * lda), bc, p + 3);
+                ap = ap.add(4 * lda);
+                p += 4;
+            }
+            if p < k2 {
+                rank1!(MV, MASKED, mask, r, ap, bc, p);
+                rank1!(MV, MASKED, mask, r2, ap.add(lda), bc, p + 1);
+                ap = ap.add(2 * lda);
                 p += 2;
             }
             for (rj, r2j) in r.iter_mut().zip(&r2) {
@@ -237,15 +470,11 @@ unsafe fn kern<const MV: usize, const NRB: usize, const MASKED: bool>(
                     rj[v] = _mm256_add_pd(rj[v], r2j[v]);
                 }
             }
-        }
-        // two rank-1 updates per trip: less loop overhead per FMA (same order per accumulator)
-        while p + 1 < k {
-            rank1!(r, p);
-            rank1!(r, p + 1);
-            p += 2;
-        }
-        if p < k {
-            rank1!(r, p);
+            if p < k {
+                rank1!(MV, MASKED, mask, r, ap, bc, p);
+            }
+        } else {
+            kloop!(MV, MASKED, mask, r, k, a, lda, bc);
         }
         let al = _mm256_set1_pd(alpha);
         for (j, rj) in r.iter().enumerate() {
@@ -655,6 +884,25 @@ enum DiagBlk {
     },
 }
 
+/// An active product at one column block: A at the block's first row, B's columns of the
+/// block.
+#[derive(Clone, Copy)]
+struct SegCol {
+    a: *const f64,
+    lda: usize,
+    b: [*const f64; NR],
+    k: usize,
+}
+
+impl SegCol {
+    const NONE: SegCol = SegCol {
+        a: core::ptr::null(),
+        lda: 0,
+        b: [core::ptr::null(); NR],
+        k: 0,
+    };
+}
+
 /// Up to this many products in one [`gemm_ext`].
 pub(super) const MAX_SEGS: usize = 3;
 
@@ -679,6 +927,12 @@ pub(super) unsafe fn gemm_ext(
     acc: bool,
     lower: bool,
 ) {
+    let (src0, lds) = match c0 {
+        Some(r) => (r.ptr, r.ld),
+        None => (c as *const f64, ldc),
+    };
+    // column j0 mod ns of the column term, kept without a division per block
+    let mut jm = 0;
     let mut j0 = 0;
     while j0 < n {
         let nr = NR.min(n - j0);
@@ -691,14 +945,17 @@ pub(super) unsafe fn gemm_ext(
         // SAFETY: block rows i0..m, cols j0..j0+nr < n (the caller's contract for every
         // operand); the last vector of a partial block is masked.
         unsafe {
-            let mut act = [Seg::NONE; MAX_SEGS];
+            let mut act = [SegCol::NONE; MAX_SEGS];
             let mut na = 0;
             for s in segs {
                 if s.k > 0 && (j0 >= 64 || s.cols & bits != 0) {
-                    act[na] = Seg {
+                    // (columns past nr are never read)
+                    let b = s.b.add(j0 * s.ldb);
+                    act[na] = SegCol {
                         a: s.a.add(i0),
-                        b: s.b.add(j0 * s.ldb),
-                        ..*s
+                        lda: s.lda,
+                        b: core::array::from_fn(|j| b.wrapping_add(j * s.ldb)),
+                        k: s.k,
                     };
                     na += 1;
                 }
@@ -712,9 +969,15 @@ pub(super) unsafe fn gemm_ext(
                 },
                 Diag::Cols { d, s, lds, ns } => {
                     let mut sc = [s; NR];
-                    for (jj, p) in sc.iter_mut().enumerate().take(nr) {
-                        *p = s.add(i0 + ((j0 + jj) % ns) * lds);
+                    let mut jj = jm;
+                    for p in sc.iter_mut().take(nr) {
+                        *p = s.add(i0 + jj * lds);
+                        jj += 1;
+                        if jj == ns {
+                            jj = 0;
+                        }
                     }
+                    jm = jj;
                     DiagBlk::Cols {
                         d: d.add(j0),
                         s: sc,
@@ -722,21 +985,15 @@ pub(super) unsafe fn gemm_ext(
                 }
             };
             let cp = c.add(i0 + j0 * ldc);
-            let (sp, lds) = match c0 {
-                Some(r) => (r.ptr.add(i0 + j0 * r.ld) as *const f64, r.ld),
-                None => (cp as *const f64, ldc),
-            };
+            let sp = src0.add(i0 + j0 * lds);
             let act = &act[..na];
             let (full, rest) = ((m - i0) / MR, (m - i0) % MR);
             let mk = mask(4);
-            for t in 0..full {
-                let o = t * MR;
-                let args = (act, dg, o, cp.add(o), ldc, sp.add(o), lds, alpha, acc, mk);
-                match nr {
-                    1 => kern_ext::<3, 1, false>(args),
-                    2 => kern_ext::<3, 2, false>(args),
-                    _ => kern_ext::<3, 3, false>(args),
-                }
+            let args = (act, dg, full, cp, ldc, sp, lds, alpha, acc, mk);
+            match nr {
+                1 => ext_panel::<1>(args),
+                2 => ext_panel::<2>(args),
+                _ => ext_panel::<3>(args),
             }
             if rest > 0 {
                 let o = full * MR;
@@ -783,10 +1040,10 @@ pub(super) unsafe fn gemm_ext(
 }
 
 /// Arguments of [`kern_ext`]: the active products and the diagonal term at the column block,
-/// the row offset of the register block in it, C, the initial values, α, whether to add, the
-/// lane mask of a partial last vector.
+/// the row offset of the register block in it (for [`ext_panel`]: the number of whole
+/// blocks), C, the initial values, α, whether to add, the lane mask of a partial last vector.
 type ExtArgs<'a> = (
-    &'a [Seg],
+    &'a [SegCol],
     DiagBlk,
     usize,
     *mut f64,
@@ -798,8 +1055,35 @@ type ExtArgs<'a> = (
     __m256i,
 );
 
+/// The whole `MR`-row blocks of one column block of [`gemm_ext`], top down.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn ext_panel<const NRB: usize>(
+    (segs, dg, blocks, c, ldc, src, lds, alpha, acc, mask): ExtArgs<'_>,
+) {
+    for t in 0..blocks {
+        let o = t * MR;
+        // SAFETY: forwarded from `gemm_ext`: block t lies inside the operands.
+        unsafe {
+            kern_ext::<{ MR / 4 }, NRB, false>((
+                segs,
+                dg,
+                o,
+                c.add(o),
+                ldc,
+                src.add(o),
+                lds,
+                alpha,
+                acc,
+                mask,
+            ))
+        };
+    }
+}
+
 /// One `4·MV × NRB` register block of [`gemm_ext`]: the products one after the other (each
-/// as in [`kern`], two rank-1 updates per trip), then the diagonal term, then the store.
+/// as in [`kern`], one accumulator per entry vector, in p order), then the diagonal term, then
+/// the store.
 #[target_feature(enable = "avx2,fma")]
 #[inline]
 unsafe fn kern_ext<const MV: usize, const NRB: usize, const MASKED: bool>(
@@ -818,32 +1102,8 @@ unsafe fn kern_ext<const MV: usize, const NRB: usize, const MASKED: bool>(
         };
         let mut r = [[_mm256_setzero_pd(); MV]; NRB];
         for s in segs {
-            let (a, lda, b, ldb) = (s.a.add(o), s.lda, s.b, s.ldb);
-            macro_rules! rank1 {
-                ($p:expr) => {{
-                    let ap = a.add($p * lda);
-                    let mut av = [_mm256_setzero_pd(); MV];
-                    for (v, x) in av.iter_mut().enumerate() {
-                        *x = load(ap, v);
-                    }
-                    for (j, rj) in r.iter_mut().enumerate() {
-                        let bj = _mm256_broadcast_sd(&*b.add($p + j * ldb));
-                        for v in 0..MV {
-                            rj[v] = _mm256_fmadd_pd(av[v], bj, rj[v]);
-                        }
-                    }
-                }};
-            }
-            let k = s.k;
-            let mut p = 0;
-            while p + 1 < k {
-                rank1!(p);
-                rank1!(p + 1);
-                p += 2;
-            }
-            if p < k {
-                rank1!(p);
-            }
+            let bc: [*const f64; NRB] = core::array::from_fn(|j| s.b[j]);
+            kloop!(MV, MASKED, mask, r, s.k, s.a.add(o), s.lda, bc);
         }
         match dg {
             DiagBlk::None => {}
