@@ -17,6 +17,7 @@ pub mod impulse_dynamics;
 pub mod jacobian;
 pub mod joint_configuration;
 pub mod kinematics;
+mod lanes;
 mod linalg;
 pub mod model;
 pub mod rnea;

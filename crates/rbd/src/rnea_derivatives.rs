@@ -27,8 +27,9 @@ use crate::data::Data;
 use crate::frames::ReferenceFrame;
 use crate::kinematics::{Placements, joint_placements};
 use crate::kinematics_derivatives::{KinematicsDerivatives, WorldInertia, dot, world_column};
+use crate::lanes::{F4, Mot, Wi, coriolis_b11};
 use crate::model::{FrameIndex, JointKind, Model};
-use crate::spatial::{Force, Mat3, Motion, Vec3};
+use crate::spatial::{Force, Mat3, Motion, SE3, Vec3};
 
 /// Coriolis operator of a body or subtree, `B x = (2 x_ang × hl, b11 x_ang)`.
 #[derive(Clone, Copy, Debug, Default)]
@@ -146,6 +147,30 @@ impl RootFreeFlyer {
     }
 }
 
+/// The length `L` of four equal chains of one-dof joints on a root free flyer (a quadruped's
+/// legs): joint `2 + l L + k` is the k-th of chain l, on the (k − 1)-th (k > 0) or the flyer,
+/// dofs in joint order. `None` for other models.
+fn four_chains(model: &Model) -> Option<usize> {
+    let n = model.njoints.checked_sub(2)?;
+    if n == 0
+        || n % 4 != 0
+        || model.parents[1] != 0
+        || !matches!(model.joints[1].kind, JointKind::FreeFlyer)
+        || model.joints[1].idx_v != 0
+        || model.nv != 6 + n
+    {
+        return None;
+    }
+    let len = n / 4;
+    (2..model.njoints)
+        .all(|i| {
+            let jm = &model.joints[i];
+            let parent = if (i - 2) % len == 0 { 1 } else { i - 1 };
+            jm.nv() == 1 && jm.idx_v == 6 + (i - 2) && model.parents[i] == parent
+        })
+        .then_some(len)
+}
+
 /// Where a sweep writes `∂τ/∂q`, `∂τ/∂v` and `M` into a caller's row-major matrix (row stride
 /// `ld`): row c of `∂τ/∂q` at `buf[c * ld + dq..][..nv]`, of `∂τ/∂v` at `dv`, of `M` at `m`.
 /// Only the entries of dof pairs on one chain are written: the others are zero for every
@@ -256,6 +281,9 @@ pub struct RneaDerivatives {
     chain: Vec<usize>,
     /// The dof tree (`Model::parent_dof`) whose zero entries `dq, dv, m` hold.
     zero_pattern_of: Vec<usize>,
+    /// Whether four equal chains are swept in four lanes ([`four_chains`]; off only in the
+    /// test that compares the two).
+    lanes: bool,
 }
 
 /// How external forces are given to [`RneaDerivatives`].
@@ -292,6 +320,7 @@ impl RneaDerivatives {
             jp: vec![Vec3::ZERO; nv],
             chain: Vec::with_capacity(nv),
             zero_pattern_of: Vec::with_capacity(nv),
+            lanes: true,
         }
     }
 
@@ -536,7 +565,14 @@ impl RneaDerivatives {
             kd.ov[0] = Motion::ZERO;
             kd.oa[0] = Motion::ZERO;
         }
-        for i in 1..model.njoints {
+        // Four equal chains (legs) after the root flyer: computed in four lanes below.
+        let chains = if DERIVATIVES && self.lanes {
+            four_chains(model)
+        } else {
+            None
+        };
+        let scalar_joints = if chains.is_some() { 2 } else { model.njoints };
+        for i in 1..scalar_joints {
             let jm = &model.joints[i];
             let p = model.parents[i];
             let (_, omi) = joint_placements(model, data, q, i, placements);
@@ -609,6 +645,9 @@ impl RneaDerivatives {
             self.ov[i] = ov;
             self.oa[i] = oa;
         }
+        if let Some(len) = chains {
+            self.forward_chains(model, data, q, v, a, kd.as_deref_mut(), placements, len);
+        }
         match fext {
             ExternalForces::None => {}
             ExternalForces::Joint(f) => {
@@ -676,6 +715,87 @@ impl RneaDerivatives {
                 };
                 self.backward(model, data, fext, &mut own);
                 (self.dq, self.dv, self.m) = (dq, dv, m);
+            }
+        }
+    }
+
+    /// The forward pass over [`four_chains`]'s joints, level by level, the four chains in four
+    /// lanes: the per-joint arithmetic of the scalar pass (placements and world columns scalar),
+    /// so the same bits.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn forward_chains(
+        &mut self,
+        model: &Model,
+        data: &mut Data,
+        q: &[f64],
+        v: &[f64],
+        a: &[f64],
+        mut kd: Option<&mut KinematicsDerivatives>,
+        placements: Placements,
+        len: usize,
+    ) {
+        for k in 0..len {
+            let joint = |l: usize| 2 + l * len + k;
+            let dof = |l: usize| model.joints[joint(l)].idx_v;
+            let par = |l: usize| model.parents[joint(l)];
+            let mut omi = [SE3::IDENTITY; 4];
+            for l in 0..4 {
+                let i = joint(l);
+                omi[l] = joint_placements(model, data, q, i, placements).1;
+                let jm = &model.joints[i];
+                self.j[jm.idx_v] = world_column(jm, &omi[l], 0);
+            }
+            let ovp = Mot::gather(|l| self.ov[par(l)]);
+            let oap = Mot::gather(|l| self.oa[par(l)]);
+            let jc = Mot::gather(|l| self.j[dof(l)]);
+            let (vd, ad) = (F4::gather(|l| v[dof(l)]), F4::gather(|l| a[dof(l)]));
+            let ov = ovp + jc.scale(vd);
+            let dj = ov.cross(&jc);
+            // The parent is not the universe: ψ = ov_p × J, φ = ov_p × ψ + oa_p × J.
+            let psi = ovp.cross(&jc);
+            let pp = ovp.cross(&psi);
+            let phi = pp + oap.cross(&jc);
+            let djpsi = dj + psi;
+            let oa = (oap + jc.scale(ad)) + dj.scale(vd);
+            for l in 0..4 {
+                let d = dof(l);
+                let psil = psi.lane(l);
+                self.psi[d] = psil;
+                self.packed[d] = PackedColumns {
+                    psi_phi: pack(&psil, &phi.lane(l)),
+                    j_djpsi: pack(&self.j[d], &djpsi.lane(l)),
+                };
+            }
+            if let Some(kd) = kd.as_deref_mut() {
+                let oakp = Mot::gather(|l| kd.oa[par(l)]);
+                let dadq = pp + oakp.cross(&jc);
+                let oak = (oakp + jc.scale(ad)) + dj.scale(vd);
+                for l in 0..4 {
+                    let (i, d) = (joint(l), dof(l));
+                    kd.j[d] = self.j[d];
+                    kd.dvdq[d] = self.psi[d];
+                    kd.dadq[d] = dadq.lane(l);
+                    kd.dj[d] = dj.lane(l);
+                    kd.ov[i] = ov.lane(l);
+                    kd.oa[i] = oak.lane(l);
+                }
+            }
+            let yl = |l: usize| &model.inertias[joint(l)];
+            let y = Wi::from_local([yl(0), yl(1), yl(2), yl(3)], &omi);
+            let h = y.mul_motion(&ov);
+            let f = y.mul_motion(&oa) + ov.cross_force(&h);
+            let b11 = coriolis_b11(&y, &ov, &h);
+            for l in 0..4 {
+                let i = joint(l);
+                self.of[i] = f.lane_force(l);
+                self.ob[i] = Coriolis {
+                    hl: h.lin.lane(l),
+                    b11: b11.lane(l),
+                };
+                self.oy[i] = y.lane(l);
+                self.ov[i] = ov.lane(l);
+                self.oa[i] = oa.lane(l);
             }
         }
     }
@@ -820,6 +940,104 @@ mod tests {
     use crate::urdf::RootJoint;
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
+
+    /// The four-lane sweep of the legs gives the scalar sweep's bits (values, derivatives and
+    /// the kinematics derivatives), with and without gravity and contact forces.
+    #[test]
+    fn lane_sweep_equals_the_scalar_sweep_bit_for_bit() {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/a1/a1.urdf");
+        let model = Model::from_urdf_file(path, RootJoint::FreeFlyer).unwrap();
+        assert_eq!(
+            four_chains(&model),
+            Some(3),
+            "the A1's legs are four equal chains"
+        );
+        let feet: Vec<FrameIndex> = ["FL_foot", "FR_foot", "RL_foot", "RR_foot"]
+            .iter()
+            .map(|n| model.frame_id(n).unwrap())
+            .collect();
+        let mut rng = StdRng::seed_from_u64(5);
+        let (mut data_l, mut data_s) = (Data::new(&model), Data::new(&model));
+        let (mut lanes, mut scalar) = (RneaDerivatives::new(&model), RneaDerivatives::new(&model));
+        scalar.lanes = false;
+        let (mut kd_l, mut kd_s) = (
+            KinematicsDerivatives::new(&model),
+            KinematicsDerivatives::new(&model),
+        );
+        let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        let mbits = |x: &[Motion]| {
+            x.iter()
+                .flat_map(|m| m.to_array())
+                .map(|v| v.to_bits())
+                .collect::<Vec<_>>()
+        };
+        for it in 0..30 {
+            let mut q = vec![0.0; model.nq];
+            crate::random_configuration(&model, &mut rng, &mut q);
+            let mut vec = |s: f64| -> Vec<f64> {
+                (0..model.nv)
+                    .map(|_| s * rng.random_range(-1.0..1.0))
+                    .collect()
+            };
+            let (v, a) = (vec(2.0), vec(5.0));
+            let forces: Vec<Vec3> = (0..4)
+                .map(|k| Vec3::new(1.0 - k as f64, 0.5 * k as f64 - 2.0, 40.0 + k as f64))
+                .collect();
+            for rf in [ReferenceFrame::Local, ReferenceFrame::LocalWorldAligned] {
+                let n = it % 5;
+                let fx = if n == 0 {
+                    ExternalForces::None
+                } else {
+                    ExternalForces::Frames {
+                        frames: &feet[..n],
+                        forces: &forces[..n],
+                        rf,
+                    }
+                };
+                let gravity = it % 3 != 0;
+                let pl = Placements::Compute;
+                lanes.compute_with_kinematics(
+                    &model,
+                    &mut data_l,
+                    &q,
+                    &v,
+                    &a,
+                    fx,
+                    gravity,
+                    Some(&mut kd_l),
+                    pl,
+                );
+                scalar.compute_with_kinematics(
+                    &model,
+                    &mut data_s,
+                    &q,
+                    &v,
+                    &a,
+                    fx,
+                    gravity,
+                    Some(&mut kd_s),
+                    pl,
+                );
+                assert_eq!(bits(&lanes.tau), bits(&scalar.tau));
+                assert_eq!(bits(&lanes.dq), bits(&scalar.dq));
+                assert_eq!(bits(&lanes.dv), bits(&scalar.dv));
+                assert_eq!(bits(&lanes.m), bits(&scalar.m));
+                for (x, y) in [
+                    (&kd_l.ov, &kd_s.ov),
+                    (&kd_l.oa, &kd_s.oa),
+                    (&kd_l.j, &kd_s.j),
+                    (&kd_l.dj, &kd_s.dj),
+                    (&kd_l.dvdq, &kd_s.dvdq),
+                    (&kd_l.dadq, &kd_s.dadq),
+                ] {
+                    assert_eq!(mbits(x), mbits(y));
+                }
+                for i in 1..model.njoints {
+                    assert_eq!(data_l.omi[i], data_s.omi[i]);
+                }
+            }
+        }
+    }
 
     /// The AVX2 build of the sweep gives the portable build's bits (no FMA contraction).
     #[test]
