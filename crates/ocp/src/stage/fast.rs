@@ -16,7 +16,7 @@ use crate::dense::{Block, DMat, Singular, invert, mirror_lower, mul_rows, store_
 use crate::grid::{GridInfo, StageKind};
 use crate::lq::LqGrid;
 use crate::riccati::Isa;
-use crate::riccati::kernels::{self, Init};
+use crate::riccati::kernels::{self, Diag, Init, Seg};
 use crate::robot::{ContactKinematics, EqLinearization, RobotModel};
 use crate::settings::HessianMode;
 
@@ -133,8 +133,9 @@ const GROUP_ROWS: usize = 16;
 /// Rows of the residual Jacobian that share one column support (`cols`, n
 /// ascending columns), summed compactly: Σ_k w_k r_kᵀr_k = (W R)ᵀR by one
 /// SIMD gemm (lower triangle), Σ_k a_k r_k and Σ_k b_k r_k alongside; then
-/// added to H on and above the diagonal (mirrored) and to two vectors once
-/// per group instead of once per row (the friction cone of a contact).
+/// added to H on and above the diagonal (and the same values below it) and to
+/// two vectors once per group instead of once per row (the friction cone of a
+/// contact).
 struct RowGroup {
     cols: Vec<usize>,
     /// W R (m × n, row-major).
@@ -178,18 +179,20 @@ impl RowGroup {
         let (m, n) = (self.m, self.n);
         debug_assert!(m < GROUP_ROWS);
         let wr = &mut self.wr[m * n..(m + 1) * n];
-        for (p, &j) in self.cols[..n].iter().enumerate() {
-            let x = row[j];
+        let (cols, sa, sb) = (&self.cols[..n], &mut self.sa[..n], &mut self.sb[..n]);
+        let rt = &mut self.rt[m..];
+        for p in 0..n {
+            let x = row[cols[p]];
             wr[p] = w * x;
-            self.rt[p * GROUP_ROWS + m] = x;
-            self.sa[p] += a * x;
-            self.sb[p] += b * x;
+            rt[p * GROUP_ROWS] = x;
+            sa[p] += a * x;
+            sb[p] += b * x;
         }
         self.m = m + 1;
     }
 
     /// Adds the group's sums into `h` (on and above the diagonal over the
-    /// support, then mirrored), `ya` and `yb` (if given).
+    /// support, and the same values below it), `ya` and `yb` (if given).
     #[inline(always)]
     fn finish(&mut self, h: &mut DMat, ya: &mut [f64], yb: Option<&mut [f64]>) {
         let (m, n) = (self.m, self.n);
@@ -225,14 +228,19 @@ impl RowGroup {
                 yb[i] += x;
             }
         }
-        for (p, &i) in cols.iter().enumerate() {
+        let ld = h.cols();
+        let hs = h.as_mut_slice();
+        for p in 0..n {
+            let i = cols[p];
             ya[i] += self.sa[p];
-            let hr = h.row_mut(i);
-            for (&j, x) in cols[p..].iter().zip(&gram[p * n + p..(p + 1) * n]) {
-                hr[j] += x;
+            // The upper entry (i, j) and its mirror (j, i): a later row
+            // (above j) never writes below the diagonal again.
+            for (&j, &v) in cols[p..].iter().zip(&gram[p * n + p..(p + 1) * n]) {
+                let u = hs[i * ld + j] + v;
+                hs[i * ld + j] = u;
+                hs[j * ld + i] = u;
             }
         }
-        mirror_idx(h, cols);
         self.m = 0;
     }
 }
@@ -303,12 +311,49 @@ fn axpy_rows<'a>(y: &mut [f64], a: &[f64], row: impl Fn(usize) -> &'a [f64]) {
     }
 }
 
-/// The entries of `h` above the diagonal over `idx` into those below it.
-fn mirror_idx(h: &mut DMat, idx: &[usize]) {
-    for (p, &i) in idx.iter().enumerate() {
-        for &j in &idx[p + 1..] {
-            *h.at_mut(j, i) = h.at(i, j);
+/// y += a[k]·row(k) for k in order, four rows per pass over y: each entry
+/// gets the same additions in the same order as by one [`axpy`] per row (the
+/// same bits; a row with a[k] = 0 adds ±0, which [`axpy`] skips).
+#[inline(always)] // into eval_fast's AVX2 build
+fn axpy_rows_seq<'a>(y: &mut [f64], a: &[f64], row: impl Fn(usize) -> &'a [f64]) {
+    let n = y.len();
+    let mut k = 0;
+    while k + 4 <= a.len() {
+        let (r0, r1, r2, r3) = (
+            &row(k)[..n],
+            &row(k + 1)[..n],
+            &row(k + 2)[..n],
+            &row(k + 3)[..n],
+        );
+        let (a0, a1, a2, a3) = (a[k], a[k + 1], a[k + 2], a[k + 3]);
+        for j in 0..n {
+            let mut x = y[j];
+            x += a0 * r0[j];
+            x += a1 * r1[j];
+            x += a2 * r2[j];
+            x += a3 * r3[j];
+            y[j] = x;
         }
+        k += 4;
+    }
+    for k in k..a.len() {
+        axpy(y, a[k], row(k));
+    }
+}
+
+/// `dst = src` for short rows, by 4-entry moves (no `memcpy` call).
+#[inline(always)] // into eval_fast's AVX2 build
+fn copy_short(dst: &mut [f64], src: &[f64]) {
+    assert_eq!(dst.len(), src.len());
+    let mut d4 = dst.chunks_exact_mut(4);
+    let mut s4 = src.chunks_exact(4);
+    for (d, s) in (&mut d4).zip(&mut s4) {
+        let s: &[f64; 4] = s.try_into().unwrap();
+        let d: &mut [f64; 4] = d.try_into().unwrap();
+        *d = *s;
+    }
+    for (d, s) in d4.into_remainder().iter_mut().zip(s4.remainder()) {
+        *d = *s;
     }
 }
 
@@ -320,8 +365,22 @@ fn union_nonzeros(
     segs: &[(usize, usize)],
     idx: &mut [usize],
 ) -> usize {
+    let isa = Isa::detect();
     let mut n = 0;
     for &(a, b) in segs {
+        if b - a <= 64 {
+            // The union of the rows' nonzero masks.
+            let m = rows
+                .clone()
+                .fold(0u64, |m, r| m | nonzero_mask(isa, &jac.row(r)[a..b]));
+            let mut bits = m;
+            while bits != 0 {
+                idx[n] = a + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                n += 1;
+            }
+            continue;
+        }
         for j in a..b {
             idx[n] = j;
             n += rows.clone().any(|r| jac.at(r, j) != 0.0) as usize;
@@ -353,6 +412,49 @@ fn ineq_terms(
     (du / sl, du, (du * res - cm) / sl)
 }
 
+/// Bit `j` set where `row[j]` is nonzero (NaN counts as nonzero; ±0 as zero),
+/// for rows of at most 64 entries: one compare per 4 entries with AVX2.
+#[inline(always)]
+fn nonzero_mask(isa: Isa, row: &[f64]) -> u64 {
+    debug_assert!(row.len() <= 64);
+    #[cfg(target_arch = "x86_64")]
+    if isa != Isa::Portable {
+        // SAFETY: AVX2 is available above the portable level.
+        return unsafe { nonzero_mask_avx2(row) };
+    }
+    let _ = isa;
+    row.iter()
+        .enumerate()
+        .fold(0u64, |m, (j, &x)| m | (((x != 0.0) as u64) << j))
+}
+
+/// [`nonzero_mask`] by 4-wide compares.
+///
+/// # Safety
+/// The CPU supports AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn nonzero_mask_avx2(row: &[f64]) -> u64 {
+    use std::arch::x86_64::*;
+    let n = row.len();
+    let p = row.as_ptr();
+    let mut m = 0u64;
+    let mut j = 0;
+    while j + 4 <= n {
+        // SAFETY: entries j..j+4 < n of `row`.
+        let v = unsafe { _mm256_loadu_pd(p.add(j)) };
+        let c = _mm256_cmp_pd::<_CMP_NEQ_UQ>(v, _mm256_setzero_pd());
+        m |= (_mm256_movemask_pd(c) as u64) << j;
+        j += 4;
+    }
+    while j < n {
+        m |= ((row[j] != 0.0) as u64) << j;
+        j += 1;
+    }
+    m
+}
+
 /// In-place inverse of a matrix that is dense in its leading `nb × nb` block and
 /// diagonal elsewhere (the Lie-group Jacobians of a floating base); any other
 /// structure falls back to the dense inverse. Returns whether the inverse has
@@ -372,14 +474,25 @@ fn invert_block_diag(
             .fold(0u64, |acc, v| acc | (v.to_bits() & !(1u64 << 63)))
             == 0
     };
-    let structured = (0..n).all(|i| {
-        let r = a.row(i);
-        if i < nb {
-            zero(&r[nb..])
-        } else {
-            zero(&r[..i]) && zero(&r[i + 1..])
-        }
-    });
+    let structured = if n <= 64 {
+        // The nonzeros of each row against its allowed columns (the leading
+        // block's, or the diagonal), by bit masks.
+        let isa = Isa::detect();
+        let lead = (1u64 << nb) - 1;
+        (0..n).fold(true, |ok, i| {
+            let allowed = if i < nb { lead } else { 1u64 << i };
+            ok & (nonzero_mask(isa, a.row(i)) & !allowed == 0)
+        })
+    } else {
+        (0..n).all(|i| {
+            let r = a.row(i);
+            if i < nb {
+                zero(&r[nb..])
+            } else {
+                zero(&r[..i]) && zero(&r[i + 1..])
+            }
+        })
+    };
     if !structured {
         return invert(a, work).map(|_| false);
     }
@@ -495,7 +608,7 @@ fn spd_inverse<'a>(
 ) -> Result<(), Singular> {
     // Symmetric: the row-major rows read column-major are the same matrix.
     for i in 0..n {
-        l[i * n..(i + 1) * n].copy_from_slice(&a(i)[..n]);
+        copy_short(&mut l[i * n..(i + 1) * n], &a(i)[..n]);
     }
     if !kernels::chol_lower(faer::MatMut::from_column_major_slice_mut(
         &mut l[..n * n],
@@ -601,7 +714,7 @@ fn tree_mass_inverse<'a>(
     let nd = nv - NB;
     let mc = &mut mc[..nv * nv];
     for i in 0..nv {
-        mc[i * nv..(i + 1) * nv].copy_from_slice(&m(i)[..nv]);
+        copy_short(&mut mc[i * nv..(i + 1) * nv], &m(i)[..nv]);
     }
     let mc = &*mc;
     let row = |i: usize| &mc[i * nv..(i + 1) * nv];
@@ -751,13 +864,15 @@ fn kkt_inverse(
     // With the forces in the contact frames J_f = J_c: Q = Pᵀ, S is SPD and
     // P S⁻¹ = (S⁻¹Q)ᵀ, so two of the products are transposes.
     // (Branch-free: a short-circuit per entry costs more than the compares.)
-    // Row i of J_fᵀ (contiguous) against column i of J_c (stride `ld`).
+    // Row i of J_fᵀ (contiguous) against row i of J_cᵀ (tile-transposed into
+    // `qm`, which is written again below).
     let (jd, ld) = (jac.as_slice(), jac.cols());
+    let jct = &mut fd.qm[..nv * nf];
+    store_col_major(jc, faer::MatMut::from_column_major_slice_mut(jct, nf, nv));
     let mut symmetric = true;
-    for i in 0..nv {
+    for (i, jr) in jct.chunks_exact(nf).enumerate() {
         let jft = &jd[i * ld + ny + nv..i * ld + ny + nv + nf];
-        let jc_col = jd[nv * ld + ny + i..].iter().step_by(ld);
-        for (&x, &y) in jft.iter().zip(jc_col) {
+        for (&x, &y) in jft.iter().zip(jr) {
             symmetric &= x == -y;
         }
     }
@@ -795,7 +910,7 @@ fn kkt_inverse(
         for (x, b) in row[..nv].iter_mut().zip(&bot[c * nv..(c + 1) * nv]) {
             *x = -b;
         }
-        row[nv..].copy_from_slice(fd.sm.row(c));
+        copy_short(&mut row[nv..], fd.sm.row(c));
     }
     // Upper blocks [M⁻¹ − P·B, P S⁻¹]; P S⁻¹ = Bᵀ when S is SPD.
     let bl = blk(bot, nf, nv);
@@ -1029,6 +1144,7 @@ impl<R: RobotModel> StageModel<R> {
             dd.h.reshape(nz, nz);
         }
         dd.g[..nz].fill(0.0);
+        let isa = Isa::detect();
         let rc = l.row_cost();
         self.cost_weights_into(&l, g, &mut dd.fast.cost_w);
         let (cblocks, ncb) = self.cost_blocks(&l, g.kind);
@@ -1052,17 +1168,43 @@ impl<R: RobotModel> StageModel<R> {
                     // are skipped and its zero columns add ±0, so the sums
                     // are those over the nonzeros.
                     let row = &dd.jac.row(rc + k)[..nv];
-                    let Some(a) = row.iter().position(|&x| x != 0.0) else {
-                        continue;
+                    // The nonzeros by a bit mask (one compare per 4 entries).
+                    let nzm = if nv <= 64 {
+                        nonzero_mask(isa, row)
+                    } else {
+                        row.iter().rposition(|&x| x != 0.0).map_or(0, |_| u64::MAX)
                     };
-                    let b = row.iter().rposition(|&x| x != 0.0).map_or(a, |j| j) + 1;
+                    if nzm == 0 {
+                        continue;
+                    }
+                    let (a, b) = if nv <= 64 {
+                        (
+                            nzm.trailing_zeros() as usize,
+                            64 - nzm.leading_zeros() as usize,
+                        )
+                    } else {
+                        let a = row.iter().position(|&x| x != 0.0).unwrap_or(0);
+                        (a, row.iter().rposition(|&x| x != 0.0).map_or(a, |j| j) + 1)
+                    };
                     let span = &row[a..b];
-                    for (i, &x) in (a..b).zip(span) {
-                        if x != 0.0 {
-                            let ri = wk * x;
-                            for (h, y) in dd.h.row_mut(i)[a..b].iter_mut().zip(span) {
-                                *h += ri * y;
+                    let mut bits = if nv <= 64 { nzm } else { 0 };
+                    if nv > 64 {
+                        for (i, &x) in (a..b).zip(span) {
+                            if x != 0.0 {
+                                let ri = wk * x;
+                                for (h, y) in dd.h.row_mut(i)[a..b].iter_mut().zip(span) {
+                                    *h += ri * y;
+                                }
                             }
+                        }
+                    }
+                    // Rows in ascending order, as over the span.
+                    while bits != 0 {
+                        let i = bits.trailing_zeros() as usize;
+                        bits &= bits - 1;
+                        let ri = wk * row[i];
+                        for (h, y) in dd.h.row_mut(i)[a..b].iter_mut().zip(span) {
+                            *h += ri * y;
                         }
                     }
                     let wr = wk * rk;
@@ -1072,20 +1214,27 @@ impl<R: RobotModel> StageModel<R> {
                 }
                 continue;
             };
-            // One column per row (v, a, u, f costs): diagonal entries.
+            // One column per row (v, a, u, f costs): diagonal entries. The
+            // rows of weight 0 are skipped (they would add ±0 only).
+            if n == 0 {
+                continue;
+            }
             let (jd, ld) = (dd.jac.as_slice(), dd.jac.cols());
             let (hd, ldh) = (dd.h.as_mut_slice(), nz);
+            let (w, r) = (&dd.fast.cost_w[k0..k0 + n], &dd.r[rc + k0..rc + k0 + n]);
+            let gc = &mut dd.g[c0..c0 + n];
+            let jrows = &jd[(rc + k0) * ld + c0..];
+            let hdiag = &mut hd[c0 * ldh + c0..];
             for i in 0..n {
-                let (k, c) = (k0 + i, c0 + i);
-                let wk = dd.fast.cost_w[k];
+                let wk = w[i];
                 if wk == 0.0 {
                     continue;
                 }
-                let rk = dd.r[rc + k];
+                let rk = r[i];
                 ev.cost += 0.5 * wk * rk * rk;
-                let x = jd[(rc + k) * ld + c];
-                hd[c * ldh + c] += wk * x * x;
-                dd.g[c] += wk * rk * x;
+                let x = jrows[i * (ld + 1)];
+                hdiag[i * (ldh + 1)] += wk * x * x;
+                gc[i] += wk * rk * x;
             }
         }
         // STO: the stage cost is dt·ℓ, so ∂/∂dt of it and of its gradient is 1/dt of them.
@@ -1117,8 +1266,8 @@ impl<R: RobotModel> StageModel<R> {
             dd.h_gn.copy_from(&dd.h);
         }
         dd.h_pattern = gn.then_some(key);
+        axpy_rows_seq(&mut dd.g[..nz], &s.nu_eq[..nw], |k| dd.jac.row(k));
         for k in 0..nw {
-            axpy(&mut dd.g[..nz], s.nu_eq[k], dd.jac.row(k));
             ev.kkt_sq += dd.r[k] * dd.r[k];
             ev.violation += dd.r[k].abs();
         }
@@ -1134,8 +1283,17 @@ impl<R: RobotModel> StageModel<R> {
             let block =
                 invert_block_diag(&mut dd.tq, BASE_DOFS, &mut f.blk, &mut f.blkw, &mut dd.m3)
                     .map_err(|_| fail)?;
+            // Negated (the structural zeros of a block-diagonal inverse keep
+            // their sign: nothing reads their sign).
+            let nbq = BASE_DOFS.min(nv);
             for i in 0..nv {
-                for x in dd.tq.row_mut(i) {
+                let r = dd.tq.row_mut(i);
+                let part = match (block, i < nbq) {
+                    (true, true) => &mut r[..nbq],
+                    (true, false) => &mut r[i..i + 1],
+                    (false, _) => r,
+                };
+                for x in part {
                     *x = -*x;
                 }
             }
@@ -1152,6 +1310,31 @@ impl<R: RobotModel> StageModel<R> {
                     (true, false) => i..i + 1,
                     (false, _) => 0..nv,
                 };
+                if block && i < nb && nb == BASE_DOFS {
+                    // The leading block's row: its six terms in one pass, each
+                    // entry summed in the same order as term by term.
+                    let t: [f64; BASE_DOFS] = std::array::from_fn(|k| dd.tq.at(i, k));
+                    let src: [&[f64]; BASE_DOFS] =
+                        std::array::from_fn(|k| &dd.jac.row(rd + k)[..nx]);
+                    let dst = &mut dd.afull.row_mut(i)[..nx];
+                    for (j, x) in dst.iter_mut().enumerate() {
+                        let mut a = t[0] * src[0][j];
+                        a += t[1] * src[1][j];
+                        a += t[2] * src[2][j];
+                        a += t[3] * src[3][j];
+                        a += t[4] * src[4][j];
+                        a += t[5] * src[5][j];
+                        *x = a;
+                    }
+                    for k in 0..BASE_DOFS {
+                        b += t[k] * dd.r[rd + k];
+                    }
+                    dd.defect[i] = b;
+                    dd.defect[nv + i] = dd.r[rd + nv + i];
+                    let (src, dst) = (rd + nv + i, nv + i);
+                    dd.afull.row_mut(dst).copy_from_slice(dd.jac.row(src));
+                    continue;
+                }
                 let mut written = false;
                 for k in ks {
                     let t = dd.tq.at(i, k);
@@ -1186,10 +1369,9 @@ impl<R: RobotModel> StageModel<R> {
             // The rows as written by `analytic_jacobian`: q rows [∂c_q/∂q, dt at v_k],
             // v rows [1 at v_k, dt (1 on an impulse) at a_k]; zeros skipped.
             let ln = &next.expect("successor").lam;
+            axpy_rows_seq(&mut dd.g[..nv], &ln[..nv], |k| &dd.jac.row(rd + k)[..nv]);
             for k in 0..nv {
-                let row = dd.jac.row(rd + k);
-                axpy(&mut dd.g[..nv], ln[k], &row[..nv]);
-                dd.g[nv + k] += ln[k] * row[nv + k];
+                dd.g[nv + k] += ln[k] * dd.jac.at(rd + k, nv + k);
             }
             for k in 0..nv {
                 let row = dd.jac.row(rd + nv + k);
@@ -1212,11 +1394,9 @@ impl<R: RobotModel> StageModel<R> {
                 // g_q += Fnᵀλ_q, the sum over k in order (row by row of Fn).
                 let a = &mut dd.fast.tv[..nv];
                 a.fill(0.0);
-                for k in 0..nv {
-                    let lk = s.lam[k];
-                    for (x, f) in a.iter_mut().zip(dd.fn_prev.row(k)) {
-                        *x += f * lk;
-                    }
+                {
+                    let fnp = &dd.fn_prev;
+                    axpy_rows_seq(a, &s.lam[..nv], |k| fnp.row(k));
                 }
                 for j in 0..nv {
                     dd.g[j] += a[j];
@@ -1245,16 +1425,37 @@ impl<R: RobotModel> StageModel<R> {
         let mut k = 0;
         while k < l.n_ineq {
             let cols = dd.ineq_cols[k];
-            if cols[0].1 == cols[0].0 + 1 && cols[1].0 == cols[1].1 {
-                // Joint limits: one column, a diagonal entry.
-                let r_k = dd.r[ri + k];
-                let (wh, du, wv) =
-                    ineq_terms(&mut ev, &mut dd.ineq_res, &mut dd.cmpl, r_k, s, mu, k);
-                let (c, x) = (cols[0].0, dd.jac.at(ri + k, cols[0].0));
-                dd.g[c] += du * x;
-                *dd.h.at_mut(c, c) += wh * x * x;
-                dd.v1[c] += wv * x;
-                k += 1;
+            let one_col = |c: [(usize, usize); 2]| c[0].1 == c[0].0 + 1 && c[1].0 == c[1].1;
+            if one_col(cols) {
+                // Joint limits: one column, a diagonal entry; a run of them
+                // at once (the terms of `ineq_terms`, row by row in order).
+                let mut end = k + 1;
+                while end < l.n_ineq && one_col(dd.ineq_cols[end]) {
+                    end += 1;
+                }
+                let (sl, du) = (&s.slack[k..end], &s.dual[k..end]);
+                let res_o = &mut dd.ineq_res[k..end];
+                let cm_o = &mut dd.cmpl[k..end];
+                let (rr, cc) = (&dd.r[ri + k..ri + end], &dd.ineq_cols[k..end]);
+                let (jd, ld) = (dd.jac.as_slice(), dd.jac.cols());
+                let jrows = &jd[(ri + k) * ld..];
+                let hd = dd.h.as_mut_slice();
+                for i in 0..end - k {
+                    let (sl, du) = (sl[i], du[i]);
+                    let res = rr[i] + sl;
+                    let cm = sl * du - mu;
+                    res_o[i] = res;
+                    cm_o[i] = cm;
+                    ev.kkt_sq += res * res + cm * cm;
+                    ev.violation += res.abs();
+                    let (wh, wv) = (du / sl, (du * res - cm) / sl);
+                    let c = cc[i][0].0;
+                    let x = jrows[i * ld + c];
+                    dd.g[c] += du * x;
+                    hd[c * (nz + 1)] += wh * x * x;
+                    dd.v1[c] += wv * x;
+                }
+                k = end;
                 continue;
             }
             // The rows with these columns (the friction cone of one contact)
@@ -1288,7 +1489,6 @@ impl<R: RobotModel> StageModel<R> {
         // Condense w: wy = −E_w⁻¹ E_y, w0 = −E_w⁻¹ E.
         // Everything else in `lq` is written whole below.
         lq.clear_unwritten(l.nu > 0, l.has_dyn, dd.has_sto);
-        let isa = Isa::detect();
         if nw > 0 {
             kkt_inverse(&dd.jac, ny, nv, nw - nv, &mut dd.fast, &mut dd.ewinv).map_err(|_| fail)?;
             dd.wy.reshape_uninit(nw, ny);
@@ -1303,7 +1503,7 @@ impl<R: RobotModel> StageModel<R> {
             }));
             for i in 0..nw {
                 let (src, dst) = (&dd.ewinv.row(i)[nv - nu..nv], dd.wy.row_mut(i));
-                dst[nx..].copy_from_slice(src);
+                copy_short(&mut dst[nx..], src);
             }
             let w0 = &mut dd.w0[..nw];
             dots(w0, &dd.r[..nw], |i| dd.ewinv.row(i));
@@ -1523,23 +1723,35 @@ impl<R: RobotModel> StageModel<R> {
         // Hyy = H_yy + m1ᵀ wy + wy_fᵀ H_fq (the last in the q columns only):
         // lower triangles of Qxx, Quu and all of Qxu, then mirrored. H is
         // symmetric, so a row-major block of it read column-major is itself.
+        // One register pass over Qxx for both products: wy_fᵀ H_f,x is zero
+        // outside the q columns (H_vf = 0 in the GN pattern), which the
+        // kernel skips.
         let (m1x, wyx) = (m1.block(0, 0, nw, nx).t(), wyt.block(0, 0, nx, nw).t());
-        kernels::gemm(
+        let main = Seg::all(m1x, wyx);
+        let segs = if nf > 0 {
+            let (wyf, hfx) = (dd.wy.block(nv, 0, nf, nx).t(), h.block(0, cf, nx, nf).t());
+            let q_cols = if nv >= 64 { u64::MAX } else { (1u64 << nv) - 1 };
+            [
+                main,
+                Seg {
+                    a: wyf,
+                    b: hfx,
+                    cols: q_cols,
+                },
+            ]
+        } else {
+            [main, main]
+        };
+        let ns = if nf > 0 { 2 } else { 1 };
+        kernels::gemm_ext(
             isa,
             lq.qxx.as_mut(),
             Init::From(h.block(0, 0, nx, nx).t()),
-            m1x,
-            wyx,
+            &segs[..ns],
+            Diag::None,
             1.0,
             true,
         );
-        if nf > 0 {
-            let (wyf, hfq) = (dd.wy.block(nv, 0, nf, nx).t(), h.block(0, cf, nv, nf).t());
-            let c = lq.qxx.as_mut().submatrix_mut(0, 0, nv, nv);
-            kernels::gemm(isa, c, Init::Acc, wyf.subrows(0, nv), hfq, 1.0, true);
-            let c = lq.qxx.as_mut().submatrix_mut(nv, 0, nv, nv);
-            kernels::gemm(isa, c, Init::Acc, wyf.subrows(nv, nv), hfq, 1.0, false);
-        }
         mirror_lower(lq.qxx.as_mut());
         if nu > 0 {
             let wyu = wyt.block(nx, 0, nu, nw).t();
