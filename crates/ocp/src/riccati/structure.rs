@@ -21,8 +21,8 @@ pub(super) struct ConfigRows {
     /// The same per row of `[A B]` (`nx`): `A[r, r]` for `r` in `nb..nv`, `A[r − nv, r]` for
     /// `r` in `nv + nb..nx`, 0 on the block rows `0..nb` and `nv..nv + nb`.
     drow: Vec<f64>,
-    /// Entries of A's q rows that are zero under the pattern with this `nb` (all ones) or free
-    /// (0), column-major, `nvp` per column: the q rows padded to whole 4-lane chunks (the padding
+    /// Entries of A's q rows that are zero under the pattern with this `nb` (`NONZERO_BITS`)
+    /// or free (0), column-major, `nvp` per column: the q rows padded to whole 4-lane chunks (the padding
     /// rows, v rows of the matrix, are free), so that the check has no scalar tails.
     must_be_zero: Vec<u64>,
     /// The same for one column of B (all its q rows must be zero).
@@ -32,6 +32,10 @@ pub(super) struct ConfigRows {
     /// The loops may be compiled for AVX2 + FMA.
     avx2: bool,
 }
+
+/// The bits of an `f64` other than the sign: a must-be-zero entry's mask (±0 passes, a NaN
+/// does not).
+const NONZERO_BITS: u64 = !(1u64 << 63);
 
 /// Widest leading block worth the structured path.
 fn max_block(nv: usize) -> usize {
@@ -60,7 +64,7 @@ impl ConfigRows {
             drow: vec![0.0; nx],
             must_be_zero: vec![0; 2 * nv * nvp],
             b_must_be_zero: (0..nvp)
-                .map(|r| if r < nv { u64::MAX } else { 0 })
+                .map(|r| if r < nv { NONZERO_BITS } else { 0 })
                 .collect(),
             nvp,
             avx2: Isa::Avx2.supported(),
@@ -88,7 +92,7 @@ impl ConfigRows {
                 *m = if r == cc || in_block || r >= nv {
                     0
                 } else {
-                    u64::MAX
+                    NONZERO_BITS
                 };
             }
         }
@@ -329,20 +333,20 @@ fn pattern_holds(
     let mut acc = 0u64;
     for j in 0..nb {
         for (x, m) in col_slice(b, j)[..nvp].iter().zip(b_must_be_zero) {
-            acc |= (x.to_bits() << 1) & m;
+            acc |= x.to_bits() & m;
         }
     }
     for (c, m) in must_be_zero.chunks_exact(nvp).enumerate() {
         for (x, m) in col_slice(a, c)[..nvp].iter().zip(m) {
-            acc |= (x.to_bits() << 1) & m;
+            acc |= x.to_bits() & m;
         }
     }
     acc == 0
 }
 
 /// [`pattern_holds`] over `ncols` columns at `x` (stride `ld`) with the mask of column `j` at
-/// `m + j·mstride`, 4 rows per step (a scalar tail only when the padded q rows would not fit in
-/// the column).
+/// `m + j·mstride`, 4 rows per step (the chunks of a column unrolled for up to 32 rows; a
+/// scalar tail only when the padded q rows would not fit in the column).
 ///
 /// # Safety
 /// AVX2; `nvp` rows of each column and of each mask are readable.
@@ -356,24 +360,65 @@ unsafe fn all_masked_zero_avx2(
     m: *const u64,
     mstride: usize,
 ) -> bool {
-    use core::arch::x86_64::*;
-    let (mut acc, mut tail) = (_mm256_setzero_si256(), 0u64);
-    let n4 = nvp & !3;
-    for j in 0..ncols {
-        // SAFETY: rows < nvp of column j and of its mask (the caller's contract).
-        unsafe {
+    // SAFETY: the caller's contract.
+    unsafe {
+        macro_rules! by_chunks {
+            ($($c:literal)*) => {
+                match nvp {
+                    $($c => return masked_zero_chunks::<{ $c / 4 }>(x, ld, ncols, m, mstride),)*
+                    _ => {}
+                }
+            };
+        }
+        by_chunks!(4 8 12 16 20 24 28 32);
+        use core::arch::x86_64::*;
+        let (mut acc, mut tail) = (_mm256_setzero_si256(), 0u64);
+        let n4 = nvp & !3;
+        for j in 0..ncols {
             let (xj, mj) = (x.add(j * ld), m.add(j * mstride));
             for r in (0..n4).step_by(4) {
                 let xv = _mm256_loadu_si256(xj.add(r) as *const __m256i);
                 let mv = _mm256_loadu_si256(mj.add(r) as *const __m256i);
-                acc = _mm256_or_si256(acc, _mm256_and_si256(_mm256_slli_epi64::<1>(xv), mv));
+                acc = _mm256_or_si256(acc, _mm256_and_si256(xv, mv));
             }
             for r in n4..nvp {
-                tail |= ((*xj.add(r)).to_bits() << 1) & *mj.add(r);
+                tail |= (*xj.add(r)).to_bits() & *mj.add(r);
             }
         }
+        _mm256_testz_si256(acc, acc) == 1 && tail == 0
     }
-    _mm256_testz_si256(acc, acc) == 1 && tail == 0
+}
+
+/// [`all_masked_zero_avx2`] with `nvp = 4·CH` (the chunks of a column unrolled).
+///
+/// # Safety
+/// As there.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn masked_zero_chunks<const CH: usize>(
+    x: *const f64,
+    ld: usize,
+    ncols: usize,
+    m: *const u64,
+    mstride: usize,
+) -> bool {
+    use core::arch::x86_64::*;
+    // SAFETY: rows < 4·CH of each column and of its mask (the caller's contract).
+    unsafe {
+        let mut acc = _mm256_setzero_si256();
+        let (mut xj, mut mj) = (x, m);
+        for _ in 0..ncols {
+            for r in 0..CH {
+                let xv = _mm256_loadu_si256(xj.add(4 * r) as *const __m256i);
+                let mv = _mm256_loadu_si256(mj.add(4 * r) as *const __m256i);
+                acc = _mm256_or_si256(acc, _mm256_and_si256(xv, mv));
+            }
+            xj = xj.add(ld);
+            mj = mj.add(mstride);
+        }
+        _mm256_testz_si256(acc, acc) == 1
+    }
 }
 
 /// `y[r, j] += dqq[r−nb]·x[r, j]`, `y[nv+r, j] += dqv[r−nb]·x[r, j]` for `r` in `nb..nv`.

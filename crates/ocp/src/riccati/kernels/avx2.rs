@@ -781,47 +781,77 @@ pub(super) unsafe fn transpose(m: usize, n: usize, s: Raw, d: *mut f64, ldd: usi
     }
 }
 
-/// Mirror the lower triangle of the `n × n` matrix at `p` onto its upper triangle, tile by tile.
+/// Mirror the lower triangle of the `n × n` matrix at `p` onto its upper triangle: the whole
+/// 4×4 tiles below the diagonal by register transposes, the 6 entries of each diagonal tile and
+/// the edges (`n` not a multiple of 4) by scalar moves.
 #[target_feature(enable = "avx2,fma")]
 pub(super) unsafe fn fill_upper(n: usize, p: *mut f64, ld: usize) {
-    // SAFETY: tiles are masked to rows/cols < n; a lower tile (bi ≥ bj) is read and written to
-    // the mirrored tile (bj, bi); on diagonal tiles only the strictly upper entries are written.
+    // SAFETY: every access is at (i, j) with i, j < n; a lower entry (i > j) is copied to its
+    // mirror (j, i).
     unsafe {
+        let n4 = n & !3;
         let mut j0 = 0;
-        while j0 < n {
-            let nc = (n - j0).min(4);
-            let mut i0 = j0;
-            while i0 < n {
-                let nr = (n - i0).min(4);
-                if i0 != j0 && nr == 4 && nc == 4 {
-                    // a whole off-diagonal tile: no masks, no per-row branches
-                    let q = p.add(i0 + j0 * ld);
-                    let v = [0, 1, 2, 3].map(|j| _mm256_loadu_pd(q.add(j * ld)));
-                    for (i, oi) in tile4(&v).iter().enumerate() {
-                        _mm256_storeu_pd(p.add(j0 + (i0 + i) * ld), *oi);
-                    }
-                    i0 += 4;
-                    continue;
+        while j0 < n4 {
+            // the diagonal tile's strictly upper entries
+            for c in 1..4 {
+                for r in 0..c {
+                    *p.add(j0 + r + (j0 + c) * ld) = *p.add(j0 + c + (j0 + r) * ld);
                 }
-                let rmask = mask(nr);
-                let mut v = [_mm256_setzero_pd(); 4];
-                for (j, vj) in v.iter_mut().enumerate().take(nc) {
-                    let q = p.add(i0 + (j0 + j) * ld);
-                    *vj = if nr == 4 {
-                        _mm256_loadu_pd(q)
-                    } else {
-                        _mm256_maskload_pd(q, rmask)
-                    };
+            }
+            let tiles = (n4 - j0) / 4 - 1;
+            if tiles > 0 {
+                // the tiles (i0, j0) for i0 = j0 + 4.. to (j0, i0): one source and one
+                // destination pointer (LLVM kept 8 pointers, one per column, in the loop)
+                core::arch::asm!(
+                    "2:",
+                    "vmovupd {v0}, ymmword ptr [{q}]",
+                    "vmovupd {v1}, ymmword ptr [{q} + {ld}]",
+                    "vmovupd {v2}, ymmword ptr [{q} + {ld}*2]",
+                    "vmovupd {v3}, ymmword ptr [{q} + {ld3}]",
+                    "vunpcklpd {t0}, {v0}, {v1}",
+                    "vunpckhpd {t1}, {v0}, {v1}",
+                    "vunpcklpd {t2}, {v2}, {v3}",
+                    "vunpckhpd {t3}, {v2}, {v3}",
+                    "vperm2f128 {v0}, {t0}, {t2}, 0x20",
+                    "vperm2f128 {v1}, {t1}, {t3}, 0x20",
+                    "vperm2f128 {v2}, {t0}, {t2}, 0x31",
+                    "vperm2f128 {v3}, {t1}, {t3}, 0x31",
+                    "vmovupd ymmword ptr [{d}], {v0}",
+                    "vmovupd ymmword ptr [{d} + {ld}], {v1}",
+                    "vmovupd ymmword ptr [{d} + {ld}*2], {v2}",
+                    "vmovupd ymmword ptr [{d} + {ld3}], {v3}",
+                    "add {q}, 32",
+                    "add {d}, {ld4}",
+                    "dec {n}",
+                    "jnz 2b",
+                    q = inout(reg) p.add(j0 + 4 + j0 * ld) => _,
+                    d = inout(reg) p.add(j0 + (j0 + 4) * ld) => _,
+                    n = inout(reg) tiles => _,
+                    ld = in(reg) ld * 8,
+                    ld3 = in(reg) ld * 24,
+                    ld4 = in(reg) ld * 32,
+                    v0 = out(ymm_reg) _,
+                    v1 = out(ymm_reg) _,
+                    v2 = out(ymm_reg) _,
+                    v3 = out(ymm_reg) _,
+                    t0 = out(ymm_reg) _,
+                    t1 = out(ymm_reg) _,
+                    t2 = out(ymm_reg) _,
+                    t3 = out(ymm_reg) _,
+                    options(nostack),
+                );
+            }
+            for i in n4..n {
+                for j in j0..j0 + 4 {
+                    *p.add(j + i * ld) = *p.add(i + j * ld);
                 }
-                let o = tile4(&v);
-                for (i, oi) in o.iter().enumerate().take(nr) {
-                    // on a diagonal tile keep rows j0+r < i0+i only
-                    let keep = if i0 == j0 { i.min(nc) } else { nc };
-                    store(p.add(j0 + (i0 + i) * ld), keep, mask(keep), *oi);
-                }
-                i0 += 4;
             }
             j0 += 4;
+        }
+        for j in n4..n {
+            for i in j + 1..n {
+                *p.add(j + i * ld) = *p.add(i + j * ld);
+            }
         }
     }
 }
