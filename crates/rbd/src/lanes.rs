@@ -10,8 +10,9 @@ use core::ops::{Add, Mul, Neg, Sub};
 use crate::kinematics_derivatives::WorldInertia;
 use crate::spatial::{Force, Inertia, Mat3, Motion, SE3, Vec3};
 
-/// Four f64 lanes.
+/// Four f64 lanes (aligned as one AVX register).
 #[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(32))]
 pub(crate) struct F4(pub [f64; 4]);
 
 impl F4 {
@@ -64,6 +65,10 @@ pub(crate) struct V3(pub [F4; 3]);
 
 impl V3 {
     #[inline(always)]
+    pub fn splat(v: Vec3) -> V3 {
+        V3([F4::splat(v.0[0]), F4::splat(v.0[1]), F4::splat(v.0[2])])
+    }
+    #[inline(always)]
     pub fn gather(f: impl Fn(usize) -> Vec3) -> V3 {
         let v = [f(0), f(1), f(2), f(3)];
         let c = |i: usize| F4([v[0].0[i], v[1].0[i], v[2].0[i], v[3].0[i]]);
@@ -108,6 +113,25 @@ impl Sub for V3 {
 pub(crate) struct M3(pub [[F4; 3]; 3]);
 
 impl M3 {
+    #[inline(always)]
+    pub fn splat(m: &Mat3) -> M3 {
+        let e = |r: usize, c: usize| F4::splat(m.0[r][c]);
+        M3([
+            [e(0, 0), e(0, 1), e(0, 2)],
+            [e(1, 0), e(1, 1), e(1, 2)],
+            [e(2, 0), e(2, 1), e(2, 2)],
+        ])
+    }
+    /// [`Mat3::tr_mul_vec`].
+    #[inline(always)]
+    pub fn tr_mul_vec(&self, v: V3) -> V3 {
+        let m = &self.0;
+        V3([
+            m[0][0] * v.0[0] + m[1][0] * v.0[1] + m[2][0] * v.0[2],
+            m[0][1] * v.0[0] + m[1][1] * v.0[1] + m[2][1] * v.0[2],
+            m[0][2] * v.0[0] + m[1][2] * v.0[1] + m[2][2] * v.0[2],
+        ])
+    }
     #[inline(always)]
     pub fn gather(f: impl Fn(usize) -> Mat3) -> M3 {
         let m = [f(0), f(1), f(2), f(3)];
@@ -193,6 +217,19 @@ impl M3 {
         M3([[o, -z, y], [z, o, -x], [-y, x, o]])
     }
 }
+impl Add for M3 {
+    type Output = M3;
+    #[inline(always)]
+    fn add(self, o: M3) -> M3 {
+        let mut r = self;
+        for i in 0..3 {
+            for j in 0..3 {
+                r.0[i][j] = r.0[i][j] + o.0[i][j];
+            }
+        }
+        r
+    }
+}
 impl Sub for M3 {
     type Output = M3;
     #[inline(always)]
@@ -215,6 +252,27 @@ pub(crate) struct Mot {
 }
 
 impl Mot {
+    #[inline(always)]
+    pub fn splat(m: Motion) -> Mot {
+        Mot {
+            lin: V3::splat(m.lin),
+            ang: V3::splat(m.ang),
+        }
+    }
+    #[inline(always)]
+    pub fn gather_force(f: impl Fn(usize) -> Force) -> Mot {
+        let m = [f(0), f(1), f(2), f(3)];
+        Mot {
+            lin: V3::gather(|l| m[l].lin),
+            ang: V3::gather(|l| m[l].ang),
+        }
+    }
+    /// `[lin; ang]`.
+    #[inline(always)]
+    pub fn to_array(&self) -> [F4; 6] {
+        let (a, b) = (self.lin.0, self.ang.0);
+        [a[0], a[1], a[2], b[0], b[1], b[2]]
+    }
     #[inline(always)]
     pub fn gather(f: impl Fn(usize) -> Motion) -> Mot {
         let m = [f(0), f(1), f(2), f(3)];
@@ -266,6 +324,17 @@ impl Add for Mot {
     }
 }
 
+impl Sub for Mot {
+    type Output = Mot;
+    #[inline(always)]
+    fn sub(self, o: Mot) -> Mot {
+        Mot {
+            lin: self.lin - o.lin,
+            ang: self.ang - o.ang,
+        }
+    }
+}
+
 /// Lane-wise [`WorldInertia`].
 #[derive(Clone, Copy, Debug, Default)]
 pub(crate) struct Wi {
@@ -302,6 +371,15 @@ impl Wi {
         Mot {
             lin: x.lin.scale(self.mass) - self.mc.cross(x.ang),
             ang: self.mc.cross(x.lin) + self.io.mul_vec(x.ang),
+        }
+    }
+    /// `self + o` as [`WorldInertia::add_assign`].
+    #[inline(always)]
+    pub fn add(&self, o: &Wi) -> Wi {
+        Wi {
+            mass: self.mass + o.mass,
+            mc: self.mc + o.mc,
+            io: self.io + o.io,
         }
     }
     #[inline(always)]
