@@ -734,29 +734,93 @@ fn tile4(v: &[__m256d; 4]) -> [__m256d; 4] {
     ]
 }
 
-/// `dst = α·srcᵀ` by 4×4 register transposes (masked at the edges).
+/// `dst = α·srcᵀ` by 4×4 register transposes: the whole tiles in one assembly loop over the
+/// whole column blocks (one source and one destination pointer; LLVM kept one per column and
+/// set up each column block anew), α = 1 without the multiply (exact either way: the same
+/// bits); the edges masked.
 #[target_feature(enable = "avx2,fma")]
 pub(super) unsafe fn transpose(m: usize, n: usize, s: Raw, d: *mut f64, ldd: usize, alpha: f64) {
-    // SAFETY: tiles are masked to rows < m, cols < n of src (and the mirrored extent of dst).
+    // SAFETY: the assembly reads rows < 4·(m/4), cols < 4·(n/4) of src and writes the mirrored
+    // extent of dst; the edge tiles are masked to rows < m, cols < n.
     unsafe {
         let al = _mm256_set1_pd(alpha);
+        let (mt, nt) = (m / 4, n / 4);
+        if mt > 0 && nt > 0 {
+            // after a column block: src 4 columns right and back up, dst 4 rows down and back
+            let qstep = (4 * s.ld * 8).wrapping_sub(mt * 32);
+            let dstep = 32usize.wrapping_sub(mt * ldd * 32);
+            macro_rules! tiles {
+                ($($al:ident)?) => {
+                    core::arch::asm!(
+                        "3:",
+                        "mov {n}, {mt}",
+                        "2:",
+                        "vmovupd {v0}, ymmword ptr [{q}]",
+                        "vmovupd {v1}, ymmword ptr [{q} + {ls}]",
+                        "vmovupd {v2}, ymmword ptr [{q} + {ls}*2]",
+                        "vmovupd {v3}, ymmword ptr [{q} + {ls3}]",
+                        "vunpcklpd {t0}, {v0}, {v1}",
+                        "vunpckhpd {t1}, {v0}, {v1}",
+                        "vunpcklpd {t2}, {v2}, {v3}",
+                        "vunpckhpd {t3}, {v2}, {v3}",
+                        "vperm2f128 {v0}, {t0}, {t2}, 0x20",
+                        "vperm2f128 {v1}, {t1}, {t3}, 0x20",
+                        "vperm2f128 {v2}, {t0}, {t2}, 0x31",
+                        "vperm2f128 {v3}, {t1}, {t3}, 0x31",
+                        $(
+                            concat!("vmulpd {v0}, {v0}, {", stringify!($al), "}"),
+                            concat!("vmulpd {v1}, {v1}, {", stringify!($al), "}"),
+                            concat!("vmulpd {v2}, {v2}, {", stringify!($al), "}"),
+                            concat!("vmulpd {v3}, {v3}, {", stringify!($al), "}"),
+                        )?
+                        "vmovupd ymmword ptr [{d}], {v0}",
+                        "vmovupd ymmword ptr [{d} + {ldd}], {v1}",
+                        "vmovupd ymmword ptr [{d} + {ldd}*2], {v2}",
+                        "vmovupd ymmword ptr [{d} + {ldd3}], {v3}",
+                        "add {q}, 32",
+                        "add {d}, {ldd4}",
+                        "dec {n}",
+                        "jnz 2b",
+                        "add {q}, {qstep}",
+                        "add {d}, {dstep}",
+                        "dec {jn}",
+                        "jnz 3b",
+                        q = inout(reg) s.ptr => _,
+                        d = inout(reg) d => _,
+                        n = out(reg) _,
+                        jn = inout(reg) nt => _,
+                        mt = in(reg) mt,
+                        qstep = in(reg) qstep,
+                        dstep = in(reg) dstep,
+                        ls = in(reg) s.ld * 8,
+                        ls3 = in(reg) s.ld * 24,
+                        ldd = in(reg) ldd * 8,
+                        ldd3 = in(reg) ldd * 24,
+                        ldd4 = in(reg) ldd * 32,
+                        $($al = in(ymm_reg) al,)?
+                        v0 = out(ymm_reg) _,
+                        v1 = out(ymm_reg) _,
+                        v2 = out(ymm_reg) _,
+                        v3 = out(ymm_reg) _,
+                        t0 = out(ymm_reg) _,
+                        t1 = out(ymm_reg) _,
+                        t2 = out(ymm_reg) _,
+                        t3 = out(ymm_reg) _,
+                        options(nostack),
+                    )
+                };
+            }
+            if alpha == 1.0 {
+                tiles!();
+            } else {
+                tiles!(al);
+            }
+        }
         let mut j0 = 0;
         while j0 < n {
             let nc = (n - j0).min(4);
             let cmask = mask(nc);
-            let mut i0 = 0;
-            if nc == 4 {
-                // whole tiles without masks or per-row branches
-                while i0 + 4 <= m {
-                    let p = s.ptr.add(i0 + j0 * s.ld);
-                    let v = [0, 1, 2, 3].map(|j| _mm256_loadu_pd(p.add(j * s.ld)));
-                    let o = tile4(&v);
-                    for (i, oi) in o.iter().enumerate() {
-                        _mm256_storeu_pd(d.add(j0 + (i0 + i) * ldd), _mm256_mul_pd(*oi, al));
-                    }
-                    i0 += 4;
-                }
-            }
+            let mut i0 = if nc == 4 { 4 * mt } else { 0 };
             while i0 < m {
                 let nr = (m - i0).min(4);
                 let rmask = mask(nr);
