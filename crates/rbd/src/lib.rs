@@ -17,7 +17,6 @@ pub mod impulse_dynamics;
 pub mod jacobian;
 pub mod joint_configuration;
 pub mod kinematics;
-mod lanes;
 mod linalg;
 pub mod model;
 pub mod rnea;

@@ -27,9 +27,8 @@ use crate::data::Data;
 use crate::frames::ReferenceFrame;
 use crate::kinematics::{Placements, joint_placements};
 use crate::kinematics_derivatives::{KinematicsDerivatives, WorldInertia, dot, world_column};
-use crate::lanes::{F4, M3, Mot, V3, Wi, coriolis_b11};
 use crate::model::{FrameIndex, JointKind, Model};
-use crate::spatial::{Force, Mat3, Motion, SE3, Vec3};
+use crate::spatial::{Force, Mat3, Motion, Vec3};
 
 /// Coriolis operator of a body or subtree, `B x = (2 x_ang × hl, b11 x_ang)`.
 #[derive(Clone, Copy, Debug, Default)]
@@ -147,97 +146,6 @@ impl RootFreeFlyer {
     }
 }
 
-/// The length `L` of four equal chains of one-dof joints on a root free flyer (a quadruped's
-/// legs): joint `2 + l L + k` is the k-th of chain l, on the (k − 1)-th (k > 0) or the flyer,
-/// dofs in joint order. `None` for other models.
-fn four_chains(model: &Model) -> Option<usize> {
-    let n = model.njoints.checked_sub(2)?;
-    if n == 0
-        || n % 4 != 0
-        || model.parents[1] != 0
-        || !matches!(model.joints[1].kind, JointKind::FreeFlyer)
-        || model.joints[1].idx_v != 0
-        || model.nv != 6 + n
-    {
-        return None;
-    }
-    let len = n / 4;
-    (2..model.njoints)
-        .all(|i| {
-            let jm = &model.joints[i];
-            let parent = if (i - 2) % len == 0 { 1 } else { i - 1 };
-            jm.nv() == 1 && jm.idx_v == 6 + (i - 2) && model.parents[i] == parent
-        })
-        .then_some(len)
-}
-
-/// One level of [`four_chains`] (the k-th joint of each chain) in four lanes, as the forward
-/// pass leaves it for the backward pass: world column J, ψ, φ, J̇ + ψ, and the body's world
-/// inertia and Coriolis operator (`hl`, `b11`).
-#[derive(Clone, Copy, Debug, Default)]
-struct ChainLevel {
-    j: Mot,
-    psi: Mot,
-    phi: Mot,
-    djpsi: Mot,
-    y: Wi,
-    hl: V3,
-    b11: M3,
-}
-
-/// `[a; b]` as 12 lanes (as [`pack`]).
-#[inline(always)]
-fn pack4(a: &Mot, b: &Mot) -> [F4; 12] {
-    let (al, aa, bl, ba) = (a.lin.0, a.ang.0, b.lin.0, b.ang.0);
-    [
-        al[0], al[1], al[2], aa[0], aa[1], aa[2], bl[0], bl[1], bl[2], ba[0], ba[1], ba[2],
-    ]
-}
-
-/// [`RootFreeFlyer::dots`] lane-wise (`rot`, `trans` the flyer's, splat).
-#[inline(always)]
-fn ff_dots4(rot: &M3, trans: V3, g: &Mot) -> [F4; 6] {
-    let l = rot.tr_mul_vec(g.lin).0;
-    let a = rot.tr_mul_vec(g.ang + g.lin.cross(trans)).0;
-    [l[0], l[1], l[2], a[0], a[1], a[2]]
-}
-
-/// `Coriolis::mul` lane-wise.
-#[inline(always)]
-fn coriolis_mul4(hl: V3, b11: &M3, x: &Mot) -> Mot {
-    Mot {
-        lin: x.ang.cross(hl).scale(F4::splat(2.0)),
-        ang: b11.mul_vec(x.ang),
-    }
-}
-
-/// Lane l of six lanes.
-#[inline(always)]
-fn lane6(x: &[F4; 6], l: usize) -> [f64; 6] {
-    [
-        x[0].0[l], x[1].0[l], x[2].0[l], x[3].0[l], x[4].0[l], x[5].0[l],
-    ]
-}
-
-/// [`dot12`] lane-wise.
-#[inline(always)]
-fn dot12_4(a: &[F4; 12], b: &[F4; 12]) -> F4 {
-    let mut s = [F4::splat(0.0); 4];
-    for k in 0..3 {
-        for l in 0..4 {
-            s[l] = s[l] + a[4 * k + l] * b[4 * k + l];
-        }
-    }
-    (s[0] + s[2]) + (s[1] + s[3])
-}
-
-/// [`dot6`] lane-wise.
-#[inline(always)]
-fn dot6_4(a: &[F4], b: &[F4]) -> F4 {
-    let (a, b) = (&a[..6], &b[..6]);
-    (a[0] * b[0] + a[2] * b[2] + a[4] * b[4]) + (a[1] * b[1] + a[3] * b[3] + a[5] * b[5])
-}
-
 /// Where a sweep writes `∂τ/∂q`, `∂τ/∂v` and `M` into a caller's row-major matrix (row stride
 /// `ld`): row c of `∂τ/∂q` at `buf[c * ld + dq..][..nv]`, of `∂τ/∂v` at `dv`, of `M` at `m`.
 /// Only the entries of dof pairs on one chain are written: the others are zero for every
@@ -348,15 +256,6 @@ pub struct RneaDerivatives {
     chain: Vec<usize>,
     /// The dof tree (`Model::parent_dof`) whose zero entries `dq, dv, m` hold.
     zero_pattern_of: Vec<usize>,
-    /// Per level of [`four_chains`], its four joints' columns and inertias (forward pass).
-    levels: Vec<ChainLevel>,
-    /// `Model::parents` and `Model::parent_dof` of the model [`Self::chains`] was found for.
-    chains_key: Vec<usize>,
-    /// [`four_chains`] of that model (if no longer than [`Self::levels`]).
-    chains: Option<usize>,
-    /// Whether four equal chains are swept in four lanes ([`four_chains`]; off only in the
-    /// test that compares the two).
-    lanes: bool,
 }
 
 /// How external forces are given to [`RneaDerivatives`].
@@ -393,30 +292,7 @@ impl RneaDerivatives {
             jp: vec![Vec3::ZERO; nv],
             chain: Vec::with_capacity(nv),
             zero_pattern_of: Vec::with_capacity(nv),
-            levels: vec![ChainLevel::default(); four_chains(model).unwrap_or(0)],
-            chains_key: Vec::with_capacity(nj + nv),
-            chains: None,
-            lanes: true,
         }
-    }
-
-    /// [`four_chains`] of `model`, found once per model, keyed by its joint and dof trees
-    /// (`Model::parents`, `Model::parent_dof`). They fix the answer: with the flyer's children
-    /// on its last dof, equal keys give the root joint six dofs (a free flyer) and every other
-    /// joint one, or neither model has the chains.
-    fn chains_of(&mut self, model: &Model) -> Option<usize> {
-        let n = model.parents.len();
-        let key = &self.chains_key;
-        if key.len() != n + model.parent_dof.len()
-            || key[..n] != model.parents[..]
-            || key[n..] != model.parent_dof[..]
-        {
-            self.chains_key.clear();
-            self.chains_key.extend_from_slice(&model.parents);
-            self.chains_key.extend_from_slice(&model.parent_dof);
-            self.chains = four_chains(model).filter(|&len| len <= self.levels.len());
-        }
-        self.chains
     }
 
     /// `∂τ/∂q` (tangent perturbation `q ⊕ δ`).
@@ -660,14 +536,7 @@ impl RneaDerivatives {
             kd.ov[0] = Motion::ZERO;
             kd.oa[0] = Motion::ZERO;
         }
-        // Four equal chains (legs) after the root flyer: computed in four lanes below.
-        let chains = if DERIVATIVES && self.lanes {
-            self.chains_of(model)
-        } else {
-            None
-        };
-        let scalar_joints = if chains.is_some() { 2 } else { model.njoints };
-        for i in 1..scalar_joints {
+        for i in 1..model.njoints {
             let jm = &model.joints[i];
             let p = model.parents[i];
             let (_, omi) = joint_placements(model, data, q, i, placements);
@@ -740,9 +609,6 @@ impl RneaDerivatives {
             self.ov[i] = ov;
             self.oa[i] = oa;
         }
-        if let Some(len) = chains {
-            self.forward_chains(model, data, q, v, a, kd.as_deref_mut(), placements, len);
-        }
         match fext {
             ExternalForces::None => {}
             ExternalForces::Joint(f) => {
@@ -786,7 +652,7 @@ impl RneaDerivatives {
         }
 
         match rows {
-            Some(mut r) => self.backward(model, data, fext, chains, &mut r),
+            Some(mut r) => self.backward(model, data, fext, &mut r),
             None => {
                 // Every entry of a dof pair on one chain is written by the backward pass; the
                 // others stay zero for the tree the matrices were last filled for.
@@ -808,194 +674,8 @@ impl RneaDerivatives {
                     dv: &mut dv,
                     m: &mut m,
                 };
-                self.backward(model, data, fext, chains, &mut own);
+                self.backward(model, data, fext, &mut own);
                 (self.dq, self.dv, self.m) = (dq, dv, m);
-            }
-        }
-    }
-
-    /// The forward pass over [`four_chains`]'s joints, level by level, the four chains in four
-    /// lanes: the per-joint arithmetic of the scalar pass (placements and world columns scalar),
-    /// so the same bits. Leaves each level's columns and inertias in [`Self::levels`] for
-    /// [`Self::backward_chains`] (the chains' per-joint `ov, oa, oy, ob` and packed columns
-    /// are not written: only the backward pass would read them).
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn forward_chains(
-        &mut self,
-        model: &Model,
-        data: &mut Data,
-        q: &[f64],
-        v: &[f64],
-        a: &[f64],
-        mut kd: Option<&mut KinematicsDerivatives>,
-        placements: Placements,
-        len: usize,
-    ) {
-        // Level 0 hangs on the flyer (joint 1).
-        let (mut ovp, mut oap) = (Mot::splat(self.ov[1]), Mot::splat(self.oa[1]));
-        let mut oakp = match kd.as_deref() {
-            Some(kd) => Mot::splat(kd.oa[1]),
-            None => Mot::default(),
-        };
-        for k in 0..len {
-            let joint = |l: usize| 2 + l * len + k;
-            let dof = |l: usize| model.joints[joint(l)].idx_v;
-            let mut omi = [SE3::IDENTITY; 4];
-            for l in 0..4 {
-                let i = joint(l);
-                omi[l] = joint_placements(model, data, q, i, placements).1;
-                let jm = &model.joints[i];
-                self.j[jm.idx_v] = world_column(jm, &omi[l], 0);
-            }
-            let jc = Mot::gather(|l| self.j[dof(l)]);
-            let (vd, ad) = (F4::gather(|l| v[dof(l)]), F4::gather(|l| a[dof(l)]));
-            let ov = ovp + jc.scale(vd);
-            let dj = ov.cross(&jc);
-            // The parent is not the universe: ψ = ov_p × J, φ = ov_p × ψ + oa_p × J.
-            let psi = ovp.cross(&jc);
-            let pp = ovp.cross(&psi);
-            let phi = pp + oap.cross(&jc);
-            let oa = (oap + jc.scale(ad)) + dj.scale(vd);
-            if let Some(kd) = kd.as_deref_mut() {
-                let dadq = pp + oakp.cross(&jc);
-                let oak = (oakp + jc.scale(ad)) + dj.scale(vd);
-                for l in 0..4 {
-                    let (i, d) = (joint(l), dof(l));
-                    kd.j[d] = self.j[d];
-                    kd.dvdq[d] = psi.lane(l);
-                    kd.dadq[d] = dadq.lane(l);
-                    kd.dj[d] = dj.lane(l);
-                    kd.ov[i] = ov.lane(l);
-                    kd.oa[i] = oak.lane(l);
-                }
-                oakp = oak;
-            }
-            let yl = |l: usize| &model.inertias[joint(l)];
-            let y = Wi::from_local([yl(0), yl(1), yl(2), yl(3)], &omi);
-            let h = y.mul_motion(&ov);
-            let f = y.mul_motion(&oa) + ov.cross_force(&h);
-            let b11 = coriolis_b11(&y, &ov, &h);
-            // The body forces per joint (the external forces are subtracted there).
-            for l in 0..4 {
-                self.of[joint(l)] = f.lane_force(l);
-            }
-            self.levels[k] = ChainLevel {
-                j: jc,
-                psi,
-                phi,
-                djpsi: dj + psi,
-                y,
-                hl: h.lin,
-                b11,
-            };
-            (ovp, oap) = (ov, oa);
-        }
-    }
-
-    /// The backward pass over [`four_chains`]'s joints in four lanes (the scalar pass's
-    /// products and sums), before the flyer's: the rows of the chains' dofs, their columns of
-    /// the flyer's rows, and the chains' subtree sums added into the flyer's in the scalar
-    /// pass's order.
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn backward_chains<S: Sink>(
-        &mut self,
-        ff: &RootFreeFlyer,
-        a0: Motion,
-        ov_ff: Motion,
-        len: usize,
-        out: &mut S,
-    ) {
-        let dof = |l: usize, k: usize| 6 + l * len + k;
-        let (rot, trans) = (M3::splat(&ff.rot), V3::splat(ff.trans));
-        let (na0, ovf) = (Mot::splat(-a0), Mot::splat(ov_ff));
-        let zero = F4::splat(0.0);
-        let mut child: Option<(Wi, V3, M3, Mot)> = None;
-        for k in (0..len).rev() {
-            let lv = self.levels[k];
-            let mut f = Mot::gather_force(|l| self.of[2 + l * len + k]);
-            let (mut y, mut hl, mut b11) = (lv.y, lv.hl, lv.b11);
-            if let Some((cy, chl, cb, cf)) = child {
-                y = y.add(&cy);
-                hl = hl + chl;
-                b11 = b11 + cb;
-                f = f + cf;
-            }
-            let jc = lv.j;
-            let tau = jc.lin.dot(f.lin) + jc.ang.dot(f.ang);
-            for l in 0..4 {
-                self.tau[dof(l, k)] = tau.0[l];
-            }
-            // u = Bᵀ J (zero linear part), w = Y J, packed [u; w].
-            let u = Mot {
-                lin: V3([zero; 3]),
-                ang: hl.cross(jc.lin).scale(F4::splat(2.0)) + b11.tr_mul_vec(jc.ang),
-            };
-            let w = y.mul_motion(&jc);
-            let (ua, wl, wa) = (u.ang.0, w.lin.0, w.ang.0);
-            let uw = [
-                zero, zero, zero, ua[0], ua[1], ua[2], wl[0], wl[1], wl[2], wa[0], wa[1], wa[2],
-            ];
-            // The pairs with the chain's dofs at and above this one.
-            for kk in (0..=k).rev() {
-                let col = &self.levels[kk];
-                let (pp, jd) = (pack4(&col.psi, &col.phi), pack4(&col.j, &col.djpsi));
-                let xq = dot12_4(&pp, &uw);
-                let xv = dot12_4(&jd, &uw);
-                let xm = dot6_4(&jd[..6], &uw[6..]);
-                for l in 0..4 {
-                    let (c, d) = (dof(l, k), dof(l, kk));
-                    out.dq(c, d, xq.0[l]);
-                    out.dv(c, d, xv.0[l]);
-                    out.m(c, d, xm.0[l]);
-                }
-            }
-            // The flyer's columns of these rows (closed form, as in `backward`).
-            let dots = |g: &Mot| ff_dots4(&rot, trans, g);
-            let rq = dots(&na0.cross_force(&w));
-            let rv = dots(&(u - ovf.cross_force(&w)));
-            let rm = dots(&w);
-            for l in 0..4 {
-                let c = dof(l, k);
-                out.dq_dv6(c, &lane6(&rq, l), &lane6(&rv, l));
-                for i in 0..6 {
-                    out.m(c, i, rm[i].0[l]);
-                }
-            }
-            // This dof's columns of the rows above: the flyer's and the chain's.
-            let bm = |x: &Mot| coriolis_mul4(hl, &b11, x);
-            let gq = (bm(&lv.psi) + y.mul_motion(&lv.phi)) + jc.cross_force(&f);
-            let gv = y.mul_motion(&lv.djpsi) + bm(&jc);
-            let (fq, fv) = (dots(&gq), dots(&gv));
-            for l in 0..4 {
-                let d = dof(l, k);
-                for i in 0..6 {
-                    out.dq(i, d, fq[i].0[l]);
-                    out.dv(i, d, fv[i].0[l]);
-                }
-            }
-            let (gq, gv) = (gq.to_array(), gv.to_array());
-            for kk in (0..k).rev() {
-                let jcc = self.levels[kk].j.to_array();
-                let (xq, xv) = (dot6_4(&jcc, &gq), dot6_4(&jcc, &gv));
-                for l in 0..4 {
-                    let (c, d) = (dof(l, kk), dof(l, k));
-                    out.dq(c, d, xq.0[l]);
-                    out.dv(c, d, xv.0[l]);
-                }
-            }
-            child = Some((y, hl, b11, f));
-        }
-        // Level 0's subtree sums into the flyer's, last chain first (the scalar pass's order).
-        if let Some((y, hl, b11, f)) = child {
-            for l in (0..4).rev() {
-                self.oy[1].add_assign(&y.lane(l));
-                self.ob[1].add_assign(&Coriolis {
-                    hl: hl.lane(l),
-                    b11: b11.lane(l),
-                });
-                self.of[1] += f.lane_force(l);
             }
         }
     }
@@ -1008,7 +688,6 @@ impl RneaDerivatives {
         model: &Model,
         data: &Data,
         fext: ExternalForces<'_>,
-        chains: Option<usize>,
         out: &mut S,
     ) {
         let nv = self.nv;
@@ -1024,16 +703,8 @@ impl RneaDerivatives {
         // Dofs below `ff_end` are the root flyer's (closed form, not packed), the others generic.
         let ff_end = if root_ff.is_some() { 6 } else { 0 };
         let (a0, ov_ff) = (self.oa[0], self.ov[1.min(model.njoints - 1)]);
-        // The chains' joints first, in lanes; then the scalar pass over the others.
-        let scalar_joints = match (chains, &root_ff) {
-            (Some(len), Some(ff)) => {
-                self.backward_chains(ff, a0, ov_ff, len, out);
-                2
-            }
-            _ => model.njoints,
-        };
         let pk = &self.packed[..nv];
-        for i in (1..scalar_joints).rev() {
+        for i in (1..model.njoints).rev() {
             let jm = &model.joints[i];
             let iv = jm.idx_v;
             let (y, b, f) = (self.oy[i], self.ob[i], self.of[i]);
@@ -1149,104 +820,6 @@ mod tests {
     use crate::urdf::RootJoint;
     use rand::rngs::StdRng;
     use rand::{Rng, SeedableRng};
-
-    /// The four-lane sweep of the legs gives the scalar sweep's bits (values, derivatives and
-    /// the kinematics derivatives), with and without gravity and contact forces.
-    #[test]
-    fn lane_sweep_equals_the_scalar_sweep_bit_for_bit() {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/a1/a1.urdf");
-        let model = Model::from_urdf_file(path, RootJoint::FreeFlyer).unwrap();
-        assert_eq!(
-            four_chains(&model),
-            Some(3),
-            "the A1's legs are four equal chains"
-        );
-        let feet: Vec<FrameIndex> = ["FL_foot", "FR_foot", "RL_foot", "RR_foot"]
-            .iter()
-            .map(|n| model.frame_id(n).unwrap())
-            .collect();
-        let mut rng = StdRng::seed_from_u64(5);
-        let (mut data_l, mut data_s) = (Data::new(&model), Data::new(&model));
-        let (mut lanes, mut scalar) = (RneaDerivatives::new(&model), RneaDerivatives::new(&model));
-        scalar.lanes = false;
-        let (mut kd_l, mut kd_s) = (
-            KinematicsDerivatives::new(&model),
-            KinematicsDerivatives::new(&model),
-        );
-        let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-        let mbits = |x: &[Motion]| {
-            x.iter()
-                .flat_map(|m| m.to_array())
-                .map(|v| v.to_bits())
-                .collect::<Vec<_>>()
-        };
-        for it in 0..30 {
-            let mut q = vec![0.0; model.nq];
-            crate::random_configuration(&model, &mut rng, &mut q);
-            let mut vec = |s: f64| -> Vec<f64> {
-                (0..model.nv)
-                    .map(|_| s * rng.random_range(-1.0..1.0))
-                    .collect()
-            };
-            let (v, a) = (vec(2.0), vec(5.0));
-            let forces: Vec<Vec3> = (0..4)
-                .map(|k| Vec3::new(1.0 - k as f64, 0.5 * k as f64 - 2.0, 40.0 + k as f64))
-                .collect();
-            for rf in [ReferenceFrame::Local, ReferenceFrame::LocalWorldAligned] {
-                let n = it % 5;
-                let fx = if n == 0 {
-                    ExternalForces::None
-                } else {
-                    ExternalForces::Frames {
-                        frames: &feet[..n],
-                        forces: &forces[..n],
-                        rf,
-                    }
-                };
-                let gravity = it % 3 != 0;
-                let pl = Placements::Compute;
-                lanes.compute_with_kinematics(
-                    &model,
-                    &mut data_l,
-                    &q,
-                    &v,
-                    &a,
-                    fx,
-                    gravity,
-                    Some(&mut kd_l),
-                    pl,
-                );
-                scalar.compute_with_kinematics(
-                    &model,
-                    &mut data_s,
-                    &q,
-                    &v,
-                    &a,
-                    fx,
-                    gravity,
-                    Some(&mut kd_s),
-                    pl,
-                );
-                assert_eq!(bits(&lanes.tau), bits(&scalar.tau));
-                assert_eq!(bits(&lanes.dq), bits(&scalar.dq));
-                assert_eq!(bits(&lanes.dv), bits(&scalar.dv));
-                assert_eq!(bits(&lanes.m), bits(&scalar.m));
-                for (x, y) in [
-                    (&kd_l.ov, &kd_s.ov),
-                    (&kd_l.oa, &kd_s.oa),
-                    (&kd_l.j, &kd_s.j),
-                    (&kd_l.dj, &kd_s.dj),
-                    (&kd_l.dvdq, &kd_s.dvdq),
-                    (&kd_l.dadq, &kd_s.dadq),
-                ] {
-                    assert_eq!(mbits(x), mbits(y));
-                }
-                for i in 1..model.njoints {
-                    assert_eq!(data_l.omi[i], data_s.omi[i]);
-                }
-            }
-        }
-    }
 
     /// The AVX2 build of the sweep gives the portable build's bits (no FMA contraction).
     #[test]
