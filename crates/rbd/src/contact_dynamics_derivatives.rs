@@ -340,33 +340,10 @@ impl ContactDynamicsDerivatives {
             }
             if let Some(r) = rows.as_mut() {
                 // Into the caller's rows (zero off the chain already); −Jᵀ into the ID rows.
-                let ResidualRows {
-                    buf,
-                    ld,
-                    id_row,
-                    c_row,
-                    cq,
-                    cv,
-                    ca,
-                    cf,
-                    world_kp,
-                } = r;
-                let (ld, id_row, c_row) = (*ld, *id_row, *c_row);
-                let (cq, cv, ca, cf, wk) = (*cq, *cv, *ca, *cf, *world_kp);
-                let rot = omf.rot.0;
-                let put = |d: usize, dq: Vec3, dv: Vec3, da: Vec3| {
-                    for x in 0..3 {
-                        let at = (c_row + 3 * k + x) * ld;
-                        let j = da.0;
-                        buf[at + cq + d] = if wk != 0.0 {
-                            dq.0[x] + wk * (rot[x][0] * j[0] + rot[x][1] * j[1] + rot[x][2] * j[2])
-                        } else {
-                            dq.0[x]
-                        };
-                        buf[at + cv + d] = dv.0[x];
-                        buf[at + ca + d] = j[x];
-                        buf[(id_row + d) * ld + cf + 3 * k + x] = -j[x];
-                    }
+                let put = RowsPut {
+                    r,
+                    k,
+                    rot: omf.rot.0,
                 };
                 local_point_columns(model, &self.kd, fr.parent_joint, &omf, ew, gains, put);
                 continue;
@@ -386,7 +363,7 @@ impl ContactDynamicsDerivatives {
                 }
             };
             if rf == ReferenceFrame::Local {
-                local_point_columns(model, kd, fr.parent_joint, &omf, ew, gains, put);
+                local_point_columns(model, kd, fr.parent_joint, &omf, ew, gains, ClosurePut(put));
                 continue;
             }
             for_each_column(model, data, kd, fid, rf, |d, vq, aq, j, av| {
@@ -400,6 +377,61 @@ impl ContactDynamicsDerivatives {
                     j.lin,
                 );
             });
+        }
+    }
+}
+
+/// Where [`local_point_columns`] writes a column `(∂r_C/∂q_d, ∂r_C/∂v_d, ∂r_C/∂a_d)`.
+trait PutColumn {
+    fn put(&mut self, d: usize, dq: Vec3, dv: Vec3, da: Vec3);
+}
+
+/// A closure as a [`PutColumn`].
+struct ClosurePut<F>(F);
+
+impl<F: FnMut(usize, Vec3, Vec3, Vec3)> PutColumn for ClosurePut<F> {
+    #[inline(always)]
+    fn put(&mut self, d: usize, dq: Vec3, dv: Vec3, da: Vec3) {
+        (self.0)(d, dq, dv, da)
+    }
+}
+
+/// Contact k's columns into [`ResidualRows`] (with the world kp term; `rot` the contact's
+/// rotation), `−J` into the inverse-dynamics rows.
+struct RowsPut<'a, 'b> {
+    r: &'a mut ResidualRows<'b>,
+    k: usize,
+    rot: [[f64; 3]; 3],
+}
+
+impl PutColumn for RowsPut<'_, '_> {
+    #[inline(always)]
+    fn put(&mut self, d: usize, dq: Vec3, dv: Vec3, da: Vec3) {
+        let ResidualRows {
+            buf,
+            ld,
+            id_row,
+            c_row,
+            cq,
+            cv,
+            ca,
+            cf,
+            world_kp,
+        } = &mut *self.r;
+        let (ld, id_row, c_row) = (*ld, *id_row, *c_row);
+        let (cq, cv, ca, cf, wk) = (*cq, *cv, *ca, *cf, *world_kp);
+        let (k, rot) = (self.k, &self.rot);
+        for x in 0..3 {
+            let at = (c_row + 3 * k + x) * ld;
+            let j = da.0;
+            buf[at + cq + d] = if wk != 0.0 {
+                dq.0[x] + wk * (rot[x][0] * j[0] + rot[x][1] * j[1] + rot[x][2] * j[2])
+            } else {
+                dq.0[x]
+            };
+            buf[at + cv + d] = dv.0[x];
+            buf[at + ca + d] = j[x];
+            buf[(id_row + d) * ld + cf + 3 * k + x] = -j[x];
         }
     }
 }
@@ -420,7 +452,7 @@ fn local_point_columns(
     omf: &SE3,
     ew: Vec3,
     gains: Baumgarte,
-    mut put: impl FnMut(usize, Vec3, Vec3, Vec3),
+    mut put: impl PutColumn,
 ) {
     if joint == 0 {
         return;
@@ -445,7 +477,7 @@ fn local_point_columns(
             let jl = at_point(&jd);
             let cv = at_point(&kd.dj[d]) + jd.ang.cross(ov_lin2);
             let de = jl + ew.cross(jd.ang);
-            put(d, rt(de * gains.kp), rt(cv + jl * gains.kv), rt(jl));
+            put.put(d, rt(de * gains.kp), rt(cv + jl * gains.kv), rt(jl));
             d = model.parent_dof[d];
             if d == usize::MAX {
                 break;
@@ -457,7 +489,7 @@ fn local_point_columns(
         let cq = at_point(&kd.dadq[d]) + psi.ang.cross(ov_lin2);
         let cv = at_point(&kd.dj[d]) + pl + jd.ang.cross(ov_lin2);
         let de = jl + ew.cross(jd.ang);
-        put(
+        put.put(
             d,
             rt(cq + pl * gains.kv + de * gains.kp),
             rt(cv + jl * gains.kv),

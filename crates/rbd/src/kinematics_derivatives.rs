@@ -16,7 +16,7 @@ use crate::check_sizes;
 use crate::data::Data;
 use crate::frames::ReferenceFrame;
 use crate::kinematics::{Placements, joint_placements};
-use crate::model::{JointKind, JointModel, Model};
+use crate::model::{Axis, JointKind, JointModel, Model};
 use crate::spatial::{Force, Inertia, Mat3, Motion, SE3, Vec3};
 
 /// A spatial inertia expressed in the world frame about the world origin, stored so that
@@ -96,7 +96,13 @@ pub(crate) fn world_column(jm: &JointModel, omi: &SE3, k: usize) -> Motion {
             }
         }
         JointKind::Revolute(ax) | JointKind::RevoluteUnbounded(ax) => {
-            let w = omi.rot * ax.vec();
+            // R e_i is column i (the product's other terms are zeros).
+            let w = match ax {
+                Axis::X => omi.rot.col(0),
+                Axis::Y => omi.rot.col(1),
+                Axis::Z => omi.rot.col(2),
+                Axis::Unaligned(u) => omi.rot * u,
+            };
             Motion::new(omi.trans.cross(w), w)
         }
         JointKind::Prismatic(ax) => Motion::new(omi.rot * ax.vec(), Vec3::ZERO),

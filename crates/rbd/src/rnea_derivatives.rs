@@ -544,19 +544,34 @@ impl RneaDerivatives {
             let iv = jm.idx_v;
             let mut ov = ovp;
             let mut oa = oap;
+            // kd's accelerations: the same sums without gravity, in the same loops (and its
+            // ψ, J̇, ov × ψ shared with the sweep's).
+            let oakp = match kd.as_deref() {
+                Some(kd) => kd.oa[p],
+                None => Motion::ZERO,
+            };
+            let mut oak = oakp;
             for k in 0..jm.nv() {
                 let jc = world_column(jm, &omi, k);
                 self.j[iv + k] = jc;
                 ov += jc.scale(v[iv + k]);
                 oa += jc.scale(a[iv + k]);
+                if kd.is_some() {
+                    oak += jc.scale(a[iv + k]);
+                }
             }
             for k in 0..jm.nv() {
                 let d = iv + k;
                 let jc = self.j[d];
                 let dj = ov.cross(&jc);
+                // Off the universe (at rest) ψ = 0 and φ = oa₀ × J (kd's φ = 0: no gravity).
+                let (psi, pp) = if p == 0 || !(DERIVATIVES || kd.is_some()) {
+                    (Motion::ZERO, Motion::ZERO)
+                } else {
+                    let psi = ovp.cross(&jc);
+                    (psi, ovp.cross(&psi))
+                };
                 if DERIVATIVES {
-                    // Off the universe (at rest) ψ = 0 and φ = oa₀ × J.
-                    let psi = if p == 0 { Motion::ZERO } else { ovp.cross(&jc) };
                     self.psi[d] = psi;
                     // Packed for the backward pass as it reads them; a root flyer's are not
                     // read (its columns are in closed form).
@@ -564,7 +579,7 @@ impl RneaDerivatives {
                         let phi = if p == 0 {
                             oap.cross(&jc)
                         } else {
-                            ovp.cross(&psi) + oap.cross(&jc)
+                            pp + oap.cross(&jc)
                         };
                         self.packed[d] = PackedColumns {
                             psi_phi: pack(&psi, &phi),
@@ -573,29 +588,19 @@ impl RneaDerivatives {
                     }
                 }
                 oa += dj.scale(v[d]);
-            }
-            if let Some(kd) = kd.as_deref_mut() {
-                // The same sums as the kinematics pass, without gravity in the accelerations.
-                let oakp = kd.oa[p];
-                let mut oak = oakp;
-                for k in 0..jm.nv() {
-                    oak += self.j[iv + k].scale(a[iv + k]);
-                }
-                for k in 0..jm.nv() {
-                    let d = iv + k;
-                    let (jc, psi) = (self.j[d], self.psi[d]);
-                    let dj = ov.cross(&jc);
+                if let Some(kd) = kd.as_deref_mut() {
                     kd.j[d] = jc;
                     kd.dvdq[d] = psi;
-                    // Off the universe (at rest, no gravity in kd): φ = 0.
                     kd.dadq[d] = if p == 0 {
                         Motion::ZERO
                     } else {
-                        ovp.cross(&psi) + oakp.cross(&jc)
+                        pp + oakp.cross(&jc)
                     };
                     kd.dj[d] = dj;
                     oak += dj.scale(v[d]);
                 }
+            }
+            if let Some(kd) = kd.as_deref_mut() {
                 kd.ov[i] = ov;
                 kd.oa[i] = oak;
             }
@@ -703,6 +708,7 @@ impl RneaDerivatives {
         // Dofs below `ff_end` are the root flyer's (closed form, not packed), the others generic.
         let ff_end = if root_ff.is_some() { 6 } else { 0 };
         let (a0, ov_ff) = (self.oa[0], self.ov[1.min(model.njoints - 1)]);
+        let a0_linear = a0.ang == Vec3::ZERO;
         let pk = &self.packed[..nv];
         for i in (1..model.njoints).rev() {
             let jm = &model.joints[i];
@@ -722,11 +728,16 @@ impl RneaDerivatives {
                     if let (Some(ff), true) = (&root_ff, d < ff_end) {
                         // The chain ends with all six flyer dofs: φ_k·w = −J_k·(a₀ ×* w),
                         // J_k·u + (J̇_k + ψ_k)·w = J_k·(u − ov ×* w), M = J_k·w.
-                        out.dq_dv6(
-                            c,
-                            &ff.dots(&(-a0).cross_force(&w)),
-                            &ff.dots(&(u - ov_ff.cross_force(&w))),
-                        );
+                        // With the root acceleration linear (gravity), −a₀ ×* w = (0, −a₀ × w_lin):
+                        // its dots are (0, Rᵀ(−a₀ × w_lin)) (the same values up to signs of
+                        // zeros).
+                        let dq = if a0_linear {
+                            let r = ff.rot.tr_mul_vec((-a0.lin).cross(w.lin)).0;
+                            [0.0, 0.0, 0.0, r[0], r[1], r[2]]
+                        } else {
+                            ff.dots(&(-a0).cross_force(&w))
+                        };
+                        out.dq_dv6(c, &dq, &ff.dots(&(u - ov_ff.cross_force(&w))));
                         let mc = ff.dots(&w);
                         for k in 0..6 {
                             out.m(c, k, mc[k]);
