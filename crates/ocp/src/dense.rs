@@ -295,12 +295,19 @@ pub fn mirror_lower(m: faer::MatMut<'_, f64>) {
         }
         j_done = n - n % 4;
     }
-    for j in 0..n {
-        // Rows [j - j % 4 + 4, j_done) of column j went by tiles.
-        let tile_start = if j < j_done { j - j % 4 + 4 } else { n };
-        let rows = (j + 1..tile_start.min(n)).chain(j_done.max(tile_start).max(j + 1)..n);
-        for i in rows {
-            // SAFETY: i, j < n inside the n × n view (unit row stride).
+    // Left by the tiles: the entries below the diagonal inside the diagonal
+    // 4 × 4 blocks of the tiled columns, then rows j_done.. of every column.
+    for j0 in (0..j_done).step_by(4) {
+        for j in j0..j0 + 3 {
+            for i in j + 1..j0 + 4 {
+                // SAFETY: i, j < j_done ≤ n inside the n × n view (unit row stride).
+                unsafe { *p.add(j + i * ld) = *p.add(i + j * ld) };
+            }
+        }
+    }
+    for i in j_done.max(1)..n {
+        for j in 0..i {
+            // SAFETY: i, j < n inside the n × n view.
             unsafe { *p.add(j + i * ld) = *p.add(i + j * ld) };
         }
     }

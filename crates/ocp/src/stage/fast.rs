@@ -441,16 +441,33 @@ unsafe fn nonzero_mask_avx2(row: &[f64]) -> u64 {
     let p = row.as_ptr();
     let mut m = 0u64;
     let mut j = 0;
-    while j + 4 <= n {
+    let z = _mm256_setzero_pd();
+    while j + 8 <= n {
+        // SAFETY: entries j..j+8 < n of `row`.
+        let (v0, v1) = unsafe { (_mm256_loadu_pd(p.add(j)), _mm256_loadu_pd(p.add(j + 4))) };
+        let c0 = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NEQ_UQ>(v0, z)) as u64;
+        let c1 = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NEQ_UQ>(v1, z)) as u64;
+        m |= (c0 | c1 << 4) << j;
+        j += 8;
+    }
+    if j + 4 <= n {
         // SAFETY: entries j..j+4 < n of `row`.
         let v = unsafe { _mm256_loadu_pd(p.add(j)) };
-        let c = _mm256_cmp_pd::<_CMP_NEQ_UQ>(v, _mm256_setzero_pd());
+        let c = _mm256_cmp_pd::<_CMP_NEQ_UQ>(v, z);
         m |= (_mm256_movemask_pd(c) as u64) << j;
         j += 4;
     }
-    while j < n {
-        m |= ((row[j] != 0.0) as u64) << j;
-        j += 1;
+    if j < n {
+        // The last 1–3 entries by a masked load (the other lanes read as 0).
+        static MASKS: [[i64; 4]; 4] = [[0; 4], [-1, 0, 0, 0], [-1, -1, 0, 0], [-1, -1, -1, 0]];
+        // SAFETY: MASKS[r] is 32 readable bytes; the masked load touches
+        // only entries j..n of `row`.
+        let v = unsafe {
+            let mk = _mm256_loadu_si256(MASKS[n - j].as_ptr() as *const __m256i);
+            _mm256_maskload_pd(p.add(j), mk)
+        };
+        let c = _mm256_cmp_pd::<_CMP_NEQ_UQ>(v, _mm256_setzero_pd());
+        m |= (_mm256_movemask_pd(c) as u64) << j;
     }
     m
 }
@@ -506,13 +523,14 @@ fn invert_block_diag(
             a.row_mut(i)[..nb].copy_from_slice(blk.row(i));
         }
     }
-    let scale = (0..n).map(|i| a.at(i, i).abs()).fold(0.0, f64::max);
+    let ad = a.as_mut_slice();
+    let scale = (0..n).map(|i| ad[i * (n + 1)].abs()).fold(0.0, f64::max);
     for i in nb..n {
-        let d = a.at(i, i);
+        let d = ad[i * (n + 1)];
         if d.abs() <= 1e-14 * scale.max(1e-300) {
             return Err(Singular { index: i });
         }
-        *a.at_mut(i, i) = 1.0 / d;
+        ad[i * (n + 1)] = 1.0 / d;
     }
     Ok(true)
 }
@@ -714,7 +732,7 @@ fn tree_mass_inverse<'a>(
     let nd = nv - NB;
     let mc = &mut mc[..nv * nv];
     for i in 0..nv {
-        copy_short(&mut mc[i * nv..(i + 1) * nv], &m(i)[..nv]);
+        mc[i * nv..(i + 1) * nv].copy_from_slice(&m(i)[..nv]);
     }
     let mc = &*mc;
     let row = |i: usize| &mc[i * nv..(i + 1) * nv];
@@ -729,7 +747,14 @@ fn tree_mass_inverse<'a>(
         let mut i = b0;
         while i < e {
             let r = row(i);
-            e = e.max((e..nv).rev().find(|&j| r[j] != 0.0).map_or(e, |j| j + 1));
+            let last = if nv <= 64 {
+                // The last nonzero by a bit mask (the same end as the scan).
+                let m = nonzero_mask(Isa::detect(), r);
+                (m != 0).then(|| 63 - m.leading_zeros() as usize)
+            } else {
+                (e..nv).rev().find(|&j| r[j] != 0.0)
+            };
+            e = e.max(last.map_or(e, |j| j + 1));
             i += 1;
         }
         if e - b0 > MAX_LIMB_DOFS || !(b0..e).all(|i| zero(&row(i)[NB..b0])) {
@@ -1137,8 +1162,9 @@ impl<R: RobotModel> StageModel<R> {
             for i in block_rows.clone() {
                 dd.h.row_mut(i).fill(0.0);
             }
+            let hd = dd.h.as_mut_slice();
             for i in nv..cf {
-                *dd.h.at_mut(i, i) = 0.0;
+                hd[i * (nz + 1)] = 0.0;
             }
         } else {
             dd.h.reshape(nz, nz);
@@ -1259,8 +1285,9 @@ impl<R: RobotModel> StageModel<R> {
             for i in block_rows {
                 dd.h_gn.row_mut(i).copy_from_slice(dd.h.row(i));
             }
+            let (hd, hg) = (dd.h.as_slice(), dd.h_gn.as_mut_slice());
             for i in nv..cf {
-                *dd.h_gn.at_mut(i, i) = dd.h.at(i, i);
+                hg[i * (nz + 1)] = hd[i * (nz + 1)];
             }
         } else {
             dd.h_gn.copy_from(&dd.h);
@@ -1481,8 +1508,8 @@ impl<R: RobotModel> StageModel<R> {
             "GN Hessian entry outside the pattern"
         );
         dd.g_kkt[..nz].copy_from_slice(&dd.g[..nz]);
-        for j in 0..nz {
-            dd.g[j] += dd.v1[j];
+        for (g, v) in dd.g[..nz].iter_mut().zip(&dd.v1[..nz]) {
+            *g += v;
         }
         ev.kkt_sq += dd.g_kkt[..nz].iter().map(|x| x * x).sum::<f64>();
 
@@ -1704,20 +1731,25 @@ impl<R: RobotModel> StageModel<R> {
         let m1 = &mut dd.m1;
         m1.reshape_uninit(nw, ny);
         for k in 0..nv {
-            let (d, src, dst) = (haa[k], dd.wy.row(k), m1.row_mut(k));
-            for (x, y) in dst.iter_mut().zip(src) {
-                *x = d * y;
+            let (d, src, dst) = (haa[k], &dd.wy.row(k)[..ny], &mut m1.row_mut(k)[..ny]);
+            for j in 0..ny {
+                dst[j] = d * src[j];
             }
         }
         for c in 0..nf {
             let (b, hc) = (nv + c - c % 3, hff[c]);
-            let (w1, w2, w3) = (dd.wy.row(b), dd.wy.row(b + 1), dd.wy.row(b + 2));
-            let dst = m1.row_mut(nv + c);
-            for (((x, a), b), d) in dst.iter_mut().zip(w1).zip(w2).zip(w3) {
-                *x = hc[0] * a + hc[1] * b + hc[2] * d;
+            let (w1, w2, w3) = (
+                &dd.wy.row(b)[..ny],
+                &dd.wy.row(b + 1)[..ny],
+                &dd.wy.row(b + 2)[..ny],
+            );
+            let dst = &mut m1.row_mut(nv + c)[..ny];
+            for j in 0..ny {
+                dst[j] = hc[0] * w1[j] + hc[1] * w2[j] + hc[2] * w3[j];
             }
-            for (x, y) in dst[..nv].iter_mut().zip(&h.row(cf + c)[..nv]) {
-                *x += y;
+            let hq = &h.row(cf + c)[..nv];
+            for j in 0..nv {
+                dst[j] += hq[j];
             }
         }
         // Hyy = H_yy + m1ᵀ wy + wy_fᵀ H_fq (the last in the q columns only):
@@ -1816,9 +1848,13 @@ impl<R: RobotModel> StageModel<R> {
             av.reshape_uninit(nv, ny);
             for i in 0..nv {
                 let d = af.at(nv + i, ny + i);
-                let (src, wr, dst) = (&af.row(nv + i)[..ny], dd.wy.row(i), av.row_mut(i));
-                for ((x, s), w) in dst.iter_mut().zip(src).zip(wr) {
-                    *x = s + d * w;
+                let (src, wr, dst) = (
+                    &af.row(nv + i)[..ny],
+                    &dd.wy.row(i)[..ny],
+                    &mut av.row_mut(i)[..ny],
+                );
+                for j in 0..ny {
+                    dst[j] = src[j] + d * wr[j];
                 }
                 lq.defect[i] = dd.defect[i];
                 lq.defect[nv + i] = dd.defect[nv + i] + d * w0[i];

@@ -1461,35 +1461,43 @@ impl<R: RobotModel> StageModel<R> {
         // Slacks and duals.
         let ri = l.row_ineq();
         let (mut ap, mut ad) = (1.0f64, 1.0f64);
-        for k in 0..l.n_ineq {
+        // The per-row arrays sliced once (no bounds check per row).
+        let n = l.n_ineq;
+        let (res, cm) = (&dd.ineq_res[..n], &dd.cmpl[..n]);
+        let (du, sl) = (&s.dual[..n], &s.slack[..n]);
+        let (dsl, ddu) = (&mut dir.dslack[..n], &mut dir.ddual[..n]);
+        let (dzv, cols_k) = (&dir.dz[..nz], &dd.ineq_cols[..]);
+        let (jdat, ld) = (dd.jac.as_slice(), dd.jac.cols());
+        let pattern = dd.jac_pattern.is_some();
+        for k in 0..n {
             let mut jd = 0.0;
-            let row = dd.jac.row(ri + k);
-            if dd.jac_pattern.is_some() {
+            let row = &jdat[(ri + k) * ld..(ri + k) * ld + nz];
+            if pattern {
                 // Same sum without the structural zeros (a joint limit has one column).
-                match dd.ineq_cols[k] {
-                    [(a, b), (c, d)] if b == a + 1 && c == d => jd += row[a] * dir.dz[a],
+                match cols_k[k] {
+                    [(a, b), (c, d)] if b == a + 1 && c == d => jd += row[a] * dzv[a],
                     cols => {
                         for (a, b) in cols {
-                            for (x, d) in row[a..b].iter().zip(&dir.dz[a..b]) {
+                            for (x, d) in row[a..b].iter().zip(&dzv[a..b]) {
                                 jd += x * d;
                             }
                         }
                     }
                 }
             } else {
-                for (x, d) in row[..nz].iter().zip(&dir.dz[..nz]) {
+                for (x, d) in row.iter().zip(dzv) {
                     jd += x * d;
                 }
             }
-            let ds = -dd.ineq_res[k] - jd;
-            let dz = -(dd.cmpl[k] + s.dual[k] * ds) / s.slack[k];
-            dir.dslack[k] = ds;
-            dir.ddual[k] = dz;
+            let ds = -res[k] - jd;
+            let dz = -(cm[k] + du[k] * ds) / sl[k];
+            dsl[k] = ds;
+            ddu[k] = dz;
             if ds < 0.0 {
-                ap = ap.min(-tau * s.slack[k] / ds);
+                ap = ap.min(-tau * sl[k] / ds);
             }
             if dz < 0.0 {
-                ad = ad.min(-tau * s.dual[k] / dz);
+                ad = ad.min(-tau * du[k] / dz);
             }
         }
         (ap, ad)
