@@ -1327,7 +1327,13 @@ impl<R: RobotModel> StageModel<R> {
             // afull: q rows = tq·jac_dyn_q (only the q and v columns are nonzero), v rows copied.
             dd.afull.reshape_uninit(nx, nz);
             for i in 0..nv {
-                dd.afull.row_mut(i)[nx..].fill(0.0);
+                // The q rows' w part is zero; after a GN fast evaluation with
+                // the same layout (`same`) it is zero already (only this
+                // function and the generic path, which clears `h_pattern`,
+                // write `afull`).
+                if !same {
+                    dd.afull.row_mut(i)[nx..].fill(0.0);
+                }
                 let mut b = 0.0;
                 // The known nonzeros of tq's row (no data-dependent branch);
                 // the first term written, the others added.
@@ -1456,33 +1462,29 @@ impl<R: RobotModel> StageModel<R> {
             if one_col(cols) {
                 // Joint limits: one column, a diagonal entry; a run of them
                 // at once (the terms of `ineq_terms`, row by row in order).
-                let mut end = k + 1;
-                while end < l.n_ineq && one_col(dd.ineq_cols[end]) {
-                    end += 1;
-                }
-                let (sl, du) = (&s.slack[k..end], &s.dual[k..end]);
-                let res_o = &mut dd.ineq_res[k..end];
-                let cm_o = &mut dd.cmpl[k..end];
-                let (rr, cc) = (&dd.r[ri + k..ri + end], &dd.ineq_cols[k..end]);
+                let n = l.n_ineq;
+                let (sl, du) = (&s.slack[..n], &s.dual[..n]);
+                let (res_o, cm_o) = (&mut dd.ineq_res[..n], &mut dd.cmpl[..n]);
+                let (rr, cc) = (&dd.r[ri..ri + n], &dd.ineq_cols[..n]);
                 let (jd, ld) = (dd.jac.as_slice(), dd.jac.cols());
-                let jrows = &jd[(ri + k) * ld..];
+                let jrows = &jd[ri * ld..];
                 let hd = dd.h.as_mut_slice();
-                for i in 0..end - k {
-                    let (sl, du) = (sl[i], du[i]);
-                    let res = rr[i] + sl;
+                while k < n && one_col(cc[k]) {
+                    let (sl, du) = (sl[k], du[k]);
+                    let res = rr[k] + sl;
                     let cm = sl * du - mu;
-                    res_o[i] = res;
-                    cm_o[i] = cm;
+                    res_o[k] = res;
+                    cm_o[k] = cm;
                     ev.kkt_sq += res * res + cm * cm;
                     ev.violation += res.abs();
                     let (wh, wv) = (du / sl, (du * res - cm) / sl);
-                    let c = cc[i][0].0;
-                    let x = jrows[i * ld + c];
+                    let c = cc[k][0].0;
+                    let x = jrows[k * ld + c];
                     dd.g[c] += du * x;
                     hd[c * (nz + 1)] += wh * x * x;
                     dd.v1[c] += wv * x;
+                    k += 1;
                 }
-                k = end;
                 continue;
             }
             // The rows with these columns (the friction cone of one contact)
@@ -1507,8 +1509,12 @@ impl<R: RobotModel> StageModel<R> {
             !gn || within_pattern(&dd.h, nz, &blocks),
             "GN Hessian entry outside the pattern"
         );
-        dd.g_kkt[..nz].copy_from_slice(&dd.g[..nz]);
-        for (g, v) in dd.g[..nz].iter_mut().zip(&dd.v1[..nz]) {
+        for ((gk, g), v) in dd.g_kkt[..nz]
+            .iter_mut()
+            .zip(&mut dd.g[..nz])
+            .zip(&dd.v1[..nz])
+        {
+            *gk = *g;
             *g += v;
         }
         ev.kkt_sq += dd.g_kkt[..nz].iter().map(|x| x * x).sum::<f64>();
