@@ -168,6 +168,8 @@ trait Sink {
     fn m(&mut self, c: usize, d: usize, x: f64);
     /// Row c, columns 0..6 of `∂τ/∂q` and `∂τ/∂v`.
     fn dq_dv6(&mut self, c: usize, dq: &[f64; 6], dv: &[f64; 6]);
+    /// `M[c][k] = M[k][c] = x[k]` for k < 6 (as [`Self::m`] six times).
+    fn m6(&mut self, c: usize, x: &[f64; 6]);
 }
 
 /// The workspace's own `nv × nv` matrices.
@@ -202,6 +204,14 @@ impl Sink for Own<'_> {
         self.dq[at..at + 6].copy_from_slice(dq);
         self.dv[at..at + 6].copy_from_slice(dv);
     }
+    #[inline(always)]
+    fn m6(&mut self, c: usize, x: &[f64; 6]) {
+        let nv = self.nv;
+        for k in 0..6 {
+            self.m[k * nv + c] = x[k];
+        }
+        self.m[c * nv..c * nv + 6].copy_from_slice(x);
+    }
 }
 
 impl Sink for DerivativeRows<'_> {
@@ -227,6 +237,14 @@ impl Sink for DerivativeRows<'_> {
         let at = c * self.ld;
         self.buf[at + self.dq..at + self.dq + 6].copy_from_slice(dq);
         self.buf[at + self.dv..at + self.dv + 6].copy_from_slice(dv);
+    }
+    #[inline(always)]
+    fn m6(&mut self, c: usize, x: &[f64; 6]) {
+        let (ld, m) = (self.ld, self.m);
+        for k in 0..6 {
+            self.buf[k * ld + m + c] = x[k];
+        }
+        self.buf[c * ld + m..c * ld + m + 6].copy_from_slice(x);
     }
 }
 
@@ -738,10 +756,7 @@ impl RneaDerivatives {
                             ff.dots(&(-a0).cross_force(&w))
                         };
                         out.dq_dv6(c, &dq, &ff.dots(&(u - ov_ff.cross_force(&w))));
-                        let mc = ff.dots(&w);
-                        for k in 0..6 {
-                            out.m(c, k, mc[k]);
-                        }
+                        out.m6(c, &ff.dots(&w));
                         break;
                     }
                     let col = &pk[d];
