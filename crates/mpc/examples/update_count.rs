@@ -1,6 +1,7 @@
 //! A few MPC updates of the A1 forward jump (stance before lift-off, as the `update` bench),
 //! for instruction counts: `valgrind --tool=callgrind --toggle-collect='*JumpMpc*update*'
 //! <binary> [N] [sto]` (N updates after 5 untimed ones; sto: true or false, default true).
+//! `KAIROS_UPDATE_TRACE=1` prints each update's KKT error (to compare two builds' paths).
 
 use kairos_mpc::{JumpMpc, JumpPattern, MpcSettings};
 
@@ -23,11 +24,15 @@ fn main() {
         ..JumpPattern::forward(0.6)
     };
     mpc.request_jump(0.0, &p).unwrap();
+    let trace = std::env::var("KAIROS_UPDATE_TRACE").is_ok_and(|v| v == "1");
     let mut t = 0.0;
     let mut sum = 0.0;
     for k in 0..n + 5 {
         t += 0.0025;
         mpc.update(t, &q, &v).unwrap();
+        if trace {
+            eprintln!("update {k}: kkt {:.17e}", mpc.info().kkt_error);
+        }
         if k >= 5 {
             sum += mpc.info().kkt_error;
         }
