@@ -242,6 +242,7 @@ fn bench(c: &mut Criterion) {
             1e3 * ev.1
         );
     }
+    print_host_link("before the parts");
     // The parts of one iteration on their own, repeated on the same iterate: thread CPU on 1
     // thread; wall time on 2 (the workers' share is not on the caller's clock), whose median
     // a loaded machine inflates (the 10th percentile less so).
@@ -301,6 +302,7 @@ fn bench(c: &mut Criterion) {
             );
         }
     }
+    print_host_link("before criterion");
     for threads in [1, 2] {
         let mut s = jump(threads, true);
         c.bench_function(
@@ -330,6 +332,45 @@ fn bench(c: &mut Criterion) {
             1e3 * st.times.step / n
         );
     }
+    print_host_link("at the end");
+}
+
+/// Mean round trip of one cache line between two spinning threads (on this 2-vCPU VM: the two
+/// vCPUs), to label the host's phase for the 2-thread figures (docs/bench/ocp.md, session 8):
+/// `tools/host-probe` read 100-120 ns in the fast phase and 400-1000 ns in the slow one; this
+/// loop read 73-81 ns in a fast phase (not yet seen in a slow one).
+fn host_link_round_trip_ns() -> f64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    const TRIPS: u64 = 100_000;
+    let flag = AtomicU64::new(0);
+    std::thread::scope(|sc| {
+        sc.spawn(|| {
+            if pinned() {
+                kairos_rt::sched::pin_current_thread(1);
+            }
+            for i in 0..TRIPS {
+                while flag.load(Ordering::Acquire) != 2 * i + 1 {
+                    std::hint::spin_loop();
+                }
+                flag.store(2 * i + 2, Ordering::Release);
+            }
+        });
+        let t0 = std::time::Instant::now();
+        for i in 0..TRIPS {
+            flag.store(2 * i + 1, Ordering::Release);
+            while flag.load(Ordering::Acquire) != 2 * i + 2 {
+                std::hint::spin_loop();
+            }
+        }
+        t0.elapsed().as_secs_f64() * 1e9 / TRIPS as f64
+    })
+}
+
+fn print_host_link(when: &str) {
+    eprintln!(
+        "host link {when}: cache-line round trip between two threads {:.0} ns",
+        host_link_round_trip_ns()
+    );
 }
 
 criterion_group! {
