@@ -741,6 +741,7 @@ fn tree_mass_inverse<'a>(
     // The limb blocks [b0, e) of D: D⁻¹ into inv's D part (zero across
     // limbs) and X = D⁻¹Bᵀ (nd × NB) block by block.
     let zero = |r: &[f64]| r.iter().fold(true, |ok, &v| ok & (v == 0.0));
+    let isa = Isa::detect();
     let mut b0 = NB;
     while b0 < nv {
         let mut e = b0 + 1;
@@ -749,7 +750,7 @@ fn tree_mass_inverse<'a>(
             let r = row(i);
             let last = if nv <= 64 {
                 // The last nonzero by a bit mask (the same end as the scan).
-                let m = nonzero_mask(Isa::detect(), r);
+                let m = nonzero_mask(isa, r);
                 (m != 0).then(|| 63 - m.leading_zeros() as usize)
             } else {
                 (e..nv).rev().find(|&j| r[j] != 0.0)
