@@ -17,8 +17,9 @@ use std::time::{Duration, Instant};
 
 use crate::sched::{self, RtError, StepStatus, ThreadRtReport};
 
-/// Largest `n_tasks` of one `run` (the index field of the dispatch word is 16 bits).
-pub const MAX_TASKS: usize = u16::MAX as usize;
+/// Largest `n_tasks` of one `run` (the index field of the dispatch word is 16 bits, and its
+/// largest value marks an on-each dispatch).
+pub const MAX_TASKS: usize = u16::MAX as usize - 1;
 
 /// Pool settings.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -120,6 +121,12 @@ fn pack(generation: u32, n: usize, next: usize) -> u64 {
 fn generation_of(w: u64) -> u32 {
     (w >> 32) as u32
 }
+/// Next-index value of a dispatch in which thread k runs task k (see [`WorkerPool::run_on_each`]):
+/// no claim can succeed on it.
+const ON_EACH: usize = u16::MAX as usize;
+fn is_on_each(w: u64) -> bool {
+    (w & 0xffff) as usize == ON_EACH
+}
 
 struct Shared {
     word: Padded<AtomicU64>,
@@ -164,6 +171,19 @@ impl Shared {
         while self.work_one(generation) {}
     }
 
+    /// Runs task `i` of an on-each dispatch (no claim: the caller waits for every worker).
+    fn work_on_each(&self, i: usize) {
+        // SAFETY: the caller of an on-each dispatch returns only after every worker completed
+        // its task, so the job stored for it is alive.
+        let job = unsafe { (*self.job.get()).unwrap_unchecked() };
+        // SAFETY: see above.
+        let r = catch_unwind(AssertUnwindSafe(|| unsafe { (*job)(i) }));
+        if let Err(p) = r {
+            self.record_panic(p);
+        }
+        self.completed.0.fetch_add(1, Ordering::Release);
+    }
+
     /// Claims and runs one task of `generation`; false when none is left.
     fn work_one(&self, generation: u32) -> bool {
         let Some(i) = self.claim(generation) else {
@@ -199,14 +219,15 @@ fn worker_loop(sh: &Shared, k: usize) {
     loop {
         let mut t0 = Instant::now();
         let mut spins = 0u32;
-        loop {
+        let word = loop {
             if sh.shutdown.load(Ordering::Acquire) {
                 return;
             }
-            let g = generation_of(sh.word.0.load(Ordering::Acquire));
+            let w = sh.word.0.load(Ordering::Acquire);
+            let g = generation_of(w);
             if g != seen {
                 seen = g;
-                break;
+                break w;
             }
             std::hint::spin_loop();
             spins = spins.wrapping_add(1);
@@ -221,8 +242,13 @@ fn worker_loop(sh: &Shared, k: usize) {
                 sh.parked[k].0.store(false, Ordering::SeqCst);
                 t0 = Instant::now();
             }
+        };
+        if is_on_each(word) {
+            // An on-each dispatch cannot end without this worker, so `word` is still current.
+            sh.work_on_each(k + 1);
+        } else {
+            sh.work(seen);
         }
-        sh.work(seen);
     }
 }
 
@@ -365,26 +391,8 @@ impl WorkerPool {
             n_tasks <= MAX_TASKS,
             "WorkerPool::run: n_tasks {n_tasks} > {MAX_TASKS}"
         );
-        assert!(
-            !self.busy.swap(true, Ordering::Acquire),
-            "WorkerPool::run called concurrently or from inside a task"
-        );
+        let generation = self.publish(f, n_tasks, 0);
         let sh = &*self.shared;
-        sh.completed.0.store(0, Ordering::Relaxed);
-        // SAFETY: lifetime erased; the pointer is only dereferenced by claims of this dispatch,
-        // all of which finish before this function returns.
-        let job: Job = unsafe {
-            std::mem::transmute::<*const (dyn Fn(usize) + Sync + '_), Job>(
-                f as *const (dyn Fn(usize) + Sync),
-            )
-        };
-        // SAFETY: no claim can succeed now (previous dispatch fully claimed and completed).
-        unsafe { *sh.job.get() = Some(job) };
-        let generation = generation_of(sh.word.0.load(Ordering::Relaxed)).wrapping_add(1);
-        sh.word
-            .0
-            .store(pack(generation, n_tasks, 0), Ordering::SeqCst);
-        self.prewake();
 
         // `between` may panic: finish the dispatch first (the workers still use `f`).
         let mut between_panic = None;
@@ -407,6 +415,73 @@ impl WorkerPool {
                 std::thread::yield_now();
             }
         }
+        self.finish();
+        if let Some(p) = between_panic {
+            resume_unwind(p);
+        }
+    }
+
+    /// Runs `f(k)` once on each thread `k`: the caller runs `f(0)`, worker `j` runs `f(j + 1)`
+    /// (the core it was pinned to, see [`PoolSettings::worker_cores`]). For work whose data
+    /// should stay in one core's cache from call to call (the same `k` always on the same
+    /// thread), and for tasks that wait for each other (every task runs at the same time, so
+    /// a task may spin on a flag another sets). Returns when all are done.
+    ///
+    /// # Panics
+    /// As [`Self::run`]. A task that waits for another must also stop waiting when that one
+    /// panicked (the pool cannot interrupt it).
+    pub fn run_on_each(&self, f: &(dyn Fn(usize) + Sync)) {
+        let n = self.n_threads();
+        if n == 1 {
+            f(0);
+            return;
+        }
+        self.publish(f, n, ON_EACH);
+        let sh = &*self.shared;
+        let r = catch_unwind(AssertUnwindSafe(|| f(0)));
+        if let Err(p) = r {
+            sh.record_panic(p);
+        }
+        let mut spins = 0u32;
+        while sh.completed.0.load(Ordering::Acquire) < n - 1 {
+            std::hint::spin_loop();
+            spins = spins.wrapping_add(1);
+            if spins.is_multiple_of(4096) {
+                std::thread::yield_now();
+            }
+        }
+        self.finish();
+    }
+
+    /// Stores the job and publishes a dispatch of `n_tasks` starting at index `next`; returns
+    /// its generation.
+    fn publish(&self, f: &(dyn Fn(usize) + Sync), n_tasks: usize, next: usize) -> u32 {
+        assert!(
+            !self.busy.swap(true, Ordering::Acquire),
+            "WorkerPool::run called concurrently or from inside a task"
+        );
+        let sh = &*self.shared;
+        sh.completed.0.store(0, Ordering::Relaxed);
+        // SAFETY: lifetime erased; the pointer is only dereferenced by tasks of this dispatch,
+        // all of which finish before the dispatching call returns.
+        let job: Job = unsafe {
+            std::mem::transmute::<*const (dyn Fn(usize) + Sync + '_), Job>(
+                f as *const (dyn Fn(usize) + Sync),
+            )
+        };
+        // SAFETY: no claim can succeed now (previous dispatch fully claimed and completed).
+        unsafe { *sh.job.get() = Some(job) };
+        let generation = generation_of(sh.word.0.load(Ordering::Relaxed)).wrapping_add(1);
+        sh.word
+            .0
+            .store(pack(generation, n_tasks, next), Ordering::SeqCst);
+        self.prewake();
+        generation
+    }
+
+    /// Ends a dispatch whose tasks all completed: re-raises a task's panic.
+    fn finish(&self) {
+        let sh = &*self.shared;
         self.busy.store(false, Ordering::Release);
         if sh.panicked.swap(false, Ordering::Acquire) {
             let p = sh
@@ -415,9 +490,6 @@ impl WorkerPool {
                 .unwrap_or_else(|e| e.into_inner())
                 .take();
             resume_unwind(p.unwrap_or_else(|| Box::new("WorkerPool task panicked")));
-        }
-        if let Some(p) = between_panic {
-            resume_unwind(p);
         }
     }
 }

@@ -276,3 +276,63 @@ fn run_with_propagates_a_panic_in_between_after_the_tasks() {
     let expected: Vec<u64> = (0..23).map(work).collect();
     assert_eq!(run_collect(&p, 23), expected);
 }
+
+#[test]
+fn run_on_each_runs_index_k_on_thread_k_concurrently() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    for n in [1usize, 2, 3] {
+        let p = pool(n);
+        let mut first: Vec<Option<std::thread::ThreadId>> = vec![None; n];
+        for rep in 0..50 {
+            // Interleave with ordinary dispatches: an on-each must not be mistaken for one.
+            assert_eq!(run_collect(&p, 7), (0..7).map(work).collect::<Vec<_>>());
+            let ids: Vec<Mutex<Option<std::thread::ThreadId>>> =
+                (0..n).map(|_| Mutex::new(None)).collect();
+            let arrived = AtomicUsize::new(0);
+            p.run_on_each(&|k| {
+                *ids[k].lock().unwrap() = Some(std::thread::current().id());
+                // Every task runs at the same time: each waits for all to arrive.
+                arrived.fetch_add(1, Ordering::AcqRel);
+                while arrived.load(Ordering::Acquire) < n {
+                    std::hint::spin_loop();
+                }
+            });
+            let ids: Vec<_> = ids.into_iter().map(|m| m.into_inner().unwrap()).collect();
+            assert!(ids.iter().all(Option::is_some), "every index ran");
+            assert_eq!(ids[0], Some(std::thread::current().id()), "0 on the caller");
+            for a in 0..n {
+                for b in a + 1..n {
+                    assert_ne!(ids[a], ids[b], "one index per thread");
+                }
+            }
+            if rep == 0 {
+                first = ids;
+            } else {
+                assert_eq!(ids, first, "index k stays on the same thread");
+            }
+        }
+    }
+}
+
+#[test]
+fn run_on_each_propagates_a_worker_panic() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let p = pool(2);
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        p.run_on_each(&|k| {
+            if k == 1 {
+                panic!("worker task failed");
+            }
+        })
+    }));
+    let err = r.expect_err("panic must propagate");
+    assert_eq!(
+        err.downcast_ref::<&str>().copied().unwrap_or_default(),
+        "worker task failed"
+    );
+    let hits = AtomicUsize::new(0);
+    p.run_on_each(&|_| {
+        hits.fetch_add(1, Ordering::Relaxed);
+    });
+    assert_eq!(hits.load(Ordering::Relaxed), 2, "the pool stays usable");
+}
