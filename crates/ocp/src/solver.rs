@@ -14,7 +14,7 @@ use crate::grid::{GridError, StageKind, TimeDiscretization};
 use crate::interpolate::{GridPoint, InterpSettings, Interpolator};
 use crate::lq::{GridKind, LqDims, LqError, LqProblem, LqSolution};
 use crate::riccati::{
-    BackwardPass, ForwardRows, LqTimes, RiccatiSettings, RiccatiSolver, RiccatiStatus,
+    BackwardPass, ForwardPass, ForwardRows, LqTimes, RiccatiSettings, RiccatiSolver, RiccatiStatus,
 };
 use crate::robot::RobotModel;
 use crate::settings::{
@@ -65,17 +65,10 @@ impl<T> Shared<T> {
     unsafe fn at(&self, i: usize) -> &T {
         unsafe { &*self.0.add(i) }
     }
-}
 
-/// Marks every grid ready when dropped during a panic (the expansion tasks wait for the flags).
-struct ReleaseOnUnwind<'a>(&'a [AtomicBool]);
-impl Drop for ReleaseOnUnwind<'_> {
-    fn drop(&mut self) {
-        if std::thread::panicking() {
-            for r in self.0 {
-                r.store(true, Ordering::Release);
-            }
-        }
+    /// The pointer (a method, so that closures capture the `Sync` wrapper, not the field).
+    fn ptr(&self) -> *mut T {
+        self.0
     }
 }
 
@@ -120,14 +113,21 @@ pub struct OcpSolver<R: RobotModel> {
     trial: Vec<StageSolution>,
     dirs: Vec<StageDirection>,
     datas: Vec<StageData<R::Data>>,
-    /// Evaluation-only scratch of the fast path, one per pool thread (and the
-    /// caller): claimed per task by `try_lock`, so a worker reuses a warm set.
+    /// Evaluation-only scratch of the fast path, one per pool thread (thread k's is k).
     fast_scratch: Vec<std::sync::Mutex<FastScratch<R::Data>>>,
     evals: Vec<StageEval>,
-    /// Per grid: evaluated in the running dispatch (the overlapped Riccati pass waits for it).
-    evaluated: Vec<AtomicBool>,
+    /// Which thread owns which grid.
+    layout: layout::GridLayout,
+    /// Per grid: (evaluation, backward step) seconds of the last iteration on 2+ threads.
+    grid_costs: Vec<(f64, f64)>,
+    /// The backward pass has done the grids from this one on (its holder moves it).
+    backward_at: AtomicUsize,
+    /// The forward pass has done the grids before this one.
+    forward_at: AtomicUsize,
+    /// A task of the running dispatch panicked: the others stop waiting.
+    abort: AtomicBool,
     /// Per grid: its LQ directions are final in the running expansion (the expansion of the
-    /// grid waits for it while the forward pass runs on the caller).
+    /// grid waits for it while the forward pass runs).
     directions_ready: Vec<AtomicBool>,
     /// The Riccati forward pass is left to the expansion (2 or more threads).
     forward_pending: bool,
@@ -240,7 +240,11 @@ where
                 .map(|_| std::sync::Mutex::new(model.new_fast_scratch()))
                 .collect(),
             evals: vec![StageEval::default(); cap],
-            evaluated: (0..cap).map(|_| AtomicBool::new(false)).collect(),
+            layout: layout::GridLayout::new(settings.n_threads, cap),
+            grid_costs: vec![(0.0, 0.0); cap],
+            backward_at: AtomicUsize::new(0),
+            forward_at: AtomicUsize::new(0),
+            abort: AtomicBool::new(false),
             directions_ready: (0..cap).map(|_| AtomicBool::new(false)).collect(),
             forward_pending: false,
             steps: vec![(1.0, 1.0); cap],
@@ -495,6 +499,12 @@ where
         &self.timeline
     }
 
+    /// The thread (0 = the caller, k = pool worker k − 1) that owns each grid: evaluates,
+    /// factors, expands and updates it (see `solver/layout.rs`).
+    pub fn grid_owners(&self) -> &[usize] {
+        self.layout.owners()
+    }
+
     /// What each pool worker got of its pinning / SCHED_FIFO request (one per
     /// worker, `n_threads - 1`).
     pub fn worker_reports(&self) -> &[ThreadRtReport] {
@@ -626,141 +636,6 @@ where
         Ok((kkt, evaluated))
     }
 
-    /// The evaluation; with `riccati = Some(sto_reg)` the grids go last first and the caller
-    /// runs the backward pass on the evaluated grids while the others are evaluated (the steps
-    /// it has not taken yet are left to the caller).
-    fn evaluate_overlapped(
-        &mut self,
-        riccati: Option<f64>,
-    ) -> Result<(f64, Option<Result<BackwardPass, crate::lq::LqError>>), SolveStatus> {
-        let n = self.td.len();
-        let nv = self.model.nv;
-        // dx0 = [q_meas ⊖ q_0, v_meas − v_0]: exact for the initial condition.
-        self.model
-            .robot
-            .difference(&self.sols[0].q, &self.q0, &mut self.tmp_v);
-        for j in 0..nv {
-            self.lq.dx0[j] = self.tmp_v[j];
-            self.lq.dx0[nv + j] = self.v0[j] - self.sols[0].v[j];
-        }
-        let sto = self.sto_enabled();
-        // The switching-time terms depend on the times only; a backward pass reads them.
-        let sto_ok = !sto || self.sto_lq_terms();
-        let mut backward = riccati.map(|reg| self.riccati.begin_backward(&self.lq, reg));
-        // the timeline of an overlapped dispatch
-        let rec = self.timeline.on && backward.is_some();
-        if rec {
-            self.timeline.start = Some(Instant::now());
-        }
-        let start = self.timeline.start;
-        let now = || start.map_or(0.0, |t| t.elapsed().as_secs_f64());
-        let times_of = Shared(self.timeline.grids.as_mut_ptr());
-        let caller = rec.then(|| std::thread::current().id());
-        for e in &self.evaluated[..n] {
-            e.store(false, Ordering::Relaxed);
-        }
-        let datas = Shared(self.datas.as_mut_ptr());
-        let lqg = Shared(self.lq.grids.as_mut_ptr());
-        let evals = Shared(self.evals.as_mut_ptr());
-        let fail = AtomicUsize::new(usize::MAX);
-        {
-            let (model, td, cs, sols) = (&self.model, &self.td, &self.cs, &self.sols);
-            let (scratch, evaluated) = (&self.fast_scratch, &self.evaluated);
-            // The fast path covers STO and the exact Hessian too (tests/stage_fast.rs).
-            let fast = self.settings.evaluation == Evaluation::Fast;
-            // Last grid first when a backward pass follows the evaluation.
-            let reverse = backward.is_some();
-            let task = |t: usize| {
-                let i = if reverse { n - 1 - t } else { t };
-                let t0 = if rec { now() } else { 0.0 };
-                let g = td.grid(i);
-                let next = if g.kind == StageKind::Terminal {
-                    None
-                } else {
-                    sols.get(i + 1)
-                };
-                // SAFETY: task i alone touches index i of each array.
-                let (d, lg, ev) = unsafe { (datas.get(i), lqg.get(i), evals.get(i)) };
-                let prev = if i > 0 { sols.get(i - 1) } else { None };
-                let res = if fast {
-                    // At most one task per thread runs at a time, so a slot is free.
-                    let slot = scratch.iter().find_map(|m| m.try_lock().ok());
-                    match slot {
-                        Some(mut sc) => {
-                            model.eval_fast_with(d, &mut sc, g, cs, prev, &sols[i], next, lg)
-                        }
-                        None => model.eval_fast(d, g, cs, prev, &sols[i], next, lg),
-                    }
-                } else {
-                    model.eval(d, g, cs, prev, &sols[i], next, lg)
-                };
-                match res {
-                    Ok(e) => *ev = e,
-                    Err(_) => {
-                        fail.fetch_min(i, Ordering::Relaxed);
-                    }
-                }
-                if rec {
-                    // SAFETY: task i alone touches index i (the caller reads it after the
-                    // dispatch).
-                    let gt = unsafe { times_of.get(i) };
-                    gt.eval = (t0, now());
-                    gt.on_caller = Some(std::thread::current().id()) == caller;
-                }
-                evaluated[i].store(true, Ordering::Release);
-            };
-            let ricc = &mut self.riccati;
-            // The phase and event terms, apart from the grids the tasks write.
-            let times = LqTimes {
-                phases: &self.lq.phases,
-                events: &self.lq.events[..self.lq.num_events()],
-            };
-            let mut between = || {
-                let Some(Ok(pass)) = &mut backward else {
-                    return;
-                };
-                while let Some(i) = pass.next_grid() {
-                    if !evaluated[i].load(Ordering::Acquire) {
-                        return;
-                    }
-                    // SAFETY: grid i's task has finished (its flag, Acquire above) and no
-                    // other task of this dispatch touches grid i.
-                    let g = unsafe { &*lqg.0.add(i) };
-                    let t0 = if rec { now() } else { 0.0 };
-                    if let Err(e) = ricc.backward_step(pass, times, g) {
-                        backward = Some(Err(e));
-                        return;
-                    }
-                    if rec {
-                        // SAFETY: grid i's task has finished and wrote its entry before its
-                        // flag; only the caller writes the backward-step field.
-                        unsafe { times_of.get(i).backward_step = (t0, now()) };
-                    }
-                }
-            };
-            self.pool.run_with(n, &task, &mut between);
-        }
-        if fail.load(Ordering::Relaxed) != usize::MAX {
-            return Err(SolveStatus::NumericalError);
-        }
-        let mut kkt = (0..2 * nv)
-            .map(|j| self.lq.dx0[j] * self.lq.dx0[j])
-            .sum::<f64>();
-        for e in &self.evals[..n] {
-            kkt += e.kkt_sq;
-        }
-        self.kkt_trajectory = kkt.sqrt();
-        if sto {
-            // dwell rows that cannot be evaluated make the error NaN (a numerical error)
-            kkt += if sto_ok { self.sto_kkt_sq() } else { f64::NAN };
-        }
-        let kkt = kkt.sqrt();
-        if !kkt.is_finite() {
-            return Err(SolveStatus::NumericalError);
-        }
-        Ok((kkt, backward))
-    }
-
     /// Event and phase terms of the switching times (STO cost, dwell-time
     /// barrier) into the LQ problem; false when the dwell rows cannot be
     /// evaluated.
@@ -880,176 +755,8 @@ where
         steps
     }
 
-    fn expand_grids(&mut self) -> (f64, f64) {
-        let n = self.td.len();
-        let nx = 2 * self.model.nv;
-        let nv = self.model.nv;
-        let tau = self.settings.fraction_to_boundary;
-        // A forward pass left by `evaluate_and_riccati` runs on the caller, grid 0 first, while
-        // the workers expand the grids it has finished.
-        let forward = std::mem::take(&mut self.forward_pending);
-        let mut pass = forward.then(|| {
-            self.riccati
-                .begin_forward(&self.lq, self.lqsol.dx[0].as_mut())
-        });
-        let rec = self.timeline.on && forward;
-        let mut forward_times = (0.0, 0.0);
-        let datas = Shared(self.datas.as_mut_ptr());
-        let dirs = Shared(self.dirs.as_mut_ptr());
-        let steps = Shared(self.steps.as_mut_ptr());
-        let n_dx = self.lqsol.dx.len();
-        let dx = Shared(self.lqsol.dx.as_mut_ptr());
-        let dlmd = Shared(self.lqsol.dlmd.as_mut_ptr());
-        let du = Shared(self.lqsol.du.as_mut_ptr());
-        let dnu = Shared(self.lqsol.dnu.as_mut_ptr());
-        let ddur = Shared(self.lqsol.ddur.as_mut_ptr());
-        let dts = Shared(self.lqsol.dts.as_mut_ptr());
-        let ready = &self.directions_ready[..n];
-        // Grid i's directions are final: the cross term (below) on the costate of grid i + 1,
-        // which the forward step of grid i + 1 wrote.
-        // SAFETY (callers): the forward steps up to grid i + 1 are done, grid i is not ready yet.
-        let publish = |i: usize| {
-            // SAFETY: see above; no task reads grid i or the costate of grid i + 1 until the
-            // flag below (Release) is set.
-            let (d, x) = unsafe { (datas.at(i), dx.at(i)) };
-            if d.has_cross {
-                // Exact Hessian: the costate of the state equation carries the cross
-                // curvature Cᵀδq that the substitution moved into the grid's model.
-                let dl_next = unsafe { dlmd.get(i + 1) };
-                for r in 0..nv {
-                    let mut a = 0.0;
-                    for k in 0..nv {
-                        a += d.cross.at(k, r) * x[k];
-                    }
-                    dl_next[r] += a;
-                }
-            }
-            ready[i].store(true, Ordering::Release);
-        };
-        for r in ready {
-            r.store(false, Ordering::Relaxed);
-        }
-        if !forward {
-            for i in 0..n {
-                publish(i);
-            }
-        }
-        {
-            let (model, sols, lq, ricc) = (&self.model, &self.sols, &self.lq, &self.riccati);
-            let task = |i: usize| {
-                let mut spins = 0u32;
-                while !ready[i].load(Ordering::Acquire) {
-                    std::hint::spin_loop();
-                    spins = spins.wrapping_add(1);
-                    // Let the caller run if it shares this core.
-                    if spins.is_multiple_of(4096) {
-                        std::thread::yield_now();
-                    }
-                }
-                // SAFETY: task i alone touches index i of datas, dirs, steps; the directions it
-                // reads are final (its flag) and nothing writes them during the dispatch.
-                let (d, dir, st) = unsafe { (datas.get(i), dirs.get(i), steps.get(i)) };
-                let (x, l_i, u, nu_i) = unsafe { (dx.at(i), dlmd.at(i), du.at(i), dnu.at(i)) };
-                let l = d.layout;
-                for j in 0..nx {
-                    dir.dz[j] = x[j];
-                    dir.dlam[j] = l_i[j];
-                }
-                for j in 0..l.nu {
-                    dir.dz[nx + j] = u[j];
-                }
-                for j in 0..lq.grids[i].nc {
-                    dir.dxi[j] = nu_i[j];
-                }
-                // SAFETY: the phase's entry was written before its first grid was ready.
-                dir.ddur = unsafe { *ddur.at(lq.grids[i].phase) };
-                let dl_next = if l.has_dyn {
-                    // SAFETY: final with grid i (its flag).
-                    let dl = unsafe { dlmd.at(i + 1) };
-                    Some(dl.as_ref().try_as_col_major().unwrap().as_slice())
-                } else {
-                    None
-                };
-                *st = model.expand(d, &sols[i], dl_next, i > 0, dir, tau);
-            };
-            let mut between = || {
-                let Some(fw) = pass.as_mut() else {
-                    return;
-                };
-                // a panic here must not leave the tasks waiting
-                let _release = ReleaseOnUnwind(ready);
-                let t0 = if rec { self.timeline.now() } else { 0.0 };
-                while fw.next_grid() < n {
-                    let i = fw.next_grid();
-                    // SAFETY: grids i and i + 1 are not ready: no task reads their entries,
-                    // and the caller alone writes them.
-                    let rows = unsafe {
-                        ForwardRows {
-                            dx: dx.at(i).as_ref(),
-                            dlmd: dlmd.get(i).as_mut(),
-                            du: du.get(i).as_mut(),
-                            dnu: dnu.get(i).as_mut(),
-                            dx_next: (i + 1 < n_dx).then(|| dx.get(i + 1).as_mut()),
-                        }
-                    };
-                    let phase = ricc.forward_step(lq, fw, rows);
-                    if let Some((e, t)) = phase.dts {
-                        // SAFETY: no task reads the switching-time steps.
-                        unsafe { *dts.get(e) = t };
-                    }
-                    if i == 0 || phase.dts.is_some() {
-                        // SAFETY: the phase's first grid: no grid of it is ready yet (its value
-                        // is the same on every grid of the phase, so it is written once).
-                        unsafe { *ddur.get(phase.phase) = phase.ddur };
-                    }
-                    if i > 0 {
-                        publish(i - 1);
-                    }
-                }
-                publish(n - 1);
-                if rec {
-                    forward_times = (t0, self.timeline.now());
-                }
-                // done: later calls return at once
-                pass = None;
-            };
-            self.pool.run_with(n, &task, &mut between);
-        }
-        if forward {
-            self.riccati.finish_forward(&self.lq, &mut self.lqsol);
-        }
-        if rec {
-            self.timeline.forward = forward_times;
-        }
-        let (mut ap, mut ad) = self.steps[..n]
-            .iter()
-            .fold((1.0f64, 1.0f64), |(a, b), &(p, d)| (a.min(p), b.min(d)));
-        if self.sto_enabled() {
-            // Dwell-time slacks and duals limit the steps too.
-            let np = self.lq.num_events() + 1;
-            self.dwell
-                .expand(&self.lqsol.ddur[..np], self.model.barrier);
-            ap = ap.min(self.dwell.ipm.max_primal_step(tau));
-            ad = ad.min(self.dwell.ipm.max_dual_step(tau));
-        }
-        (ap, ad)
-    }
-
     fn apply(&mut self, ap: f64, ad: f64) -> Result<(), SolveStatus> {
-        let n = self.td.len();
-        {
-            // Per grid on the pool: each grid's update reads only its own data.
-            let sols = Shared(self.sols.as_mut_ptr());
-            let scratch = Shared(self.update_scratch.as_mut_ptr());
-            let datas = Shared(self.datas.as_mut_ptr());
-            let (model, dirs) = (&self.model, &self.dirs);
-            let task = |i: usize| {
-                // SAFETY: task i alone touches index i.
-                let (s, (tq, tv), d) = unsafe { (sols.get(i), scratch.get(i), datas.get(i)) };
-                model.update(&d.layout, s, &dirs[i], ap, ad, tq, tv);
-            };
-            self.pool.run(n, &task);
-        }
+        self.update_grids(ap, ad);
         if self.sto_enabled() {
             // Switching times move with the primal step; grids re-spread (dt_k = D_k/N_k).
             for e in 0..self.lq.num_events() {
@@ -1285,5 +992,7 @@ impl<R: RobotModel> StageModel<R> {
     }
 }
 
+mod dispatch;
+mod layout;
 mod mpc_api;
 pub use mpc_api::WarmStartReport;

@@ -1,5 +1,6 @@
-//! Stage-parallel evaluation gives the same iterate for 1 and 2 threads, and the Riccati pass
-//! that overlaps it gives the same direction as the serial pass after the evaluation.
+//! Stage-parallel evaluation gives the same iterate for 1, 2 and 3 threads, and the Riccati pass
+//! that overlaps it gives the same direction as the serial pass after the evaluation (each grid
+//! on the thread that owns it, the recursions handed between the owners).
 
 mod common;
 
@@ -9,6 +10,10 @@ use kairos_ocp::settings::SolverSettings;
 use kairos_ocp::solver::OcpSolver;
 
 fn run(threads: usize, sto: bool) -> Vec<Vec<f64>> {
+    run_with_owners(threads, sto).0
+}
+
+fn run_with_owners(threads: usize, sto: bool) -> (Vec<Vec<f64>>, Vec<usize>) {
     let settings = SolverSettings {
         max_iter: 3,
         n_threads: threads,
@@ -23,7 +28,8 @@ fn run(threads: usize, sto: bool) -> Vec<Vec<f64>> {
         o.constraints.impulse_friction_cone = true;
     });
     solver.solve(&q, &[0.0; 18]);
-    (0..solver.n_grids())
+    let owners = solver.grid_owners().to_vec();
+    let sol = (0..solver.n_grids())
         .map(|i| {
             let s = solver.solution(i);
             [
@@ -38,18 +44,25 @@ fn run(threads: usize, sto: bool) -> Vec<Vec<f64>> {
             ]
             .concat()
         })
-        .collect()
+        .collect();
+    (sol, owners)
 }
 
 #[test]
 fn one_and_two_threads_agree() {
     for sto in [false, true] {
         let a = run(1, sto);
-        let b = run(2, sto);
-        assert_eq!(a.len(), b.len());
-        for (x, y) in a.iter().zip(&b) {
-            // Each grid is evaluated by exactly the same code on its own data: bitwise equal.
-            assert_eq!(x, y, "sto {sto}");
+        for threads in [2, 3] {
+            let (b, owners) = run_with_owners(threads, sto);
+            // every thread owns grids (the layout is in use)
+            for k in 0..threads {
+                assert!(owners.contains(&k), "thread {k} owns no grid: {owners:?}");
+            }
+            assert_eq!(a.len(), b.len());
+            for (x, y) in a.iter().zip(&b) {
+                // Each grid is evaluated by exactly the same code on its own data: bitwise equal.
+                assert_eq!(x, y, "sto {sto}, {threads} threads");
+            }
         }
     }
 }
@@ -92,7 +105,7 @@ fn stage_directions(solver: &OcpSolver<RbdRobot>) -> Vec<f64> {
 #[test]
 fn overlapped_riccati_pass_equals_the_serial_pass() {
     for sto in [false, true] {
-        for threads in [1, 2] {
+        for threads in [1, 2, 3] {
             let settings = SolverSettings {
                 max_iter: 2,
                 n_threads: threads,

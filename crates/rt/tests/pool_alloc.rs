@@ -1,4 +1,4 @@
-//! `WorkerPool::run` allocates nothing after warm-up. Only threads that opted in (the test
+//! `WorkerPool::run` and `run_on_each` allocate nothing after warm-up. Only threads that opted in (the test
 //! thread and the pool's workers) are counted: the harness's own thread allocates concurrently.
 
 use kairos_rt::pool::{PoolSettings, WorkerPool};
@@ -46,13 +46,16 @@ fn run_does_not_allocate_after_warm_up() {
         let p = pool(n);
         let out: Vec<AtomicU64> = (0..23).map(|_| AtomicU64::new(0)).collect();
         let f = |i: usize| out[i].store(work(i), Ordering::Relaxed);
+        let g = |k: usize| out[k].store(work(k + 1), Ordering::Relaxed);
         track_all(&p);
         for _ in 0..10 {
             p.run(23, &f);
+            p.run_on_each(&g);
         }
         let allocs = count_tracked(|| {
             for k in 0..2000 {
                 p.run(23, &f);
+                p.run_on_each(&g);
                 if k % 500 == 0 {
                     // Let the worker park so the unpark path is covered too.
                     let t = std::time::Instant::now();
