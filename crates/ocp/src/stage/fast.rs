@@ -357,6 +357,36 @@ fn copy_short(dst: &mut [f64], src: &[f64]) {
     }
 }
 
+/// `dst = 0` for short rows, by 4-entry stores (no `memset` call).
+#[inline(always)] // into eval_fast's AVX2 build
+fn zero_short(dst: &mut [f64]) {
+    let mut d4 = dst.chunks_exact_mut(4);
+    for d in &mut d4 {
+        let d: &mut [f64; 4] = d.try_into().unwrap();
+        *d = [0.0; 4];
+    }
+    for d in d4.into_remainder() {
+        *d = 0.0;
+    }
+}
+
+/// Row `nv + i` of `afull` from the dynamics' v row `rd + nv + i` of `jac`,
+/// whose nonzeros are the 1 at v_i and d_i at a_i (as written by
+/// `analytic_jacobian`; checked in debug builds below). The rest of the row is
+/// zero: cleared unless `same` (a GN fast evaluation with the same layout wrote
+/// it last, with the same zeros), so two entries are written instead of a
+/// whole-row copy.
+#[inline(always)] // into eval_fast's AVX2 build
+fn copy_v_row(jac: &DMat, afull: &mut DMat, rd: usize, nv: usize, ny: usize, i: usize, same: bool) {
+    let (src, dst) = (jac.row(rd + nv + i), afull.row_mut(nv + i));
+    if !same {
+        dst.fill(0.0);
+    }
+    dst[nv + i] = src[nv + i];
+    dst[ny + i] = src[ny + i];
+    debug_assert!(dst == src, "afull v row {i} differs from the Jacobian's");
+}
+
 /// Column indices (ascending) within `segs` where any of `rows` of `jac` is
 /// nonzero, into `idx`; returns their count.
 fn union_nonzeros(
@@ -476,6 +506,7 @@ unsafe fn nonzero_mask_avx2(row: &[f64]) -> u64 {
 /// diagonal elsewhere (the Lie-group Jacobians of a floating base); any other
 /// structure falls back to the dense inverse. Returns whether the inverse has
 /// that structure (`false` after the fallback).
+#[inline(always)] // into eval_fast's AVX2 build (its row masks inlined)
 fn invert_block_diag(
     a: &mut DMat,
     nb: usize,
@@ -1160,8 +1191,12 @@ impl<R: RobotModel> StageModel<R> {
         let cf = blocks[1].2;
         let block_rows = (0..nv).chain(cf..nz);
         if same {
+            // Only the pattern's columns (0..nv, cf..nz) of these rows: the
+            // rest is zero already.
             for i in block_rows.clone() {
-                dd.h.row_mut(i).fill(0.0);
+                let r = dd.h.row_mut(i);
+                zero_short(&mut r[..nv]);
+                zero_short(&mut r[cf..]);
             }
             let hd = dd.h.as_mut_slice();
             for i in nv..cf {
@@ -1284,7 +1319,9 @@ impl<R: RobotModel> StageModel<R> {
         );
         if same {
             for i in block_rows {
-                dd.h_gn.row_mut(i).copy_from_slice(dd.h.row(i));
+                let (src, dst) = (dd.h.row(i), dd.h_gn.row_mut(i));
+                copy_short(&mut dst[..nv], &src[..nv]);
+                copy_short(&mut dst[cf..], &src[cf..]);
             }
             let (hd, hg) = (dd.h.as_slice(), dd.h_gn.as_mut_slice());
             for i in nv..cf {
@@ -1365,8 +1402,7 @@ impl<R: RobotModel> StageModel<R> {
                     }
                     dd.defect[i] = b;
                     dd.defect[nv + i] = dd.r[rd + nv + i];
-                    let (src, dst) = (rd + nv + i, nv + i);
-                    dd.afull.row_mut(dst).copy_from_slice(dd.jac.row(src));
+                    copy_v_row(&dd.jac, &mut dd.afull, rd, nv, ny, i, same);
                     continue;
                 }
                 let mut written = false;
@@ -1393,8 +1429,7 @@ impl<R: RobotModel> StageModel<R> {
                 }
                 dd.defect[i] = b;
                 dd.defect[nv + i] = dd.r[rd + nv + i];
-                let (src, dst) = (rd + nv + i, nv + i);
-                dd.afull.row_mut(dst).copy_from_slice(dd.jac.row(src));
+                copy_v_row(&dd.jac, &mut dd.afull, rd, nv, ny, i, same);
             }
             for k in 0..nx {
                 ev.kkt_sq += dd.r[rd + k] * dd.r[rd + k];
