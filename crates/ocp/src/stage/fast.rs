@@ -9,7 +9,7 @@
 #![allow(clippy::needless_range_loop)] // index arithmetic over blocks reads clearer
 
 use super::{
-    StageData, StageEval, StageFailure, StageLayout, StageModel, StageSolution, axpy, dot, dots,
+    StageData, StageEval, StageFailure, StageLayout, StageModel, StageSolution, axpy, dots,
 };
 use crate::contact::{ContactSequence, MAX_CONTACTS};
 use crate::dense::{Block, DMat, Singular, invert, mirror_lower, mul_rows, store_col_major};
@@ -341,35 +341,6 @@ fn axpy_rows_seq<'a>(y: &mut [f64], a: &[f64], row: impl Fn(usize) -> &'a [f64])
     }
 }
 
-/// `dst = src` for short rows, by 4-entry moves (no `memcpy` call).
-#[inline(always)] // into eval_fast's AVX2 build
-fn copy_short(dst: &mut [f64], src: &[f64]) {
-    assert_eq!(dst.len(), src.len());
-    let mut d4 = dst.chunks_exact_mut(4);
-    let mut s4 = src.chunks_exact(4);
-    for (d, s) in (&mut d4).zip(&mut s4) {
-        let s: &[f64; 4] = s.try_into().unwrap();
-        let d: &mut [f64; 4] = d.try_into().unwrap();
-        *d = *s;
-    }
-    for (d, s) in d4.into_remainder().iter_mut().zip(s4.remainder()) {
-        *d = *s;
-    }
-}
-
-/// `dst = 0` for short rows, by 4-entry stores (no `memset` call).
-#[inline(always)] // into eval_fast's AVX2 build
-fn zero_short(dst: &mut [f64]) {
-    let mut d4 = dst.chunks_exact_mut(4);
-    for d in &mut d4 {
-        let d: &mut [f64; 4] = d.try_into().unwrap();
-        *d = [0.0; 4];
-    }
-    for d in d4.into_remainder() {
-        *d = 0.0;
-    }
-}
-
 /// Row `nv + i` of `afull` from the dynamics' v row `rd + nv + i` of `jac`,
 /// whose nonzeros are the 1 at v_i and d_i at a_i (as written by
 /// `analytic_jacobian`; checked in debug builds below). The rest of the row is
@@ -657,7 +628,7 @@ fn spd_inverse<'a>(
 ) -> Result<(), Singular> {
     // Symmetric: the row-major rows read column-major are the same matrix.
     for i in 0..n {
-        copy_short(&mut l[i * n..(i + 1) * n], &a(i)[..n]);
+        l[i * n..(i + 1) * n].copy_from_slice(&a(i)[..n]);
     }
     if !kernels::chol_lower(faer::MatMut::from_column_major_slice_mut(
         &mut l[..n * n],
@@ -967,7 +938,7 @@ fn kkt_inverse(
         for (x, b) in row[..nv].iter_mut().zip(&bot[c * nv..(c + 1) * nv]) {
             *x = -b;
         }
-        copy_short(&mut row[nv..], fd.sm.row(c));
+        row[nv..].copy_from_slice(fd.sm.row(c));
     }
     // Upper blocks [M⁻¹ − P·B, P S⁻¹]; P S⁻¹ = Bᵀ when S is SPD.
     let bl = blk(bot, nf, nv);
@@ -1195,8 +1166,8 @@ impl<R: RobotModel> StageModel<R> {
             // rest is zero already.
             for i in block_rows.clone() {
                 let r = dd.h.row_mut(i);
-                zero_short(&mut r[..nv]);
-                zero_short(&mut r[cf..]);
+                r[..nv].fill(0.0);
+                r[cf..].fill(0.0);
             }
             let hd = dd.h.as_mut_slice();
             for i in nv..cf {
@@ -1320,8 +1291,8 @@ impl<R: RobotModel> StageModel<R> {
         if same {
             for i in block_rows {
                 let (src, dst) = (dd.h.row(i), dd.h_gn.row_mut(i));
-                copy_short(&mut dst[..nv], &src[..nv]);
-                copy_short(&mut dst[cf..], &src[cf..]);
+                dst[..nv].copy_from_slice(&src[..nv]);
+                dst[cf..].copy_from_slice(&src[cf..]);
             }
             let (hd, hg) = (dd.h.as_slice(), dd.h_gn.as_mut_slice());
             for i in nv..cf {
@@ -1572,7 +1543,7 @@ impl<R: RobotModel> StageModel<R> {
             }));
             for i in 0..nw {
                 let (src, dst) = (&dd.ewinv.row(i)[nv - nu..nv], dd.wy.row_mut(i));
-                copy_short(&mut dst[nx..], src);
+                dst[nx..].copy_from_slice(src);
             }
             let w0 = &mut dd.w0[..nw];
             dots(w0, &dd.r[..nw], |i| dd.ewinv.row(i));
@@ -1862,8 +1833,11 @@ impl<R: RobotModel> StageModel<R> {
         }
         let ly = &mut dd.v1[..ny];
         ly.copy_from_slice(&g[..ny]);
+        // H_qf w0_f: four rows per pass (`dots` keeps `dot`'s sums).
+        let hw = &mut dd.fast.qp[..nv];
+        dots(hw, &w0[nv..nw], |j| &h.row(j)[cf..cf + nf]);
         for j in 0..nv {
-            ly[j] += dot(&h.row(j)[cf..cf + nf], &w0[nv..nw]);
+            ly[j] += hw[j];
         }
         axpy_rows(ly, v2w, |k| dd.wy.row(k));
         col_major(&mut lq.lx).copy_from_slice(&ly[..nx]);
@@ -1886,18 +1860,19 @@ impl<R: RobotModel> StageModel<R> {
                 );
             }
             // v rows: afull_v,y + d_i·wy_a,i (row-major), then transposed.
+            // afull_v,y is zero but at (i, nv + i) (`copy_v_row`): the other
+            // entries are d_i·wy_a,i alone (the same values; a −0 product
+            // stays −0 instead of +0 + −0 = +0).
+            debug_assert!((0..nv).all(|i| (0..ny).all(|j| j == nv + i || af.at(nv + i, j) == 0.0)));
             let av = &mut dd.fast.ab;
             av.reshape_uninit(nv, ny);
             for i in 0..nv {
                 let d = af.at(nv + i, ny + i);
-                let (src, wr, dst) = (
-                    &af.row(nv + i)[..ny],
-                    &dd.wy.row(i)[..ny],
-                    &mut av.row_mut(i)[..ny],
-                );
+                let (wr, dst) = (&dd.wy.row(i)[..ny], &mut av.row_mut(i)[..ny]);
                 for j in 0..ny {
-                    dst[j] = src[j] + d * wr[j];
+                    dst[j] = d * wr[j];
                 }
+                dst[nv + i] = af.at(nv + i, nv + i) + d * wr[nv + i];
                 lq.defect[i] = dd.defect[i];
                 lq.defect[nv + i] = dd.defect[nv + i] + d * w0[i];
             }
