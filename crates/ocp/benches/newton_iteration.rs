@@ -127,18 +127,23 @@ fn print_timelines(reps: usize) {
             let dur = |(a, b): (f64, f64)| 1e3 * (b - a);
             let caller_eval: f64 = g.iter().filter(|g| g.on_caller).map(|g| dur(g.eval)).sum();
             let worker_eval: f64 = g.iter().filter(|g| !g.on_caller).map(|g| dur(g.eval)).sum();
-            let steps: f64 = g.iter().map(|g| dur(g.backward_step)).sum();
-            let late = g
+            let steps: f64 = g
                 .iter()
-                .filter(|g| g.backward_step.0 >= tl.evaluation_end)
-                .count();
+                .filter(|g| g.on_caller)
+                .map(|g| dur(g.backward_step))
+                .sum();
+            let worker_steps: f64 = g
+                .iter()
+                .filter(|g| !g.on_caller)
+                .map(|g| dur(g.backward_step))
+                .sum();
             rows.push([
                 1e3 * tl.expand.1,
                 1e3 * tl.evaluation_end,
                 caller_eval,
                 steps,
                 worker_eval,
-                late as f64,
+                worker_steps,
                 dur(tl.forward),
                 dur(tl.expand),
                 g.iter().filter(|g| g.on_caller).count() as f64,
@@ -174,7 +179,7 @@ fn print_timelines(reps: usize) {
             v[v.len() / 2]
         };
         eprintln!(
-            "timeline medians, 2 threads, sto {sto} (ms): iteration {:.3}, evaluation end {:.3}, caller: evaluation {:.3} of {} grids + backward steps {:.3}, worker: evaluation {:.3}; steps after the evaluation {}, forward {:.3}, expand (the forward pass inside it on 2 threads) {:.3}",
+            "timeline medians, 2 threads, sto {sto} (ms): iteration {:.3}, evaluation and backward pass end {:.3}, caller: evaluation {:.3} of {} grids + backward steps {:.3}, worker: evaluation {:.3} + backward steps {:.3}; forward {:.3}, expand (the forward pass inside it) {:.3}; owners {}",
             med(0),
             med(1),
             med(2),
@@ -183,7 +188,8 @@ fn print_timelines(reps: usize) {
             med(4),
             med(5),
             med(6),
-            med(7)
+            med(7),
+            owner_runs(s.grid_owners())
         );
         let mut order: Vec<usize> = (0..reps).collect();
         order.sort_by(|&a, &b| rows[a][0].total_cmp(&rows[b][0]));
@@ -192,6 +198,19 @@ fn print_timelines(reps: usize) {
             lines[order[reps / 2]]
         );
     }
+}
+
+/// Grid owners as runs: `0:[0,4) 1:[4,15) 0:[15,23)`.
+fn owner_runs(owners: &[usize]) -> String {
+    let mut out = Vec::new();
+    let mut start = 0;
+    for i in 1..=owners.len() {
+        if i == owners.len() || owners[i] != owners[start] {
+            out.push(format!("{}:[{start},{i})", owners[start]));
+            start = i;
+        }
+    }
+    out.join(" ")
 }
 
 fn bench(c: &mut Criterion) {
@@ -273,23 +292,32 @@ fn bench(c: &mut Criterion) {
         }
     }
     // The iteration with the Riccati pass overlapping the evaluation (`newton_direction`)
-    // against the serial order it replaced (evaluation, whole Riccati pass, expansion),
-    // interleaved in one process so that both see the same load.
+    // against the serial order it replaced (evaluation, whole Riccati pass on the caller,
+    // expansion), in alternating blocks of 50 so that both see the same load (not one by one:
+    // the serial pass moves every grid's LQ data to the caller, which the next overlapped
+    // iteration would pay for).
     for threads in [1, 2] {
         for sto in [false, true] {
             let mut s = jump(threads, sto);
             let clock = if threads == 1 { thread_cpu } else { wall };
             let (mut serial, mut overlapped) = (Vec::new(), Vec::new());
-            for _ in 0..300 {
-                let t0 = clock();
-                s.evaluate().unwrap();
-                s.riccati_pass().unwrap();
-                black_box(s.expand_pass());
-                let t1 = clock();
-                black_box(s.newton_direction().unwrap());
-                let t2 = clock();
-                serial.push(t1 - t0);
-                overlapped.push(t2 - t1);
+            for _ in 0..6 {
+                for k in 0..55 {
+                    let t0 = clock();
+                    s.evaluate().unwrap();
+                    s.riccati_pass().unwrap();
+                    black_box(s.expand_pass());
+                    if k >= 5 {
+                        serial.push(clock() - t0);
+                    }
+                }
+                for k in 0..55 {
+                    let t1 = clock();
+                    black_box(s.newton_direction().unwrap());
+                    if k >= 5 {
+                        overlapped.push(clock() - t1);
+                    }
+                }
             }
             let (a, b) = (median_p10(&mut serial), median_p10(&mut overlapped));
             eprintln!(

@@ -79,6 +79,8 @@ pub struct GridTimes {
     pub eval: (f64, f64),
     /// Evaluated on the caller's thread (else on a worker).
     pub on_caller: bool,
+    /// The thread that owns the grid in this iteration's layout (0 = the caller).
+    pub owner: usize,
     pub backward_step: (f64, f64),
 }
 
@@ -120,15 +122,8 @@ pub struct OcpSolver<R: RobotModel> {
     layout: layout::GridLayout,
     /// Per grid: (evaluation, backward step) seconds of the last iteration on 2+ threads.
     grid_costs: Vec<(f64, f64)>,
-    /// The backward pass has done the grids from this one on (its holder moves it).
-    backward_at: AtomicUsize,
-    /// The forward pass has done the grids before this one.
-    forward_at: AtomicUsize,
-    /// A task of the running dispatch panicked: the others stop waiting.
-    abort: AtomicBool,
-    /// Per grid: its LQ directions are final in the running expansion (the expansion of the
-    /// grid waits for it while the forward pass runs).
-    directions_ready: Vec<AtomicBool>,
+    /// Claims, recursion hand-over and readiness of the running dispatch.
+    sync: dispatch::DispatchSync,
     /// The Riccati forward pass is left to the expansion (2 or more threads).
     forward_pending: bool,
     steps: Vec<(f64, f64)>,
@@ -242,10 +237,7 @@ where
             evals: vec![StageEval::default(); cap],
             layout: layout::GridLayout::new(settings.n_threads, cap),
             grid_costs: vec![(0.0, 0.0); cap],
-            backward_at: AtomicUsize::new(0),
-            forward_at: AtomicUsize::new(0),
-            abort: AtomicBool::new(false),
-            directions_ready: (0..cap).map(|_| AtomicBool::new(false)).collect(),
+            sync: dispatch::DispatchSync::new(cap),
             forward_pending: false,
             steps: vec![(1.0, 1.0); cap],
             kinds: Vec::with_capacity(cap),

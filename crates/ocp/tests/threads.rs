@@ -197,3 +197,75 @@ fn timeline_is_consistent_and_changes_nothing() {
         );
     }
 }
+
+static STALL_WORKERS: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+thread_local! {
+    static IS_TEST_THREAD: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Every robot query of a pool worker takes 100 µs more while `STALL_WORKERS` is set: a
+/// worker preempted by a peer process, again and again.
+fn stall_workers() {
+    if STALL_WORKERS.load(std::sync::atomic::Ordering::Relaxed) && !IS_TEST_THREAD.with(|t| t.get())
+    {
+        std::thread::sleep(std::time::Duration::from_micros(100));
+    }
+}
+
+fn nothing() {}
+
+/// A worker that stalls does not hold the iteration up grid by grid: after a short wait the
+/// caller evaluates, factors and expands the worker's grids itself, and the layout then gives
+/// the slow worker fewer grids; the iterate is the same.
+#[test]
+fn a_stalled_workers_grids_are_taken_over() {
+    use common::hooked::Hooked;
+    IS_TEST_THREAD.with(|t| t.set(true));
+    let solve = |threads: usize, hook: fn()| {
+        let mut p = Jump::short(0.3).problem();
+        p.ocp.constraints.impulse_friction_cone = true;
+        let settings = SolverSettings {
+            max_iter: 1,
+            n_threads: threads,
+            ..Default::default()
+        };
+        let robot = Hooked {
+            robot: p.robot,
+            hook,
+        };
+        let mut solver = OcpSolver::new(robot, p.ocp, settings, p.cs, &p.q0).unwrap();
+        solver.set_record_timeline(true);
+        STALL_WORKERS.store(threads > 1, std::sync::atomic::Ordering::Relaxed);
+        // One iteration on the layout planned before any measurement (balanced grid counts).
+        solver.solve(&p.q0, &[0.0; 18]);
+        let n = solver.n_grids();
+        let tl = &solver.timeline().grids[..n];
+        let taken = tl.iter().filter(|g| g.owner == 1 && g.on_caller).count();
+        let first = tl.iter().filter(|g| g.owner == 1).count();
+        // Two more: planned from the measured costs.
+        solver.solve(&p.q0, &[0.0; 18]);
+        solver.solve(&p.q0, &[0.0; 18]);
+        STALL_WORKERS.store(false, std::sync::atomic::Ordering::Relaxed);
+        let later = solver.grid_owners().iter().filter(|&&k| k == 1).count();
+        let sol: Vec<Vec<f64>> = (0..n)
+            .map(|i| {
+                let s = solver.solution(i);
+                [&s.q[..], &s.v[..], &s.u[..], &s.lam[..], &s.slack[..]].concat()
+            })
+            .collect();
+        (sol, taken, first, later)
+    };
+    let (one, ..) = solve(1, nothing);
+    let (two, taken, first, later) = solve(2, stall_workers);
+    eprintln!("stalled worker: owned {first} grids, the caller took {taken}; later owned {later}");
+    assert!(first > 0);
+    assert!(
+        taken > 0,
+        "the caller took none of the stalled worker's {first} grids"
+    );
+    assert!(
+        later < first,
+        "the slow worker kept {later} of {first} grids"
+    );
+    assert_eq!(one, two, "the same iterate");
+}

@@ -7,6 +7,101 @@
 //! step): the same bits on 1 and 2 threads (tests/threads.rs).
 
 use super::*;
+use std::sync::atomic::AtomicU8;
+use std::time::Duration;
+
+/// How long a thread with nothing of its own to do waits before it takes over another thread's
+/// grids (evaluations, recursion steps, expansions): an owner that is preempted (a peer process
+/// on its core, no real-time isolation) then delays the iteration by this much plus the grid it
+/// is in, instead of until it runs again. Long enough that a balanced layout never triggers it.
+const PATIENCE: Duration = Duration::from_micros(20);
+
+const FREE: u8 = 0;
+const CLAIMED: u8 = 1;
+const DONE: u8 = 2;
+
+/// Synchronization of one dispatch of the iteration's per-grid work.
+pub(super) struct DispatchSync {
+    /// Per grid: free, claimed or done in the running dispatch (its evaluation, expansion or
+    /// update).
+    state: Vec<AtomicU8>,
+    /// Grids done in the running dispatch.
+    done: AtomicUsize,
+    /// Where the running recursion is: backward, the grids from `at` on are factored; forward,
+    /// the grids before `at` are.
+    at: AtomicUsize,
+    /// Held while a recursion step runs (it hands the pass between threads).
+    lock: AtomicBool,
+    /// A task of the running dispatch panicked: the others stop waiting.
+    abort: AtomicBool,
+    /// Per grid: its LQ directions are final in the running expansion.
+    ready: Vec<AtomicBool>,
+}
+
+impl DispatchSync {
+    pub(super) fn new(max_grids: usize) -> Self {
+        Self {
+            state: (0..max_grids).map(|_| AtomicU8::new(FREE)).collect(),
+            done: AtomicUsize::new(0),
+            at: AtomicUsize::new(0),
+            lock: AtomicBool::new(false),
+            abort: AtomicBool::new(false),
+            ready: (0..max_grids).map(|_| AtomicBool::new(false)).collect(),
+        }
+    }
+
+    /// Resets for a dispatch over `n` grids with the recursion at `at`.
+    fn reset(&self, n: usize, at: usize) {
+        for s in &self.state[..n] {
+            s.store(FREE, Ordering::Relaxed);
+        }
+        self.done.store(0, Ordering::Relaxed);
+        self.at.store(at, Ordering::Relaxed);
+        self.lock.store(false, Ordering::Relaxed);
+        self.abort.store(false, Ordering::Relaxed);
+    }
+
+    fn claim(&self, i: usize) -> bool {
+        self.state[i]
+            .compare_exchange(FREE, CLAIMED, Ordering::Relaxed, Ordering::Relaxed)
+            .is_ok()
+    }
+
+    fn finish(&self, i: usize) {
+        self.state[i].store(DONE, Ordering::Release);
+        self.done.fetch_add(1, Ordering::AcqRel);
+    }
+
+    fn is_done(&self, i: usize) -> bool {
+        self.state[i].load(Ordering::Acquire) == DONE
+    }
+
+    fn all_done(&self, n: usize) -> bool {
+        self.done.load(Ordering::Acquire) == n
+    }
+
+    /// Takes the recursion when it is at `expect`; the caller runs the step and then
+    /// [`Self::release`].
+    fn take(&self, expect: usize) -> bool {
+        if self
+            .lock
+            .compare_exchange(false, true, Ordering::Acquire, Ordering::Relaxed)
+            .is_err()
+        {
+            return false;
+        }
+        if self.at.load(Ordering::Acquire) != expect {
+            self.lock.store(false, Ordering::Release);
+            return false;
+        }
+        true
+    }
+
+    fn release(&self, at: usize) {
+        self.at.store(at, Ordering::Release);
+        self.lock.store(false, Ordering::Release);
+    }
+}
 
 /// Raises `abort` when dropped during a panic, so that tasks waiting for the panicking one
 /// stop waiting (the pool then re-raises the panic).
@@ -19,15 +114,42 @@ impl Drop for AbortOnUnwind<'_> {
     }
 }
 
-/// Spins (yielding now and then, in case the awaited thread shares this core); false when a
-/// task panicked.
-fn wait(spins: &mut u32, abort: &AtomicBool) -> bool {
-    std::hint::spin_loop();
-    *spins = spins.wrapping_add(1);
-    if spins.is_multiple_of(4096) {
-        std::thread::yield_now();
+/// A thread's waiting: spins (yielding now and then, in case the awaited thread shares this
+/// core) and tells when it has waited [`PATIENCE`].
+struct Idle {
+    since: Option<Instant>,
+    spins: u32,
+}
+
+impl Idle {
+    fn new() -> Self {
+        Self {
+            since: None,
+            spins: 0,
+        }
     }
-    !abort.load(Ordering::Acquire)
+
+    /// It did something: patience starts again.
+    fn worked(&mut self) {
+        self.since = None;
+    }
+
+    fn impatient(&self) -> bool {
+        self.since.is_some_and(|t| t.elapsed() >= PATIENCE)
+    }
+
+    /// One spin; false when a task panicked.
+    fn wait(&mut self, abort: &AtomicBool) -> bool {
+        if self.since.is_none() {
+            self.since = Some(Instant::now());
+        }
+        std::hint::spin_loop();
+        self.spins = self.spins.wrapping_add(1);
+        if self.spins.is_multiple_of(4096) {
+            std::thread::yield_now();
+        }
+        !abort.load(Ordering::Acquire)
+    }
 }
 
 impl<R: RobotModel> OcpSolver<R>
@@ -35,8 +157,8 @@ where
     R::Data: Send,
 {
     /// The evaluation; with `riccati = Some(sto_reg)` also the backward pass, each grid's
-    /// step taken by its owner as soon as the recursion reaches it and the grid is evaluated
-    /// (the steps left, after a failed step, are the caller's to take or not).
+    /// step taken as soon as the recursion reaches it and the grid is evaluated (by its owner,
+    /// or by a thread that waited [`PATIENCE`] for it).
     pub(super) fn evaluate_overlapped(
         &mut self,
         riccati: Option<f64>,
@@ -69,8 +191,8 @@ where
         } else {
             measure.then(Instant::now)
         };
-        self.backward_at.store(n, Ordering::Relaxed);
-        self.abort.store(false, Ordering::Relaxed);
+        let timed = measure || rec;
+        self.sync.reset(n, if stepping { n } else { 0 });
         let mut step_error: Option<LqError> = None;
         let fail = AtomicUsize::new(usize::MAX);
         {
@@ -79,7 +201,7 @@ where
             let evals = Shared(self.evals.as_mut_ptr());
             let costs = Shared(self.grid_costs.as_mut_ptr());
             let times_of = Shared(self.timeline.grids.as_mut_ptr());
-            // The recursion's state: used only by the thread holding it (`backward_at`).
+            // The recursion's state: used only by the thread holding `sync.lock`.
             let pass = Shared(match &mut backward {
                 Some(Ok(p)) => p as *mut BackwardPass,
                 _ => std::ptr::null_mut(),
@@ -87,8 +209,7 @@ where
             let ricc = Shared(&mut self.riccati as *mut RiccatiSolver);
             let err = Shared(&mut step_error as *mut Option<LqError>);
             let (model, td, cs, sols) = (&self.model, &self.td, &self.cs, &self.sols);
-            let (scratch, owners) = (&self.fast_scratch, self.layout.owners());
-            let (at, abort) = (&self.backward_at, &self.abort);
+            let (scratch, owners, sync) = (&self.fast_scratch, self.layout.owners(), &self.sync);
             // The fast path covers STO and the exact Hessian too (tests/stage_fast.rs).
             let fast = self.settings.evaluation == Evaluation::Fast;
             // The phase and event terms, apart from the grids the tasks write.
@@ -96,69 +217,19 @@ where
                 phases: &self.lq.phases,
                 events: &self.lq.events[..self.lq.num_events()],
             };
-            // Takes the backward steps of thread k's grids the recursion has reached, down to
-            // grid `low` (evaluated); with `block`, waits for the recursion to reach them.
-            let take_steps = |k: usize, low: usize, lowest: usize, block: bool| {
-                let mut spins = 0u32;
-                loop {
-                    let rem = at.load(Ordering::Acquire);
-                    if rem <= lowest {
-                        // the pass is done with this thread's grids (or ended)
-                        return;
-                    }
-                    let g = rem - 1;
-                    if owners[g] != k || g < low {
-                        if !block || !wait(&mut spins, abort) {
-                            return;
-                        }
-                        continue;
-                    }
-                    let t0 = if measure || rec { now_or(start) } else { 0.0 };
-                    // SAFETY: `backward_at` hands the pass, the solver and the error slot to
-                    // one thread at a time (Acquire above, Release below); grid g's task is
-                    // this thread's and done.
-                    let next = unsafe {
-                        let p = &mut *pass.ptr();
-                        match (*ricc.ptr()).backward_step(p, times, lqg.at(g)) {
-                            Ok(()) => p.next_grid().map_or(0, |j| j + 1),
-                            Err(e) => {
-                                *err.ptr() = Some(e);
-                                0
-                            }
-                        }
-                    };
-                    if measure || rec {
-                        let t1 = now_or(start);
-                        // SAFETY: grid g's entries are this thread's.
-                        unsafe {
-                            costs.get(g).1 = t1 - t0;
-                            if rec {
-                                times_of.get(g).backward_step = (t0, t1);
-                            }
-                        }
-                    }
-                    at.store(next, Ordering::Release);
-                }
-            };
             let task = |k: usize| {
-                let _abort = AbortOnUnwind(abort);
+                let _abort = AbortOnUnwind(&sync.abort);
                 // This thread's scratch (the same every iteration: warm in its cache).
                 let mut slot = fast.then(|| scratch[k].lock().unwrap_or_else(|e| e.into_inner()));
-                let Some(lowest) = owners.iter().position(|&o| o == k) else {
-                    return;
-                };
-                for i in (lowest..n).rev() {
-                    if owners[i] != k {
-                        continue;
-                    }
-                    let t0 = if measure || rec { now_or(start) } else { 0.0 };
+                let mut eval = |i: usize| {
+                    let t0 = if timed { now_or(start) } else { 0.0 };
                     let g = td.grid(i);
                     let next = if g.kind == StageKind::Terminal {
                         None
                     } else {
                         sols.get(i + 1)
                     };
-                    // SAFETY: grid i is this thread's alone.
+                    // SAFETY: this thread claimed grid i.
                     let (d, lg, ev) = unsafe { (datas.get(i), lqg.get(i), evals.get(i)) };
                     let prev = if i > 0 { sols.get(i - 1) } else { None };
                     let res = match slot.as_deref_mut() {
@@ -171,24 +242,81 @@ where
                             fail.fetch_min(i, Ordering::Relaxed);
                         }
                     }
-                    if measure || rec {
+                    if timed {
                         let t1 = now_or(start);
-                        // SAFETY: grid i's entries are this thread's.
+                        // SAFETY: as above.
                         unsafe {
                             costs.get(i).0 = t1 - t0;
                             if rec {
                                 let gt = times_of.get(i);
                                 gt.eval = (t0, t1);
                                 gt.on_caller = k == 0;
+                                gt.owner = owners[i];
                             }
                         }
                     }
-                    if stepping {
-                        take_steps(k, i, lowest, false);
+                    sync.finish(i);
+                };
+                // This thread's grids, last first.
+                let mut own = (0..n).rev().filter(|&i| owners[i] == k).peekable();
+                let mut idle = Idle::new();
+                loop {
+                    let impatient = idle.impatient();
+                    let rem = sync.at.load(Ordering::Acquire);
+                    // The backward step the recursion waits for.
+                    if stepping && rem > 0 {
+                        let g = rem - 1;
+                        if (owners[g] == k || impatient) && sync.is_done(g) && sync.take(rem) {
+                            let t0 = if timed { now_or(start) } else { 0.0 };
+                            // SAFETY: the lock hands the pass, the solver and the error slot to
+                            // one thread at a time; grid g is evaluated (Acquire in is_done).
+                            let next = unsafe {
+                                let p = &mut *pass.ptr();
+                                match (*ricc.ptr()).backward_step(p, times, lqg.at(g)) {
+                                    Ok(()) => p.next_grid().map_or(0, |j| j + 1),
+                                    Err(e) => {
+                                        *err.ptr() = Some(e);
+                                        0
+                                    }
+                                }
+                            };
+                            if timed {
+                                let t1 = now_or(start);
+                                // SAFETY: the step's entries are the lock holder's.
+                                unsafe {
+                                    costs.get(g).1 = t1 - t0;
+                                    if rec {
+                                        times_of.get(g).backward_step = (t0, t1);
+                                    }
+                                }
+                            }
+                            sync.release(next);
+                            idle.worked();
+                            continue;
+                        }
                     }
-                }
-                if stepping {
-                    take_steps(k, lowest, lowest, true);
+                    // The next grid of this thread's.
+                    while own.next_if(|&i| !sync.claim(i)).is_some() {}
+                    if let Some(i) = own.next() {
+                        eval(i);
+                        idle.worked();
+                        continue;
+                    }
+                    if sync.all_done(n) && (!stepping || sync.at.load(Ordering::Acquire) == 0) {
+                        break;
+                    }
+                    if impatient {
+                        // Another thread's grid, the one the recursion needs soonest first.
+                        let below = if stepping { rem.max(1) } else { n };
+                        if let Some(i) = (0..below).rev().chain(below..n).find(|&i| sync.claim(i)) {
+                            eval(i);
+                            idle.worked();
+                            continue;
+                        }
+                    }
+                    if !idle.wait(&sync.abort) {
+                        return;
+                    }
                 }
             };
             self.pool.run_on_each(&task);
@@ -249,7 +377,8 @@ where
         let dnu = Shared(self.lqsol.dnu.as_mut_ptr());
         let ddur = Shared(self.lqsol.ddur.as_mut_ptr());
         let dts = Shared(self.lqsol.dts.as_mut_ptr());
-        let ready = &self.directions_ready[..n];
+        let sync = &self.sync;
+        let ready = &sync.ready[..n];
         // Grid i's directions are final: the cross term (below) on the costate of grid i + 1,
         // which the forward step of grid i + 1 wrote.
         // SAFETY (callers): the forward steps up to grid i + 1 are done, grid i is not ready yet.
@@ -279,17 +408,16 @@ where
                 publish(i);
             }
         }
-        self.forward_at.store(0, Ordering::Relaxed);
-        self.abort.store(false, Ordering::Relaxed);
+        sync.reset(n, if forward { 0 } else { n });
         {
             let (model, sols, lq, ricc) = (&self.model, &self.sols, &self.lq, &self.riccati);
-            let (owners, at, abort) = (self.layout.owners(), &self.forward_at, &self.abort);
+            let owners = self.layout.owners();
             let fw = Shared(match &mut pass {
                 Some(p) => p as *mut ForwardPass,
                 None => std::ptr::null_mut(),
             });
             let expand = |i: usize| {
-                // SAFETY: grid i is this thread's; the directions it reads are final (its
+                // SAFETY: this thread claimed grid i; the directions it reads are final (its
                 // flag) and nothing writes them during the dispatch.
                 let (d, dir, st) = unsafe { (datas.get(i), dirs.get(i), steps.get(i)) };
                 let (x, l_i, u, nu_i) = unsafe { (dx.at(i), dlmd.at(i), du.at(i), dnu.at(i)) };
@@ -314,15 +442,16 @@ where
                     None
                 };
                 *st = model.expand(d, &sols[i], dl_next, i > 0, dir, tau);
+                sync.finish(i);
             };
-            // The forward step of grid i (the thread holding the pass: `forward_at` == i).
+            // The forward step of grid i (the thread holding the lock, the pass at i).
             let forward_step = |i: usize| {
                 if i == 0 && rec {
-                    // SAFETY: only the thread of grid 0 writes it, the caller reads it after.
+                    // SAFETY: only the step of grid 0 writes it, the caller reads it after.
                     unsafe { (*fw_times.ptr()).0 = now_or(start) };
                 }
                 // SAFETY: grids i and i + 1 are not ready: no task reads their entries, and
-                // the thread holding the pass alone writes them.
+                // the lock holder alone writes them.
                 let rows = unsafe {
                     ForwardRows {
                         dx: dx.at(i).as_ref(),
@@ -332,7 +461,7 @@ where
                         dx_next: (i + 1 < n_dx).then(|| dx.get(i + 1).as_mut()),
                     }
                 };
-                // SAFETY: `forward_at` hands the pass to one thread at a time.
+                // SAFETY: the lock hands the pass to one thread at a time.
                 let phase = ricc.forward_step(lq, unsafe { &mut *fw.ptr() }, rows);
                 if let Some((e, t)) = phase.dts {
                     // SAFETY: no task reads the switching-time steps.
@@ -349,40 +478,60 @@ where
                 if i + 1 == n {
                     publish(i);
                     if rec {
-                        // SAFETY: as above (the last grid's thread).
+                        // SAFETY: as above (the last grid's step).
                         unsafe { (*fw_times.ptr()).1 = now_or(start) };
                     }
                 }
-                at.store(i + 1, Ordering::Release);
             };
             let task = |k: usize| {
-                let _abort = AbortOnUnwind(abort);
-                let mine_from = |i: usize| (i..n).find(|&j| owners[j] == k);
-                let mut next_fw = if forward { mine_from(0) } else { None };
-                let mut next_ex = mine_from(0);
-                // Forward first while another thread waits for the pass beyond this grid.
+                let _abort = AbortOnUnwind(&sync.abort);
+                let mut own = (0..n).filter(|&i| owners[i] == k).peekable();
+                // Forward first while another thread waits for the pass beyond this grid
+                // (alone, a grid is expanded as soon as it is ready: still in cache).
                 let last_other = (0..n).rev().find(|&j| owners[j] != k);
-                let mut spins = 0u32;
+                let mut idle = Idle::new();
                 loop {
-                    let fw_ready = next_fw.is_some_and(|i| at.load(Ordering::Acquire) == i);
-                    let ex_ready = next_ex.is_some_and(|i| ready[i].load(Ordering::Acquire));
-                    match (next_fw, next_ex) {
-                        (Some(i), _)
-                            if fw_ready && (!ex_ready || last_other.is_some_and(|o| o > i)) =>
-                        {
-                            forward_step(i);
-                            next_fw = mine_from(i + 1);
+                    let impatient = idle.impatient();
+                    while own
+                        .next_if(|&i| sync.state[i].load(Ordering::Relaxed) != FREE)
+                        .is_some()
+                    {}
+                    let own_ready = own
+                        .peek()
+                        .is_some_and(|&i| ready[i].load(Ordering::Acquire));
+                    let f = sync.at.load(Ordering::Acquire);
+                    if f < n && (owners[f] == k || impatient) {
+                        let first = !own_ready || last_other.is_some_and(|o| o > f);
+                        if first && sync.take(f) {
+                            forward_step(f);
+                            sync.release(f + 1);
+                            idle.worked();
+                            continue;
                         }
-                        (_, Some(i)) if ex_ready => {
+                    }
+                    if own_ready {
+                        let i = *own.peek().unwrap();
+                        if sync.claim(i) {
+                            own.next();
                             expand(i);
-                            next_ex = mine_from(i + 1);
+                            idle.worked();
+                            continue;
                         }
-                        (None, None) => break,
-                        _ => {
-                            if !wait(&mut spins, abort) {
-                                return;
-                            }
+                    }
+                    if sync.all_done(n) {
+                        break;
+                    }
+                    if impatient {
+                        if let Some(i) =
+                            (0..n).find(|&i| ready[i].load(Ordering::Acquire) && sync.claim(i))
+                        {
+                            expand(i);
+                            idle.worked();
+                            continue;
                         }
+                    }
+                    if !idle.wait(&sync.abort) {
+                        return;
                     }
                 }
             };
@@ -405,7 +554,8 @@ where
         (ap, ad)
     }
 
-    /// The primal-dual update of every grid, on its owner.
+    /// The primal-dual update of every grid, on its owner (a thread done with its own takes
+    /// what is left).
     pub(super) fn update_grids(&mut self, ap: f64, ad: f64) {
         let n = self.td.len();
         if self.layout.owners().len() != n {
@@ -414,13 +564,17 @@ where
         let sols = Shared(self.sols.as_mut_ptr());
         let scratch = Shared(self.update_scratch.as_mut_ptr());
         let datas = Shared(self.datas.as_mut_ptr());
-        let (model, dirs, owners) = (&self.model, &self.dirs, self.layout.owners());
+        let (model, dirs, owners, sync) =
+            (&self.model, &self.dirs, self.layout.owners(), &self.sync);
+        sync.reset(n, 0);
         let task = |k: usize| {
-            for i in 0..n {
-                if owners[i] != k {
+            // then the others', from the far end (the owners work up from theirs)
+            let own = (0..n).filter(|&i| owners[i] == k);
+            for i in own.chain((0..n).rev()) {
+                if !sync.claim(i) {
                     continue;
                 }
-                // SAFETY: grid i is this thread's alone.
+                // SAFETY: this thread claimed grid i.
                 let (s, (tq, tv), d) = unsafe { (sols.get(i), scratch.get(i), datas.get(i)) };
                 model.update(&d.layout, s, &dirs[i], ap, ad, tq, tv);
             }

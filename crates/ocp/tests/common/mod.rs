@@ -1,6 +1,7 @@
 //! Shared fixtures: the A1 from the repository URDF.
 #![allow(dead_code)]
 
+pub mod hooked;
 pub mod jump;
 pub mod kkt;
 pub mod kkt_report;
