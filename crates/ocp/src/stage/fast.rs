@@ -315,7 +315,7 @@ fn axpy_rows<'a>(y: &mut [f64], a: &[f64], row: impl Fn(usize) -> &'a [f64]) {
 /// gets the same additions in the same order as by one [`axpy`] per row (the
 /// same bits; a row with a[k] = 0 adds ±0, which [`axpy`] skips).
 #[inline(always)] // into eval_fast's AVX2 build
-fn axpy_rows_seq<'a>(y: &mut [f64], a: &[f64], row: impl Fn(usize) -> &'a [f64]) {
+pub(super) fn axpy_rows_seq<'a>(y: &mut [f64], a: &[f64], row: impl Fn(usize) -> &'a [f64]) {
     let n = y.len();
     let mut k = 0;
     while k + 4 <= a.len() {
@@ -494,14 +494,20 @@ fn invert_block_diag(
             == 0
     };
     let structured = if n <= 64 {
-        // The nonzeros of each row against its allowed columns (the leading
-        // block's, or the diagonal), by bit masks.
-        let isa = Isa::detect();
-        let lead = (1u64 << nb) - 1;
-        (0..n).fold(true, |ok, i| {
-            let allowed = if i < nb { lead } else { 1u64 << i };
-            ok & (nonzero_mask(isa, a.row(i)) & !allowed == 0)
-        })
+        // The leading rows past the block, then rows nb.. in one pass over
+        // their contiguous span with the diagonal moved out (and put back, the
+        // same bits): one vectorized OR instead of a bit mask per row.
+        let ad = a.as_mut_slice();
+        let mut ok = (0..nb).fold(true, |ok, i| ok & zero(&ad[i * n + nb..(i + 1) * n]));
+        let mut diag = [0.0; 64];
+        for i in nb..n {
+            diag[i] = std::mem::replace(&mut ad[i * (n + 1)], 0.0);
+        }
+        ok &= zero(&ad[nb * n..n * n]);
+        for i in nb..n {
+            ad[i * (n + 1)] = diag[i];
+        }
+        ok
     } else {
         (0..n).all(|i| {
             let r = a.row(i);
