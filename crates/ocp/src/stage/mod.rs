@@ -1385,12 +1385,16 @@ impl<R: RobotModel> StageModel<R> {
         // Untransformed multiplier step: μ = Tᵀλ̃ with T = diag(−Fn⁻¹, I) of the previous grid.
         let nv = self.nv;
         if has_prev {
-            // −Fn⁻ᵀλ̃_q by rows of Fn⁻¹ (contiguous).
+            // −Fn⁻ᵀλ̃_q by rows of Fn⁻¹ (contiguous), four per pass in the
+            // order of one axpy per row (a zero coefficient adds ±0).
             let dq = &mut dir.dlam_true[..nv];
             dq.fill(0.0);
-            for k in 0..nv {
-                axpy(dq, -dir.dlam[k], dd.fn_prev_inv.row(k));
+            let a = &mut dd.v1[..nv];
+            for (x, l) in a.iter_mut().zip(&dir.dlam[..nv]) {
+                *x = -l;
             }
+            let fi = &dd.fn_prev_inv;
+            fast::axpy_rows_seq(dq, a, |k| fi.row(k));
             dir.dlam_true[nv..2 * nv].copy_from_slice(&dir.dlam[nv..2 * nv]);
         } else {
             dir.dlam_true[..2 * nv].copy_from_slice(&dir.dlam[..2 * nv]);
@@ -1447,16 +1451,15 @@ impl<R: RobotModel> StageModel<R> {
                 if dd.has_sto {
                     a += dd.gdt[ny + k] * dir.ddur;
                 }
-                dd.v1[k] = a;
+                // Negated here: dν = Σ_k (−v1_k)·row_k(E_w⁻¹) below.
+                dd.v1[k] = -a;
             }
-            gemv(
-                &mut dir.dnu_eq[..nw],
-                0.0,
-                -1.0,
-                &dd.ewinv,
-                true,
-                &dd.v1[..nw],
-            );
+            // Four rows of E_w⁻¹ per pass over dν, each entry's terms in the
+            // order of `gemv`'s row loop (whose zero terms it skipped: ±0).
+            let dnu = &mut dir.dnu_eq[..nw];
+            dnu.fill(0.0);
+            let ew = &dd.ewinv;
+            fast::axpy_rows_seq(dnu, &dd.v1[..nw], |k| &ew.row(k)[..nw]);
         }
         // Slacks and duals.
         let ri = l.row_ineq();
