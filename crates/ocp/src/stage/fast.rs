@@ -1416,13 +1416,19 @@ impl<R: RobotModel> StageModel<R> {
             // v rows [1 at v_k, dt (1 on an impulse) at a_k]; zeros skipped.
             let ln = &next.expect("successor").lam;
             axpy_rows_seq(&mut dd.g[..nv], &ln[..nv], |k| &dd.jac.row(rd + k)[..nv]);
-            for k in 0..nv {
-                dd.g[nv + k] += ln[k] * dd.jac.at(rd + k, nv + k);
-            }
-            for k in 0..nv {
-                let row = dd.jac.row(rd + nv + k);
-                dd.g[nv + k] += ln[nv + k] * row[nv + k];
-                dd.g[ny + k] += ln[nv + k] * row[ny + k];
+            {
+                // g_v and g_a sliced once (no reload and check per entry).
+                let (jd, ld) = (dd.jac.as_slice(), dd.jac.cols());
+                let (glo, ghi) = dd.g.split_at_mut(ny);
+                let (gv, ga, ln) = (&mut glo[nv..nx], &mut ghi[..nv], &ln[..nx]);
+                for k in 0..nv {
+                    gv[k] += ln[k] * jd[(rd + k) * ld + nv + k];
+                }
+                for k in 0..nv {
+                    let b = (rd + nv + k) * ld;
+                    gv[k] += ln[nv + k] * jd[b + nv + k];
+                    ga[k] += ln[nv + k] * jd[b + ny + k];
+                }
             }
             debug_assert!((0..nx).all(|k| {
                 let row = dd.jac.row(rd + k);
@@ -1482,6 +1488,8 @@ impl<R: RobotModel> StageModel<R> {
                 let (jd, ld) = (dd.jac.as_slice(), dd.jac.cols());
                 let jrows = &jd[ri * ld..];
                 let hd = dd.h.as_mut_slice();
+                // Sliced once (their lengths in registers, not reloaded per row).
+                let (gz, v1z) = (&mut dd.g[..nz], &mut dd.v1[..nz]);
                 while k < n && one_col(cc[k]) {
                     let (sl, du) = (sl[k], du[k]);
                     let res = rr[k] + sl;
@@ -1492,10 +1500,11 @@ impl<R: RobotModel> StageModel<R> {
                     ev.violation += res.abs();
                     let (wh, wv) = (du / sl, (du * res - cm) / sl);
                     let c = cc[k][0].0;
+                    assert!(c < nz);
                     let x = jrows[k * ld + c];
-                    dd.g[c] += du * x;
+                    gz[c] += du * x;
                     hd[c * (nz + 1)] += wh * x * x;
-                    dd.v1[c] += wv * x;
+                    v1z[c] += wv * x;
                     k += 1;
                 }
                 continue;
@@ -1872,6 +1881,7 @@ impl<R: RobotModel> StageModel<R> {
             debug_assert!((0..nv).all(|i| (0..ny).all(|j| j == nv + i || af.at(nv + i, j) == 0.0)));
             let av = &mut dd.fast.ab;
             av.reshape_uninit(nv, ny);
+            let (defect, dfs) = (col_major(&mut lq.defect), &dd.defect[..nx]);
             for i in 0..nv {
                 let d = af.at(nv + i, ny + i);
                 let (wr, dst) = (&dd.wy.row(i)[..ny], &mut av.row_mut(i)[..ny]);
@@ -1879,8 +1889,8 @@ impl<R: RobotModel> StageModel<R> {
                     dst[j] = d * wr[j];
                 }
                 dst[nv + i] = af.at(nv + i, nv + i) + d * wr[nv + i];
-                lq.defect[i] = dd.defect[i];
-                lq.defect[nv + i] = dd.defect[nv + i] + d * w0[i];
+                defect[i] = dfs[i];
+                defect[nv + i] = dfs[nv + i] + d * w0[i];
             }
             store_col_major(
                 av.block(0, 0, nv, nx),
