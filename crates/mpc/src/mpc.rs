@@ -536,6 +536,7 @@ impl JumpMpc {
             return Err(MpcError::NotInitialized);
         }
         self.check_state(t, q, v)?;
+        self.solver.mpc_prewake();
         let times0 = self.solver.stats().times;
         self.info.breakdown = UpdateBreakdown {
             iteration_s: [f64::NAN; 2],

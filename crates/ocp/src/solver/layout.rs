@@ -83,8 +83,8 @@ impl GridLayout {
         self.measured = true;
     }
 
-    /// Chooses the layout of the next iteration over `n` grids; returns true when the owners
-    /// changed.
+    /// Chooses the layout of the next iteration over `n` grids; returns true when the cut
+    /// moved.
     pub(crate) fn plan(&mut self, n: usize) -> bool {
         if self.n_threads < 2 || n == 0 {
             let changed = self.n != n;
@@ -106,16 +106,18 @@ impl GridLayout {
                 }
             }
         }
-        let keep = self.n == n && {
-            let (a, b) = self.cut;
-            a <= b && b <= n && self.predict(n, a, b) <= best_t * (1.0 + MOVE_GAIN)
-        };
-        if keep {
+        // The cut in use stays while it is nearly as good (also when the grid count changed:
+        // the MPC's horizon gains or loses an impulse grid as events enter and leave it).
+        let (a, b) = self.cut;
+        let keep =
+            self.n > 0 && a <= b && b <= n && self.predict(n, a, b) <= best_t * (1.0 + MOVE_GAIN);
+        let (a, b) = if keep { (a, b) } else { best };
+        let changed = !keep || self.n != n;
+        self.n = n;
+        self.cut = (a, b);
+        if !changed {
             return false;
         }
-        self.n = n;
-        self.cut = best;
-        let (a, b) = best;
         let nw = self.n_threads - 1;
         for i in 0..n {
             self.owner[i] = if i < a || i >= b {
@@ -125,7 +127,7 @@ impl GridLayout {
                 1 + ((i - a) * nw) / (b - a)
             };
         }
-        true
+        !keep
     }
 
     /// Predicted time of the evaluation and backward pass for the cut `(a, b)` (the worker
@@ -191,8 +193,10 @@ mod tests {
         l.record(&c);
         assert!(!l.plan(23));
         assert_eq!(l.cut(), cut);
-        // A grid count change re-plans.
-        assert!(l.plan(24));
+        // A grid count change keeps the cut while it is nearly as good.
+        assert!(!l.plan(24));
+        assert_eq!(l.cut(), cut);
+        assert_eq!(l.owners().len(), 24);
         // Costs skewed to the tail: the caller's tail shrinks.
         let mut l2 = GridLayout::new(2, 30);
         let mut c = [(1.0, STEP_RATIO); 23];

@@ -26,6 +26,13 @@ where
         Ok(())
     }
 
+    /// Wakes parked pool workers so that they spin again by the time the next `solve`
+    /// dispatches (call it when a control cycle starts: the wake-up then overlaps the
+    /// cycle's sequential prologue instead of the first evaluation).
+    pub fn mpc_prewake(&self) {
+        self.pool.prewake();
+    }
+
     /// Iteration budget of the next `solve` (capped at the budget given to `new`,
     /// whose statistics capacity it sized).
     pub fn mpc_set_max_iter(&mut self, n: usize) {
