@@ -124,6 +124,10 @@ fn generation_of(w: u64) -> u32 {
 /// Next-index value of a dispatch in which thread k runs task k (see [`WorkerPool::run_on_each`]):
 /// no claim can succeed on it.
 const ON_EACH: usize = u16::MAX as usize;
+/// Members bit: the caller no longer admits workers to the on-each dispatch.
+const CLOSED: u64 = 1 << 31;
+/// Most workers an on-each dispatch can take (one members bit each).
+const MAX_ON_EACH_WORKERS: usize = 31;
 fn is_on_each(w: u64) -> bool {
     (w & 0xffff) as usize == ON_EACH
 }
@@ -131,6 +135,9 @@ fn is_on_each(w: u64) -> bool {
 struct Shared {
     word: Padded<AtomicU64>,
     completed: Padded<AtomicUsize>,
+    /// Of the running on-each dispatch: generation (32 bits) | closed (bit 31) | the workers
+    /// that joined it (bits 0..31).
+    members: Padded<AtomicU64>,
     /// Written by the caller before the word is published; read only after a successful claim,
     /// which proves the dispatch that wrote it is still running.
     job: UnsafeCell<Option<Job>>,
@@ -171,10 +178,30 @@ impl Shared {
         while self.work_one(generation) {}
     }
 
-    /// Runs task `i` of an on-each dispatch (no claim: the caller waits for every worker).
+    /// Worker `k` joins the on-each dispatch `generation`; false when the caller has closed it
+    /// (its own task is done and it no longer waits for workers that have not started).
+    fn join_on_each(&self, generation: u32, k: usize) -> bool {
+        let mut m = self.members.0.load(Ordering::Acquire);
+        loop {
+            if (m >> 32) as u32 != generation || m & CLOSED != 0 {
+                return false;
+            }
+            match self.members.0.compare_exchange_weak(
+                m,
+                m | (1 << k),
+                Ordering::AcqRel,
+                Ordering::Acquire,
+            ) {
+                Ok(_) => return true,
+                Err(cur) => m = cur,
+            }
+        }
+    }
+
+    /// Runs task `i` of an on-each dispatch its worker joined.
     fn work_on_each(&self, i: usize) {
-        // SAFETY: the caller of an on-each dispatch returns only after every worker completed
-        // its task, so the job stored for it is alive.
+        // SAFETY: the worker joined before the caller closed the dispatch, and the caller
+        // waits for every worker that joined, so the job stored for it is alive.
         let job = unsafe { (*self.job.get()).unwrap_unchecked() };
         // SAFETY: see above.
         let r = catch_unwind(AssertUnwindSafe(|| unsafe { (*job)(i) }));
@@ -244,8 +271,9 @@ fn worker_loop(sh: &Shared, k: usize) {
             }
         };
         if is_on_each(word) {
-            // An on-each dispatch cannot end without this worker, so `word` is still current.
-            sh.work_on_each(k + 1);
+            if sh.join_on_each(seen, k) {
+                sh.work_on_each(k + 1);
+            }
         } else {
             sh.work(seen);
         }
@@ -271,6 +299,7 @@ impl WorkerPool {
         let shared = Arc::new(Shared {
             word: Padded(AtomicU64::new(0)),
             completed: Padded(AtomicUsize::new(0)),
+            members: Padded(AtomicU64::new(0)),
             job: UnsafeCell::new(None),
             panicked: AtomicBool::new(false),
             panic_payload: Mutex::new(None),
@@ -421,29 +450,40 @@ impl WorkerPool {
         }
     }
 
-    /// Runs `f(k)` once on each thread `k`: the caller runs `f(0)`, worker `j` runs `f(j + 1)`
-    /// (the core it was pinned to, see [`PoolSettings::worker_cores`]). For work whose data
+    /// Runs `f(k)` on each thread `k` that starts in time: the caller runs `f(0)`, worker `j`
+    /// runs `f(j + 1)` (the core it was pinned to, see [`PoolSettings::worker_cores`]) if it
+    /// starts before `f(0)` returns; a worker that starts later skips its task, and `run_on_each`
+    /// returns once `f(0)` and the workers' tasks that started are done. For work whose data
     /// should stay in one core's cache from call to call (the same `k` always on the same
-    /// thread), and for tasks that wait for each other (every task runs at the same time, so
-    /// a task may spin on a flag another sets). Returns when all are done.
+    /// thread). `f` must be written so that `f(0)` alone does all of it (the workers' tasks
+    /// share it out, by claims, when they run) and `f(0)` must not wait for a worker's task
+    /// that may never run: a worker that is parked, preempted or slow to wake then costs its
+    /// share of the parallelism, never the call.
     ///
     /// # Panics
-    /// As [`Self::run`]. A task that waits for another must also stop waiting when that one
-    /// panicked (the pool cannot interrupt it).
+    /// As [`Self::run`]; with more than 31 workers. A task that waits for another must also
+    /// stop waiting when that one panicked (the pool cannot interrupt it).
     pub fn run_on_each(&self, f: &(dyn Fn(usize) + Sync)) {
         let n = self.n_threads();
         if n == 1 {
             f(0);
             return;
         }
+        assert!(
+            n - 1 <= MAX_ON_EACH_WORKERS,
+            "WorkerPool::run_on_each: {} workers > {MAX_ON_EACH_WORKERS}",
+            n - 1
+        );
         self.publish(f, n, ON_EACH);
         let sh = &*self.shared;
         let r = catch_unwind(AssertUnwindSafe(|| f(0)));
         if let Err(p) = r {
             sh.record_panic(p);
         }
+        // No worker joins from now on; wait for those that did.
+        let joined = (sh.members.0.fetch_or(CLOSED, Ordering::AcqRel) & (CLOSED - 1)).count_ones();
         let mut spins = 0u32;
-        while sh.completed.0.load(Ordering::Acquire) < n - 1 {
+        while sh.completed.0.load(Ordering::Acquire) < joined as usize {
             std::hint::spin_loop();
             spins = spins.wrapping_add(1);
             if spins.is_multiple_of(4096) {
@@ -472,6 +512,10 @@ impl WorkerPool {
         // SAFETY: no claim can succeed now (previous dispatch fully claimed and completed).
         unsafe { *sh.job.get() = Some(job) };
         let generation = generation_of(sh.word.0.load(Ordering::Relaxed)).wrapping_add(1);
+        // Admission to an on-each dispatch of this generation (workers read it after the word).
+        sh.members
+            .0
+            .store((generation as u64) << 32, Ordering::Release);
         sh.word
             .0
             .store(pack(generation, n_tasks, next), Ordering::SeqCst);

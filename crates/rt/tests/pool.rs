@@ -318,10 +318,16 @@ fn run_on_each_runs_index_k_on_thread_k_concurrently() {
 fn run_on_each_propagates_a_worker_panic() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let p = pool(2);
+    // The caller's task waits until the worker's has started (so that it runs).
+    let started = std::sync::atomic::AtomicBool::new(false);
     let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         p.run_on_each(&|k| {
             if k == 1 {
+                started.store(true, Ordering::Release);
                 panic!("worker task failed");
+            }
+            while !started.load(Ordering::Acquire) {
+                std::hint::spin_loop();
             }
         })
     }));
@@ -331,8 +337,46 @@ fn run_on_each_propagates_a_worker_panic() {
         "worker task failed"
     );
     let hits = AtomicUsize::new(0);
-    p.run_on_each(&|_| {
+    let worker_ran = std::sync::atomic::AtomicBool::new(false);
+    p.run_on_each(&|k| {
         hits.fetch_add(1, Ordering::Relaxed);
+        if k == 1 {
+            worker_ran.store(true, Ordering::Release);
+        }
+        while !worker_ran.load(Ordering::Acquire) {
+            std::hint::spin_loop();
+        }
     });
     assert_eq!(hits.load(Ordering::Relaxed), 2, "the pool stays usable");
+}
+
+#[test]
+fn run_on_each_does_not_wait_for_a_worker_that_has_not_started() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    // Workers park after 1 µs of spinning, so most calls find them parked; the caller's task
+    // returns at once and the call must not wait for them.
+    let p = WorkerPool::new(&PoolSettings {
+        n_threads: 3,
+        spin_us: 1,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut worker_runs = 0;
+    for _ in 0..2000 {
+        let hits: Vec<AtomicUsize> = (0..3).map(|_| AtomicUsize::new(0)).collect();
+        p.run_on_each(&|k| {
+            hits[k].fetch_add(1, Ordering::Relaxed);
+        });
+        let hits: Vec<usize> = hits.into_iter().map(|h| h.into_inner()).collect();
+        assert_eq!(hits[0], 1, "the caller's task always runs");
+        assert!(hits[1] <= 1 && hits[2] <= 1, "at most once each: {hits:?}");
+        worker_runs += hits[1] + hits[2];
+        // Let the workers park again now and then.
+        if worker_runs % 7 == 0 {
+            std::thread::sleep(std::time::Duration::from_micros(50));
+        }
+    }
+    // A late worker's task is skipped, never run after its call returned (it would then touch
+    // a dropped `hits`: the sanitizer-free check is that nothing crashed and the counts held).
+    eprintln!("worker tasks run in 2000 calls: {worker_runs}");
 }
