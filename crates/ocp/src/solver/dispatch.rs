@@ -115,9 +115,12 @@ impl Drop for AbortOnUnwind<'_> {
 }
 
 /// A thread's waiting: spins (yielding now and then, in case the awaited thread shares this
-/// core) and tells when it has waited [`PATIENCE`].
+/// core) and tells when it has waited [`PATIENCE`]; from then on, for the rest of the
+/// dispatch, it takes over at once (the other thread has shown that it is not keeping up:
+/// waiting again per grid would cost more than one thread alone).
 struct Idle {
     since: Option<Instant>,
+    impatient: bool,
     spins: u32,
 }
 
@@ -125,17 +128,21 @@ impl Idle {
     fn new() -> Self {
         Self {
             since: None,
+            impatient: false,
             spins: 0,
         }
     }
 
-    /// It did something: patience starts again.
+    /// It did something: the wait ends.
     fn worked(&mut self) {
         self.since = None;
     }
 
-    fn impatient(&self) -> bool {
-        self.since.is_some_and(|t| t.elapsed() >= PATIENCE)
+    fn impatient(&mut self) -> bool {
+        if !self.impatient && self.since.is_some_and(|t| t.elapsed() >= PATIENCE) {
+            self.impatient = true;
+        }
+        self.impatient
     }
 
     /// One spin; false when a task panicked.
