@@ -29,6 +29,12 @@ fn bench(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::new("awake", n), &n, |b, _| {
             b.iter(|| pool.run(black_box(23), &f))
         });
+        // One tiny task per thread: the on-each dispatch, its close and the join of the
+        // workers that started in time.
+        let each = |k: usize| out[k].store(tiny(k), Ordering::Relaxed);
+        g.bench_with_input(BenchmarkId::new("on_each_awake", n), &n, |b, _| {
+            b.iter(|| pool.run_on_each(&each))
+        });
         if n > 1 {
             // Each iteration: idle past the spin window (untimed), then one timed run that has to
             // unpark the worker (or finishes all tasks alone first).
