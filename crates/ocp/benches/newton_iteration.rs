@@ -45,6 +45,9 @@ fn jump(threads: usize, sto: bool) -> OcpSolver<RbdRobot> {
         } else {
             Vec::new()
         },
+        // KAIROS_BENCH_FIFO=P: the workers at SCHED_FIFO P − 1 (run the bench under
+        // `chrt -f P`), so that other processes on the cores do not preempt the solver.
+        fifo_priority: fifo().map(|p| p - 1),
         evaluation: Evaluation::Fast,
         ..Default::default()
     };
@@ -53,6 +56,11 @@ fn jump(threads: usize, sto: bool) -> OcpSolver<RbdRobot> {
     s.solve(&q, &[0.0; 18]);
     assert_eq!(s.n_grids(), 23);
     s
+}
+
+/// `KAIROS_BENCH_FIFO=P`: SCHED_FIFO priority of the caller (set by `chrt`); workers at P − 1.
+fn fifo() -> Option<i32> {
+    std::env::var("KAIROS_BENCH_FIFO").ok()?.parse().ok()
 }
 
 /// `KAIROS_BENCH_PIN=1` pins the caller and the workers one per core.
