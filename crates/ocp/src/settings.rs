@@ -239,11 +239,11 @@ impl SolverSettings {
         unit("step_reduction", self.step_reduction)?;
         unit("min_step", self.min_step)?;
         unit("filter_margin", self.filter_margin)?;
-        if self.n_threads == 0 {
+        if self.n_threads == 0 || self.n_threads > kairos_rt::pool::MAX_THREADS {
             return Err(SettingsError::BadValue {
                 field: "n_threads",
-                value: 0.0,
-                reason: "must be >= 1",
+                value: self.n_threads as f64,
+                reason: "must be in 1..=32 (the worker pool's limit)",
             });
         }
         if !self.worker_cores.is_empty() && self.worker_cores.len() != self.n_threads - 1 {
@@ -579,6 +579,17 @@ mod tests {
             c.validate(19, 18, 12),
             Err(SettingsError::BadValue {
                 field: "force_weight",
+                ..
+            })
+        ));
+        let s = SolverSettings {
+            n_threads: 64,
+            ..Default::default()
+        };
+        assert!(matches!(
+            s.validate(),
+            Err(SettingsError::BadValue {
+                field: "n_threads",
                 ..
             })
         ));

@@ -59,7 +59,7 @@ impl Default for PoolSettings {
 /// Errors of pool creation.
 #[derive(Debug, thiserror::Error)]
 pub enum PoolError {
-    #[error("pool settings: n_threads must be >= 1, got {0}")]
+    #[error("pool settings: n_threads must be in 1..={max}, got {0}", max = MAX_THREADS)]
     BadThreadCount(usize),
     #[error(
         "pool settings: worker_cores has {got} entries, expected 0 or n_threads - 1 = {expected}"
@@ -83,8 +83,8 @@ pub enum PoolError {
 
 impl PoolSettings {
     pub fn validate(&self) -> Result<(), PoolError> {
-        if self.n_threads == 0 {
-            return Err(PoolError::BadThreadCount(0));
+        if self.n_threads == 0 || self.n_threads > MAX_THREADS {
+            return Err(PoolError::BadThreadCount(self.n_threads));
         }
         let nw = self.n_threads - 1;
         if !self.worker_cores.is_empty() && self.worker_cores.len() != nw {
@@ -128,6 +128,8 @@ const ON_EACH: usize = u16::MAX as usize;
 const CLOSED: u64 = 1 << 31;
 /// Most workers an on-each dispatch can take (one members bit each).
 const MAX_ON_EACH_WORKERS: usize = 31;
+/// Most threads of a pool, the caller included (see [`WorkerPool::run_on_each`]).
+pub const MAX_THREADS: usize = MAX_ON_EACH_WORKERS + 1;
 fn is_on_each(w: u64) -> bool {
     (w & 0xffff) as usize == ON_EACH
 }
@@ -570,6 +572,11 @@ mod tests {
             ..Default::default()
         };
         assert!(matches!(s.validate(), Err(PoolError::BadThreadCount(0))));
+        let s = PoolSettings {
+            n_threads: MAX_THREADS + 1,
+            ..Default::default()
+        };
+        assert!(matches!(s.validate(), Err(PoolError::BadThreadCount(33))));
         let s = PoolSettings {
             n_threads: 3,
             worker_cores: vec![0],
