@@ -3,9 +3,11 @@
 //! the stages of a [`TimeDiscretization`].
 //!
 //! One iteration: evaluate and condense every grid (stage-parallel on the
-//! fixed worker pool), Riccati backward/forward pass, expand the directions
-//! per grid (parallel), fraction-to-boundary step sizes, optional filter line
-//! search (offline), update. The KKT error is that of robotoc-notes §2.8,
+//! fixed worker pool, each grid on the thread that owns it: `solver/layout.rs`),
+//! Riccati backward/forward pass (following the evaluation and the expansion
+//! grid by grid: `solver/dispatch.rs`), expand the directions per grid,
+//! fraction-to-boundary step sizes, optional filter line search (offline),
+//! update. The KKT error is that of robotoc-notes §2.8,
 //! evaluated at the iterate before its step; `solve` stops when it is below
 //! `kkt_tol`, so the reported error is that of the returned iterate.
 
@@ -85,13 +87,14 @@ pub struct GridTimes {
 }
 
 /// Per-thread timeline of the last iteration on 2 or more threads (the evaluation with the
-/// backward pass overlapped, the forward pass, the expansion), recorded after
-/// [`OcpSolver::set_record_timeline`]: where the caller or a worker waits.
+/// backward pass, the forward pass with the expansion), recorded after
+/// [`OcpSolver::set_record_timeline`]: where the caller or a worker waits, which grids a
+/// thread took over from their owner.
 #[derive(Clone, Debug, Default)]
 pub struct IterationTimeline {
     /// Per grid (the first `n_grids()` are valid).
     pub grids: Vec<GridTimes>,
-    /// The evaluation dispatch returned (the caller then takes the remaining backward steps).
+    /// The evaluation and backward-pass dispatch returned.
     pub evaluation_end: f64,
     pub forward: (f64, f64),
     /// The expansion dispatch.
@@ -231,7 +234,7 @@ where
                 .map(|_| StageDirection::new(model.nz_max, nv, model.nf_max, model.ng_max))
                 .collect(),
             datas: (0..cap).map(|_| model.new_data()).collect(),
-            fast_scratch: (0..settings.n_threads + 1)
+            fast_scratch: (0..settings.n_threads)
                 .map(|_| std::sync::Mutex::new(model.new_fast_scratch()))
                 .collect(),
             evals: vec![StageEval::default(); cap],
@@ -581,11 +584,11 @@ where
     }
 
     /// [`Self::evaluate`], then [`Self::riccati`]; on 2 or more threads the backward pass
-    /// follows the evaluation grid by grid on the caller's thread (the grids are evaluated
-    /// last first), so it overlaps the evaluation instead of following it, and the forward pass
-    /// is left to [`Self::expand`], which overlaps it with the expansion. Same operations on the
-    /// same data in the same order as the two calls: the same bits. Returns the KKT error and
-    /// when the evaluation ended.
+    /// follows the evaluation grid by grid on the grids' owners (`solver/dispatch.rs`), so it
+    /// overlaps the evaluation instead of following it, and the forward pass is left to
+    /// [`Self::expand`], which overlaps it with the expansion. Same operations on the same data
+    /// in the same order as the two calls: the same bits. Returns the KKT error and when the
+    /// evaluation ended.
     fn evaluate_and_riccati(&mut self) -> Result<(f64, Instant), SolveStatus> {
         if self.pool.n_threads() == 1 {
             // nothing to overlap with
