@@ -173,7 +173,7 @@ impl RunLog {
             f,
             ",fz_FL,fz_FR,fz_RL,fz_RR,dwell_last,iteration_time_s,retried,update_cpu_s,\
              prepare_s,evaluation_s,riccati_s,step_s,iter0_s,iter1_s,finish_s,n_grids,\
-             reinit_grids,popped,minflt,majflt"
+             reinit_grids,popped,minflt,majflt,taken_over"
         )?;
         for r in &self.records {
             write!(f, "{:.4}", r.t)?;
@@ -212,7 +212,7 @@ impl RunLog {
             let b = &r.breakdown;
             writeln!(
                 f,
-                ",{:.7},{:.7},{:.7},{:.7},{:.7},{:.7},{:.7},{},{},{},{},{}",
+                ",{:.7},{:.7},{:.7},{:.7},{:.7},{:.7},{:.7},{},{},{},{},{},{}",
                 b.prepare_s,
                 b.evaluation_s,
                 b.riccati_s,
@@ -224,7 +224,8 @@ impl RunLog {
                 b.reinitialized_grids,
                 b.popped,
                 r.faults[0],
-                r.faults[1]
+                r.faults[1],
+                b.taken_over
             )?;
         }
         f.flush()

@@ -73,6 +73,9 @@ pub struct UpdateBreakdown {
     pub reinitialized_grids: usize,
     /// Events popped by this update.
     pub popped: usize,
+    /// Per-grid tasks of the iterations that a pool thread took over from the grid's owner
+    /// (`SolverStats::taken_over`; 0 on one thread).
+    pub taken_over: usize,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -538,6 +541,7 @@ impl JumpMpc {
         self.check_state(t, q, v)?;
         self.solver.mpc_prewake();
         let times0 = self.solver.stats().times;
+        let taken0 = self.solver.stats().taken_over;
         self.info.breakdown = UpdateBreakdown {
             iteration_s: [f64::NAN; 2],
             ..Default::default()
@@ -634,6 +638,7 @@ impl JumpMpc {
         b.evaluation_s = times.evaluation - times0.evaluation;
         b.riccati_s = times.riccati - times0.riccati;
         b.step_s = times.step - times0.step;
+        b.taken_over = self.solver.stats().taken_over.saturating_sub(taken0);
         b.finish_s = (t_end - t_iter_end).as_secs_f64();
         b.n_grids = self.solver.n_grids();
         b.reinitialized_grids = if self.settings.warm_start_ipm {

@@ -40,6 +40,10 @@ pub struct SolverStats {
     pub primal_steps: Vec<f64>,
     pub dual_steps: Vec<f64>,
     pub times: PhaseTimes,
+    /// Per-grid tasks (evaluations, recursion steps, expansions, updates) that a thread took
+    /// over from the grid's owner, summed like `times` (0 on one thread; on more, the mark of a
+    /// worker that fell behind: preempted, parked or on a slower vCPU).
+    pub taken_over: usize,
 }
 
 impl SolverStats {
@@ -60,6 +64,7 @@ impl SolverStats {
         self.primal_steps.clear();
         self.dual_steps.clear();
         self.times = PhaseTimes::default();
+        self.taken_over = 0;
     }
 
     pub(crate) fn record(&mut self, kkt: f64, primal: f64, dual: f64) {

@@ -246,6 +246,8 @@ fn a_stalled_workers_grids_are_taken_over() {
         let tl = &solver.timeline().grids[..n];
         let taken = tl.iter().filter(|g| g.owner == 1 && g.on_caller).count();
         let first = tl.iter().filter(|g| g.owner == 1).count();
+        // every task taken over in that solve (its one iteration), evaluations among them
+        let counted = solver.stats().taken_over;
         // Two more: planned from the measured costs.
         solver.solve(&p.q0, &[0.0; 18]);
         solver.solve(&p.q0, &[0.0; 18]);
@@ -257,10 +259,17 @@ fn a_stalled_workers_grids_are_taken_over() {
                 [&s.q[..], &s.v[..], &s.u[..], &s.lam[..], &s.slack[..]].concat()
             })
             .collect();
-        (sol, taken, first, later)
+        (sol, taken, first, later, counted)
     };
-    let (one, ..) = solve(1, nothing);
-    let (two, taken, first, later) = solve(2, stall_workers);
+    let (one, .., none) = solve(1, nothing);
+    let (two, taken, first, later, counted) = solve(2, stall_workers);
+    assert_eq!(none, 0, "one thread takes nothing over");
+    // the stats count them (the last solve's iterations: at least the takeovers seen above
+    // need not recur, but a stalled worker is overtaken again)
+    assert!(
+        counted > 0,
+        "SolverStats::taken_over = 0 with a stalled worker"
+    );
     eprintln!("stalled worker: owned {first} grids, the caller took {taken}; later owned {later}");
     assert!(first > 0);
     assert!(

@@ -36,6 +36,8 @@ pub(super) struct DispatchSync {
     abort: AtomicBool,
     /// Per grid: its LQ directions are final in the running expansion.
     ready: Vec<AtomicBool>,
+    /// Tasks of the running dispatch a thread took over from the grid's owner.
+    taken: AtomicUsize,
 }
 
 impl DispatchSync {
@@ -47,6 +49,7 @@ impl DispatchSync {
             lock: AtomicBool::new(false),
             abort: AtomicBool::new(false),
             ready: (0..max_grids).map(|_| AtomicBool::new(false)).collect(),
+            taken: AtomicUsize::new(0),
         }
     }
 
@@ -59,6 +62,19 @@ impl DispatchSync {
         self.at.store(at, Ordering::Relaxed);
         self.lock.store(false, Ordering::Relaxed);
         self.abort.store(false, Ordering::Relaxed);
+        self.taken.store(0, Ordering::Relaxed);
+    }
+
+    /// Counts a task of thread `k` on a grid `owner` owns.
+    fn count(&self, k: usize, owner: usize) {
+        if k != owner {
+            self.taken.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// Tasks taken over in the dispatch that just ended.
+    fn taken(&self) -> usize {
+        self.taken.load(Ordering::Relaxed)
     }
 
     fn claim(&self, i: usize) -> bool {
@@ -262,6 +278,7 @@ where
                             }
                         }
                     }
+                    sync.count(k, owners[i]);
                     sync.finish(i);
                 };
                 // This thread's grids, last first.
@@ -297,6 +314,7 @@ where
                                     }
                                 }
                             }
+                            sync.count(k, owners[g]);
                             sync.release(next);
                             idle.worked();
                             continue;
@@ -328,6 +346,7 @@ where
             };
             self.pool.run_on_each(&task);
         }
+        self.stats.taken_over += self.sync.taken();
         if let Some(e) = step_error {
             backward = Some(Err(e));
         }
@@ -511,6 +530,7 @@ where
                         let first = !own_ready || last_other.is_some_and(|o| o > f);
                         if first && sync.take(f) {
                             forward_step(f);
+                            sync.count(k, owners[f]);
                             sync.release(f + 1);
                             idle.worked();
                             continue;
@@ -532,6 +552,7 @@ where
                         if let Some(i) =
                             (0..n).find(|&i| ready[i].load(Ordering::Acquire) && sync.claim(i))
                         {
+                            sync.count(k, owners[i]);
                             expand(i);
                             idle.worked();
                             continue;
@@ -544,6 +565,7 @@ where
             };
             self.pool.run_on_each(&task);
         }
+        self.stats.taken_over += self.sync.taken();
         if forward {
             self.riccati.finish_forward(&self.lq, &mut self.lqsol);
         }
@@ -581,12 +603,14 @@ where
                 if !sync.claim(i) {
                     continue;
                 }
+                sync.count(k, owners[i]);
                 // SAFETY: this thread claimed grid i.
                 let (s, (tq, tv), d) = unsafe { (sols.get(i), scratch.get(i), datas.get(i)) };
                 model.update(&d.layout, s, &dirs[i], ap, ad, tq, tv);
             }
         };
         self.pool.run_on_each(&task);
+        self.stats.taken_over += self.sync.taken();
     }
 }
 
