@@ -584,7 +584,7 @@ where
     }
 
     /// The primal-dual update of every grid, on its owner (a thread done with its own takes
-    /// what is left).
+    /// what is left after [`PATIENCE`]).
     pub(super) fn update_grids(&mut self, ap: f64, ad: f64) {
         let n = self.td.len();
         if self.layout.owners().len() != n {
@@ -597,16 +597,33 @@ where
             (&self.model, &self.dirs, self.layout.owners(), &self.sync);
         sync.reset(n, 0);
         let task = |k: usize| {
-            // then the others', from the far end (the owners work up from theirs)
-            let own = (0..n).filter(|&i| owners[i] == k);
-            for i in own.chain((0..n).rev()) {
-                if !sync.claim(i) {
-                    continue;
-                }
+            let update = |i: usize| {
                 sync.count(k, owners[i]);
                 // SAFETY: this thread claimed grid i.
                 let (s, (tq, tv), d) = unsafe { (sols.get(i), scratch.get(i), datas.get(i)) };
                 model.update(&d.layout, s, &dirs[i], ap, ad, tq, tv);
+            };
+            for i in (0..n).filter(|&i| owners[i] == k) {
+                if sync.claim(i) {
+                    update(i);
+                }
+            }
+            // The others' grids only after waiting for their owners (a grid's iterate is read
+            // by its owner's next evaluation), from the far end (the owners work up).
+            let mut idle = Idle::new();
+            loop {
+                if !(0..n).any(|i| sync.state[i].load(Ordering::Relaxed) == FREE) {
+                    return;
+                }
+                if idle.impatient() {
+                    if let Some(i) = (0..n).rev().find(|&i| sync.claim(i)) {
+                        update(i);
+                    }
+                    continue;
+                }
+                if !idle.wait(&sync.abort) {
+                    return;
+                }
             }
         };
         self.pool.run_on_each(&task);
