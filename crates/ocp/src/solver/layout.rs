@@ -97,10 +97,12 @@ impl GridLayout {
             self.e_sum[i + 1] = self.e_sum[i] + self.eval_cost[i];
             self.r_sum[i + 1] = self.r_sum[i] + self.step_cost[i];
         }
+        // one hand-over of the recursion, in the costs' units
+        let h = HANDOVER * self.e_sum[n] / n as f64;
         let (mut best, mut best_t) = ((0, 0), f64::INFINITY);
         for a in 0..=n {
             for b in a..=n {
-                let t = self.predict(n, a, b);
+                let t = self.predict(n, a, b, h);
                 if t < best_t {
                     (best, best_t) = ((a, b), t);
                 }
@@ -109,8 +111,10 @@ impl GridLayout {
         // The cut in use stays while it is nearly as good (also when the grid count changed:
         // the MPC's horizon gains or loses an impulse grid as events enter and leave it).
         let (a, b) = self.cut;
-        let keep =
-            self.n > 0 && a <= b && b <= n && self.predict(n, a, b) <= best_t * (1.0 + MOVE_GAIN);
+        let keep = self.n > 0
+            && a <= b
+            && b <= n
+            && self.predict(n, a, b, h) <= best_t * (1.0 + MOVE_GAIN);
         let (a, b) = if keep { (a, b) } else { best };
         let changed = !keep || self.n != n;
         self.n = n;
@@ -132,10 +136,9 @@ impl GridLayout {
 
     /// Predicted time of the evaluation and backward pass for the cut `(a, b)` (the worker
     /// shares taken one after the other, the highest first).
-    fn predict(&self, n: usize, a: usize, b: usize) -> f64 {
+    fn predict(&self, n: usize, a: usize, b: usize, h: f64) -> f64 {
         let e = |i: usize, j: usize| self.e_sum[j] - self.e_sum[i];
         let r = |i: usize, j: usize| self.r_sum[j] - self.r_sum[i];
-        let h = HANDOVER * self.eval_cost[..n].iter().sum::<f64>() / n as f64;
         // The caller evaluates and factors the tail grid by grid.
         let tail = e(b, n) + r(b, n);
         let mut t = tail;
@@ -178,7 +181,7 @@ mod tests {
         assert!((9..=13).contains(&worker), "worker owns {worker}");
         // Its predicted pass beats one thread's (all grids evaluated and factored in turn).
         let one = (0..23).map(|_| 1.0 + STEP_RATIO).sum::<f64>();
-        assert!(l.predict(23, a, b) < 0.6 * one);
+        assert!(l.predict(23, a, b, HANDOVER) < 0.6 * one);
     }
 
     #[test]
