@@ -3,8 +3,10 @@
 //! Threads are created once. `run` publishes a job by bumping a generation word that also holds
 //! the task count and the next task index; the caller and the workers claim indices from that
 //! word with a compare-exchange, so tasks balance themselves and a late worker can never claim a
-//! task of a finished dispatch. Workers spin for a bounded window, then park; `run` unparks only
-//! parked workers. Nothing allocates or locks in the steady state.
+//! task of a finished dispatch. `run_on_each` instead gives thread k task k (data that stays in
+//! one core's cache), admitting a worker only while the caller's own task runs. Workers spin for
+//! a bounded window, then park; a dispatch unparks only parked workers. Nothing allocates or
+//! locks in the steady state.
 
 use serde::{Deserialize, Serialize};
 use std::any::Any;
