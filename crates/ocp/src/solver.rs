@@ -105,8 +105,13 @@ pub struct IterationTimeline {
 
 impl IterationTimeline {
     fn now(&self) -> f64 {
-        self.start.map_or(0.0, |t| t.elapsed().as_secs_f64())
+        now_or(self.start)
     }
+}
+
+/// Seconds since `start` (0 without one).
+fn now_or(start: Option<Instant>) -> f64 {
+    start.map_or(0.0, |t| t.elapsed().as_secs_f64())
 }
 
 pub struct OcpSolver<R: RobotModel> {
@@ -604,23 +609,8 @@ where
         if rec {
             self.timeline.evaluation_end = self.timeline.now();
         }
-        let mut backward = backward.expect("a pass was requested");
-        if let Ok(pass) = &mut backward {
-            // the grids the pass has not reached yet
-            while let Some(i) = pass.next_grid() {
-                let t = if rec { self.timeline.now() } else { 0.0 };
-                if let Err(e) =
-                    self.riccati
-                        .backward_step(pass, LqTimes::of(&self.lq), &self.lq.grids[i])
-                {
-                    backward = Err(e);
-                    break;
-                }
-                if rec {
-                    self.timeline.grids[i].backward_step = (t, self.timeline.now());
-                }
-            }
-        }
+        // The dispatch took every step (or the pass failed): `finish_backward` checks it.
+        let backward = backward.expect("a pass was requested");
         let status = backward.and_then(|pass| {
             self.lq.validate()?;
             Ok(self.riccati.finish_backward(pass, LqTimes::of(&self.lq)))

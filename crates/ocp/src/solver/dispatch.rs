@@ -630,8 +630,3 @@ where
         self.stats.taken_over += self.sync.taken();
     }
 }
-
-/// Seconds since `start` (0 without one).
-fn now_or(start: Option<Instant>) -> f64 {
-    start.map_or(0.0, |t| t.elapsed().as_secs_f64())
-}
